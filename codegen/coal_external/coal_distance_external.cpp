@@ -1,0 +1,192 @@
+// Signed distance between two convex shapes via coal, exposed through CasADi's external C API so
+// that generated solvers (and casadi.external from Python) can call it like any codegen'd function.
+//
+//   csqp_coal_distance(pair_index, pose_a[12], pose_b[12]) -> d
+//   jac_csqp_coal_distance(pair_index, pose_a, pose_b, out_d)
+//       -> (jac_d_pair_index [structurally zero], jac_d_pose_a [1x12], jac_d_pose_b [1x12])
+//
+// A pose is position (3) then the rotation matrix, column-major (9). With n the unit normal from A
+// to B and l = R^T (w - p) the witness point in the shape's frame, dd/dp_b = n, dd/dR_b[i,j] =
+// n_i l_b[j], and the opposite signs for A (same as csqp/geometry/coal_callback.py).
+//
+// Re-entrant: the only global state is the shape table, built once (thread-safe function-local
+// static) from the generated coal_shapes.h. Each call uses a stack GJKSolver; coal's EPA resizes
+// its std::vector storage on that solver when the shapes penetrate, so penetrating calls allocate.
+// Errors (bad pair index, non-finite input or result, coal exceptions) return 1, never abort.
+
+#include <cmath>
+#include <memory>
+#include <vector>
+
+#include <coal/collision_data.h>
+#include <coal/distance.h>
+#include <coal/shape/geometric_shapes.h>
+
+typedef long long int casadi_int;  // matches CasADi's generated code default
+typedef double casadi_real;
+
+namespace {
+
+enum ShapeKind { CSQP_SPHERE, CSQP_CAPSULE, CSQP_CYLINDER, CSQP_BOX, CSQP_ELLIPSOID, CSQP_CONVEX };
+
+struct ShapeSpec {
+  ShapeKind kind;
+  double dims[3];          // radius | radius, length | radius, length | edges | radii
+  const double* vertices;  // CSQP_CONVEX only: n_vertices x 3, row-major
+  unsigned int n_vertices;
+};
+
+#include "coal_shapes.h"  // CSQP_GJK_TOLERANCE, CSQP_EPA_TOLERANCE, csqp_shape_table[][2]
+
+constexpr casadi_int kNumPairs = sizeof(csqp_shape_table) / sizeof(csqp_shape_table[0]);
+
+std::shared_ptr<coal::CollisionGeometry> make_geometry(const ShapeSpec& s) {
+  switch (s.kind) {
+    case CSQP_SPHERE: return std::make_shared<coal::Sphere>(s.dims[0]);
+    case CSQP_CAPSULE: return std::make_shared<coal::Capsule>(s.dims[0], s.dims[1]);
+    case CSQP_CYLINDER: return std::make_shared<coal::Cylinder>(s.dims[0], s.dims[1]);
+    case CSQP_BOX: return std::make_shared<coal::Box>(s.dims[0], s.dims[1], s.dims[2]);
+    case CSQP_ELLIPSOID: return std::make_shared<coal::Ellipsoid>(s.dims[0], s.dims[1], s.dims[2]);
+    case CSQP_CONVEX: {
+      auto points = std::make_shared<std::vector<coal::Vec3s>>();
+      for (unsigned int k = 0; k < s.n_vertices; ++k)
+        points->emplace_back(s.vertices[3 * k], s.vertices[3 * k + 1], s.vertices[3 * k + 2]);
+      return std::shared_ptr<coal::CollisionGeometry>(
+          coal::ConvexBase::convexHull(points, s.n_vertices, false, nullptr));
+    }
+  }
+  return nullptr;
+}
+
+struct Table {
+  std::vector<std::shared_ptr<coal::CollisionGeometry>> geometry;  // 2 per pair
+  coal::DistanceRequest request;
+  Table() {
+    for (casadi_int i = 0; i < kNumPairs; ++i)
+      for (int k = 0; k < 2; ++k) geometry.push_back(make_geometry(csqp_shape_table[i][k]));
+    request.enable_signed_distance = true;
+    request.gjk_tolerance = CSQP_GJK_TOLERANCE;
+    request.epa_tolerance = CSQP_EPA_TOLERANCE;
+  }
+};
+
+const Table& table() {
+  static const Table t;  // built on first use; a throwing constructor is retried next call
+  return t;
+}
+
+coal::Transform3s to_transform(const casadi_real* pose) {
+  coal::Matrix3s R;
+  for (int j = 0; j < 3; ++j)
+    for (int i = 0; i < 3; ++i) R(i, j) = pose[3 + i + 3 * j];
+  return coal::Transform3s(R, coal::Vec3s(pose[0], pose[1], pose[2]));
+}
+
+// Runs the query for arg = (pair_index, pose_a, pose_b); false on any unusable input or result.
+bool query(const casadi_real** arg, coal::DistanceResult& result) {
+  if (!arg[1] || !arg[2]) return false;  // a structurally zero pose has no rotation
+  const casadi_real index = arg[0] ? arg[0][0] : 0.0;
+  if (!(index >= 0 && index < kNumPairs && index == std::floor(index))) return false;
+  for (int k = 0; k < 12; ++k)
+    if (!std::isfinite(arg[1][k]) || !std::isfinite(arg[2][k])) return false;
+  try {
+    const Table& t = table();
+    const casadi_int pair = static_cast<casadi_int>(index);
+    coal::distance(t.geometry[2 * pair].get(), to_transform(arg[1]), t.geometry[2 * pair + 1].get(),
+                   to_transform(arg[2]), t.request, result);
+  } catch (...) {  // coal reports internal inconsistencies with exceptions; never cross into C
+    return false;
+  }
+  return std::isfinite(result.min_distance) && result.nearest_points[0].allFinite() &&
+         result.nearest_points[1].allFinite() && std::abs(result.normal.squaredNorm() - 1.0) < 1e-6;
+}
+
+const casadi_int kScalar[3] = {1, 1, 1};             // dense 1x1
+const casadi_int kPose[3] = {12, 1, 1};              // dense 12x1
+const casadi_int kRow[3] = {1, 12, 1};               // dense 1x12
+const casadi_int kEmptyScalar[4] = {1, 1, 0, 0};     // 1x1, no nonzeros
+
+}  // namespace
+
+#define CSQP_EXPORT extern "C" __attribute__((visibility("default")))
+
+CSQP_EXPORT int csqp_coal_distance(const casadi_real** arg, casadi_real** res, casadi_int*,
+                                   casadi_real*, int) {
+  coal::DistanceResult result;
+  if (!query(arg, result)) return 1;
+  if (res[0]) res[0][0] = result.min_distance;
+  return 0;
+}
+
+CSQP_EXPORT casadi_int csqp_coal_distance_n_in(void) { return 3; }
+CSQP_EXPORT casadi_int csqp_coal_distance_n_out(void) { return 1; }
+
+CSQP_EXPORT const char* csqp_coal_distance_name_in(casadi_int i) {
+  static const char* const names[] = {"pair_index", "pose_a", "pose_b"};
+  return i >= 0 && i < 3 ? names[i] : nullptr;
+}
+
+CSQP_EXPORT const char* csqp_coal_distance_name_out(casadi_int i) { return i == 0 ? "d" : nullptr; }
+
+CSQP_EXPORT const casadi_int* csqp_coal_distance_sparsity_in(casadi_int i) {
+  return i == 0 ? kScalar : (i == 1 || i == 2) ? kPose : nullptr;
+}
+
+CSQP_EXPORT const casadi_int* csqp_coal_distance_sparsity_out(casadi_int i) {
+  return i == 0 ? kScalar : nullptr;
+}
+
+CSQP_EXPORT int csqp_coal_distance_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw,
+                                        casadi_int* sz_w) {
+  *sz_arg = 3, *sz_res = 1, *sz_iw = 0, *sz_w = 0;
+  return 0;
+}
+
+CSQP_EXPORT int jac_csqp_coal_distance(const casadi_real** arg, casadi_real** res, casadi_int*,
+                                       casadi_real*, int) {
+  coal::DistanceResult result;
+  if (!query(arg, result)) return 1;
+  const coal::Vec3s& n = result.normal;
+  for (int side = 0; side < 2; ++side) {
+    casadi_real* jac = res[1 + side];
+    if (!jac) continue;
+    const casadi_real* pose = arg[1 + side];
+    const double sign = side == 0 ? -1.0 : 1.0;
+    const coal::Vec3s rel = result.nearest_points[side] - coal::Vec3s(pose[0], pose[1], pose[2]);
+    for (int i = 0; i < 3; ++i) jac[i] = sign * n[i];
+    for (int j = 0; j < 3; ++j) {
+      // l[j] = (R^T rel)[j] = column j of R dotted with rel
+      const double l = pose[3 + 3 * j] * rel[0] + pose[4 + 3 * j] * rel[1] + pose[5 + 3 * j] * rel[2];
+      for (int i = 0; i < 3; ++i) jac[3 + i + 3 * j] = sign * n[i] * l;
+    }
+  }
+  return 0;
+}
+
+CSQP_EXPORT casadi_int jac_csqp_coal_distance_n_in(void) { return 4; }
+CSQP_EXPORT casadi_int jac_csqp_coal_distance_n_out(void) { return 3; }
+
+CSQP_EXPORT const char* jac_csqp_coal_distance_name_in(casadi_int i) {
+  static const char* const names[] = {"pair_index", "pose_a", "pose_b", "out_d"};
+  return i >= 0 && i < 4 ? names[i] : nullptr;
+}
+
+CSQP_EXPORT const char* jac_csqp_coal_distance_name_out(casadi_int i) {
+  static const char* const names[] = {"jac_d_pair_index", "jac_d_pose_a", "jac_d_pose_b"};
+  return i >= 0 && i < 3 ? names[i] : nullptr;
+}
+
+CSQP_EXPORT const casadi_int* jac_csqp_coal_distance_sparsity_in(casadi_int i) {
+  // The nominal output is not needed, so it is declared without nonzeros.
+  return i == 0 ? kScalar : (i == 1 || i == 2) ? kPose : i == 3 ? kEmptyScalar : nullptr;
+}
+
+CSQP_EXPORT const casadi_int* jac_csqp_coal_distance_sparsity_out(casadi_int i) {
+  return i == 0 ? kEmptyScalar : (i == 1 || i == 2) ? kRow : nullptr;
+}
+
+CSQP_EXPORT int jac_csqp_coal_distance_work(casadi_int* sz_arg, casadi_int* sz_res,
+                                            casadi_int* sz_iw, casadi_int* sz_w) {
+  *sz_arg = 4, *sz_res = 3, *sz_iw = 0, *sz_w = 0;
+  return 0;
+}

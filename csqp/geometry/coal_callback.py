@@ -1,0 +1,184 @@
+"""Signed distance between two convex shapes as a CasADi Callback, backed by coal.
+
+Used where the collision constraints are evaluated from Python (prototyping, the simulator, tests);
+generated solvers use the C++ external in `codegen/coal_external` instead. Both share the pose
+convention and the analytic Jacobian below.
+
+Pose: 12 numbers, position (3) then the rotation matrix in column-major order (9).
+Jacobian (n = unit normal from A to B, w = witness points in world, l = R^T (w - p)):
+    dd/dp_a = -n,  dd/dvec(R_a) = -vec(n l_a^T),  dd/dp_b = +n,  dd/dvec(R_b) = +vec(n l_b^T).
+"""
+
+from __future__ import annotations
+
+import math
+
+import casadi
+import numpy as np
+
+from csqp.shapes import Shape
+
+# Tighter than coal's 1e-6 defaults so that the analytic Jacobian agrees with finite differences
+# on curved shapes (ellipsoid, cylinder) and in penetration (EPA). The C++ external uses the same.
+GJK_TOLERANCE = 1e-9
+EPA_TOLERANCE = 1e-9
+
+
+class DistanceError(RuntimeError):
+    """coal gave no usable signed distance (non-finite input or result) for a shape pair."""
+
+
+def distance_request():
+    """The coal request used by every evaluation, so tests can reproduce values exactly."""
+    import coal
+
+    request = coal.DistanceRequest()
+    request.enable_signed_distance = True
+    request.gjk_tolerance = GJK_TOLERANCE
+    request.epa_tolerance = EPA_TOLERANCE
+    return request
+
+
+def distance_jacobian(
+    pose_a: np.ndarray, pose_b: np.ndarray, w_a: np.ndarray, w_b: np.ndarray, normal: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Gradients of the signed distance w.r.t. the two 12-vector poses, from coal's witness data."""
+    l_a = pose_a[3:].reshape(3, 3, order="F").T @ (w_a - pose_a[:3])
+    l_b = pose_b[3:].reshape(3, 3, order="F").T @ (w_b - pose_b[:3])
+    jac_a = np.concatenate((-normal, -np.outer(normal, l_a).ravel(order="F")))
+    jac_b = np.concatenate((normal, np.outer(normal, l_b).ravel(order="F")))
+    return jac_a, jac_b
+
+
+class _CoalPair:
+    """coal geometries, request and result for one pair, shared by the value and Jacobian callbacks."""
+
+    def __init__(self, shape_a: Shape, shape_b: Shape, name: str) -> None:
+        import coal
+
+        self.label = f"{name!r} ({shape_a} vs {shape_b})"
+        self._compute = coal.ComputeDistance(shape_a.to_coal(), shape_b.to_coal())
+        self._request = distance_request()
+        self._result = coal.DistanceResult()
+        self._tf_a = coal.Transform3s()  # reused: setting is cheaper than constructing
+        self._tf_b = coal.Transform3s()
+
+    def distance(self, pose_a: np.ndarray, pose_b: np.ndarray) -> float:
+        """Signed distance; raises DistanceError rather than ever returning NaN."""
+        # One dot product catches NaN/inf anywhere in either pose (and absurdly large entries).
+        if not math.isfinite(pose_a @ pose_a + pose_b @ pose_b):
+            raise DistanceError(f"coal distance {self.label}: non-finite pose input")
+        self._tf_a.setTranslation(pose_a[:3])
+        self._tf_a.setRotation(pose_a[3:].reshape(3, 3, order="F"))
+        self._tf_b.setTranslation(pose_b[:3])
+        self._tf_b.setRotation(pose_b[3:].reshape(3, 3, order="F"))
+        try:
+            d = self._compute(self._tf_a, self._tf_b, self._request, self._result)
+        except Exception as exc:  # coal reports internal inconsistencies as C++ exceptions
+            raise DistanceError(f"coal distance {self.label}: coal failed: {exc}") from exc
+        if not math.isfinite(d):
+            raise DistanceError(f"coal distance {self.label}: non-finite result d={d}")
+        return d
+
+    def jacobian(self, pose_a: np.ndarray, pose_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Gradients w.r.t. both poses from the witness points and normal of a fresh query."""
+        self.distance(pose_a, pose_b)
+        res = self._result
+        normal = res.normal
+        jac_a, jac_b = distance_jacobian(pose_a, pose_b, res.getNearestPoint1(), res.getNearestPoint2(), normal)
+        if not (abs(normal @ normal - 1.0) < 1e-6 and math.isfinite(jac_a @ jac_a + jac_b @ jac_b)):
+            raise DistanceError(
+                f"coal distance {self.label}: unusable witness data, normal={normal}, "
+                f"points {res.getNearestPoint1()}, {res.getNearestPoint2()}"
+            )
+        return jac_a, jac_b
+
+
+_POSE = casadi.Sparsity.dense(12, 1)
+_SCALAR = casadi.Sparsity.dense(1, 1)
+_ROW = casadi.Sparsity.dense(1, 12)
+
+
+class _CoalDistanceJacobian(casadi.Callback):
+    """(pose_a, pose_b, out_d) -> (jac_d_pose_a, jac_d_pose_b), the layout CasADi asks of get_jacobian."""
+
+    def __init__(self, pair: _CoalPair, name: str, opts: dict) -> None:
+        casadi.Callback.__init__(self)
+        self._pair = pair
+        self.construct(name, opts)
+
+    def get_n_in(self) -> int:
+        return 3
+
+    def get_n_out(self) -> int:
+        return 2
+
+    def get_sparsity_in(self, i: int) -> casadi.Sparsity:
+        return _POSE if i < 2 else casadi.Sparsity(1, 1)  # the nominal output is not needed
+
+    def get_sparsity_out(self, i: int) -> casadi.Sparsity:
+        return _ROW
+
+    def has_eval_buffer(self) -> bool:
+        return True
+
+    def eval_buffer(self, arg, res) -> int:
+        pose_a = np.frombuffer(arg[0], dtype=np.float64)
+        pose_b = np.frombuffer(arg[1], dtype=np.float64)
+        jac_a, jac_b = self._pair.jacobian(pose_a, pose_b)
+        np.frombuffer(res[0], dtype=np.float64)[:] = jac_a
+        np.frombuffer(res[1], dtype=np.float64)[:] = jac_b
+        return 0
+
+
+class CoalDistance(casadi.Callback):
+    """(pose_a[12], pose_b[12]) -> signed distance d (negative in penetration) for one shape pair.
+
+    Keep this object alive as long as any expression built on it is used: CasADi only holds a
+    weak link to Python callbacks.
+    """
+
+    def __init__(self, shape_a: Shape, shape_b: Shape, name: str, opts: dict | None = None) -> None:
+        casadi.Callback.__init__(self)
+        self._pair = _CoalPair(shape_a, shape_b, name)
+        self._jacobian: _CoalDistanceJacobian | None = None  # kept here so it is not collected
+        self.construct(name, opts or {})
+
+    def get_n_in(self) -> int:
+        return 2
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_name_in(self, i: int) -> str:
+        return ("pose_a", "pose_b")[i]
+
+    def get_name_out(self, i: int) -> str:
+        return "d"
+
+    def get_sparsity_in(self, i: int) -> casadi.Sparsity:
+        return _POSE
+
+    def get_sparsity_out(self, i: int) -> casadi.Sparsity:
+        return _SCALAR
+
+    def has_eval_buffer(self) -> bool:
+        return True
+
+    def eval_buffer(self, arg, res) -> int:
+        pose_a = np.frombuffer(arg[0], dtype=np.float64)
+        pose_b = np.frombuffer(arg[1], dtype=np.float64)
+        np.frombuffer(res[0], dtype=np.float64)[0] = self._pair.distance(pose_a, pose_b)
+        return 0
+
+    def has_jacobian(self) -> bool:
+        return True
+
+    def get_jacobian(self, name: str, inames: list[str], onames: list[str], opts: dict) -> casadi.Function:
+        self._jacobian = _CoalDistanceJacobian(self._pair, name, opts)
+        return self._jacobian
+
+
+def coal_distance_function(shape_a: Shape, shape_b: Shape, name: str) -> CoalDistance:
+    """A ready-to-call distance Function for one pair; the caller must keep the returned object."""
+    return CoalDistance(shape_a, shape_b, name)

@@ -1,0 +1,397 @@
+"""Rigid-body algorithms in CasADi SX, written from the pinocchio.Model data.
+
+pin 4 ships no `pinocchio.casadi`, so frame placements, RNEA, CRBA, ABA, the SE(3) log and the
+semi-implicit Euler step are written here over (R, p) pairs and 6-vectors in Pinocchio's
+[linear; angular] order. Every function is checked against Pinocchio in tests/test_symbolic.py.
+
+The ABA Jacobian is assembled as M^-1 [-dRNEA/dq, -dRNEA/dv, I] (RNEA derivatives by AD at
+a = ABA(q, v, tau)); scripts/bench_dynamics.py measures it against plain `jacobian(aba)`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+import pinocchio as pin
+
+from csqp.robot import Robot
+
+SX = ca.SX
+
+# ----------------------------------------------------------------------------------------------
+# small spatial algebra on (R, p) and [linear; angular] 6-vectors
+# ----------------------------------------------------------------------------------------------
+
+
+def skew(w) -> SX:
+    return ca.vertcat(
+        ca.horzcat(0, -w[2], w[1]),
+        ca.horzcat(w[2], 0, -w[0]),
+        ca.horzcat(-w[1], w[0], 0),
+    )
+
+
+def _const(matrix: np.ndarray) -> SX:
+    """A numeric matrix as SX with exact zeros dropped, so CasADi skips structural zeros."""
+    return ca.sparsify(SX(ca.DM(np.asarray(matrix, dtype=float))))
+
+
+@dataclass(frozen=True)
+class Placement:
+    """A rigid transform (R, p) acting as x -> R x + p."""
+
+    R: SX
+    p: SX
+
+    @staticmethod
+    def from_se3(m: pin.SE3) -> Placement:
+        return Placement(_const(m.rotation), _const(m.translation.reshape(3, 1)))
+
+    def __mul__(self, other: Placement) -> Placement:
+        return Placement(self.R @ other.R, self.R @ other.p + self.p)
+
+    def action(self) -> SX:
+        """6x6 matrix mapping motions expressed in the child frame to the parent frame."""
+        return ca.vertcat(ca.horzcat(self.R, skew(self.p) @ self.R), ca.horzcat(SX(3, 3), self.R))
+
+    def inverse_action(self) -> SX:
+        """6x6 matrix mapping motions from the parent frame to the child frame."""
+        Rt = self.R.T
+        return ca.vertcat(ca.horzcat(Rt, -Rt @ skew(self.p)), ca.horzcat(SX(3, 3), Rt))
+
+
+def motion_cross(m: SX, n: SX) -> SX:
+    """m x n for motions (spatial velocity cross product)."""
+    v, w = m[:3], m[3:]
+    return ca.vertcat(ca.cross(w, n[:3]) + ca.cross(v, n[3:]), ca.cross(w, n[3:]))
+
+
+def force_cross(m: SX, f: SX) -> SX:
+    """m x* f: a motion acting on a force (the dual cross product)."""
+    v, w = m[:3], m[3:]
+    return ca.vertcat(ca.cross(w, f[:3]), ca.cross(w, f[3:]) + ca.cross(v, f[:3]))
+
+
+def spatial_inertia(inertia: pin.Inertia) -> SX:
+    """6x6 spatial inertia in Pinocchio's [linear; angular] order, about the body frame origin."""
+    return _const(inertia.matrix())
+
+
+# ----------------------------------------------------------------------------------------------
+# SO(3) / SE(3) logarithms
+# ----------------------------------------------------------------------------------------------
+
+_SMALL_ANGLE_SIN2 = 1e-8  # below this sin^2(theta) the Taylor branch is exact to machine precision
+_NEAR_PI_COS = -0.99  # below this cos(theta) the axis comes from the symmetric part of R
+
+
+def log3_with_angle(R: SX) -> tuple[SX, SX]:
+    """(w, theta) with exp(skew(w)) = R, theta = |w| in [0, pi].
+
+    Three branches selected by if_else so value and AD derivative stay finite everywhere:
+    Taylor series at the identity, the skew-part formula in between, and near pi the axis from
+    the symmetric part (R + R^T)/2 - cos(theta) I = (1 - cos theta) a a^T.
+    """
+    s = 0.5 * ca.vertcat(R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1])  # sin(theta) a
+    cos_t = ca.fmin(ca.fmax(0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1), -1), 1)
+    sin2 = ca.sumsqr(s)
+    small = ca.logic_and(cos_t > 0, sin2 <= _SMALL_ANGLE_SIN2)
+    sin_t = ca.sqrt(ca.if_else(small, 1.0, sin2) + 1e-300)  # guarded: sqrt'(0) would be inf at pi
+    theta_regular = ca.atan2(sin_t, cos_t)
+
+    w_small = s * (1 + sin2 / 6 + 3 * sin2**2 / 40)
+    w_regular = theta_regular / sin_t * s
+
+    one_minus_cos = 1 - cos_t
+    B = 0.5 * (R + R.T) - cos_t * SX.eye(3)
+    diag = [B[0, 0], B[1, 1], B[2, 2]]
+    k0 = ca.logic_and(diag[0] >= diag[1], diag[0] >= diag[2])
+    k1 = ca.logic_and(ca.logic_not(k0), diag[1] >= diag[2])
+    column = ca.if_else(k0, B[:, 0], ca.if_else(k1, B[:, 1], B[:, 2]))
+    pivot = ca.if_else(k0, diag[0], ca.if_else(k1, diag[1], diag[2]))
+    s_pivot = ca.if_else(k0, s[0], ca.if_else(k1, s[1], s[2]))
+    denominator = ca.sqrt(ca.fmax(pivot * one_minus_cos, 1e-300))
+    axis = column / denominator * ca.if_else(s_pivot < 0, -1.0, 1.0)
+    w_pi = theta_regular * axis
+
+    near_pi = cos_t < _NEAR_PI_COS
+    w = ca.if_else(small, w_small, ca.if_else(near_pi, w_pi, w_regular))
+    theta = ca.if_else(small, ca.sqrt(sin2 + 1e-300), theta_regular)
+    return w, theta
+
+
+def log3(R: SX) -> SX:
+    return log3_with_angle(R)[0]
+
+
+def log6(R: SX, p: SX) -> SX:
+    """[v; w] with exp6([v; w]) = (R, p), Pinocchio's `log6` order (linear first)."""
+    w, theta = log3_with_angle(R)
+    theta2 = ca.sumsqr(w)
+    small = theta2 < 1e-6
+    t = ca.if_else(small, 1.0, theta)  # guarded angle for the regular formula
+    alpha_regular = t * ca.sin(t) / (2 * (1 - ca.cos(t)))
+    beta_regular = (1 - alpha_regular) / (t * t)
+    alpha = ca.if_else(small, 1 - theta2 / 12 - theta2**2 / 720, alpha_regular)
+    beta = ca.if_else(small, 1.0 / 12 + theta2 / 720, beta_regular)
+    v = alpha * p - 0.5 * ca.cross(w, p) + beta * ca.dot(w, p) * w
+    return ca.vertcat(v, w)
+
+
+# ----------------------------------------------------------------------------------------------
+# joints
+# ----------------------------------------------------------------------------------------------
+
+_REVOLUTE_AXES = {"JointModelRX": (1, 0, 0), "JointModelRY": (0, 1, 0), "JointModelRZ": (0, 0, 1)}
+_PRISMATIC_AXES = {"JointModelPX": (1, 0, 0), "JointModelPY": (0, 1, 0), "JointModelPZ": (0, 0, 1)}
+
+
+@dataclass(frozen=True)
+class JointKind:
+    """A 1-DoF joint: motion subspace S (6-vector) and its placement as a function of q_i."""
+
+    revolute: bool
+    axis: np.ndarray
+
+    @staticmethod
+    def of(joint: pin.JointModel) -> JointKind:
+        name = joint.shortname()
+        if name in _REVOLUTE_AXES:
+            return JointKind(True, np.array(_REVOLUTE_AXES[name], dtype=float))
+        if name in _PRISMATIC_AXES:
+            return JointKind(False, np.array(_PRISMATIC_AXES[name], dtype=float))
+        if name == "JointModelRevoluteUnaligned":
+            return JointKind(True, np.array(joint.axis, dtype=float).reshape(3))
+        if name == "JointModelPrismaticUnaligned":
+            return JointKind(False, np.array(joint.axis, dtype=float).reshape(3))
+        raise NotImplementedError(f"joint type {name} is not supported by csqp.symbolic (1-DoF joints only)")
+
+    @property
+    def subspace(self) -> SX:
+        zero = np.zeros(3)
+        return _const(np.concatenate([zero, self.axis]) if self.revolute else np.concatenate([self.axis, zero]))
+
+    def placement(self, qi: SX) -> Placement:
+        if not self.revolute:
+            return Placement(SX.eye(3), _const(self.axis.reshape(3, 1)) * qi)
+        a = self.axis
+        K = _const(np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]]))
+        R = SX.eye(3) + ca.sin(qi) * K + (1 - ca.cos(qi)) * (K @ K)
+        return Placement(R, SX(3, 1))
+
+
+# ----------------------------------------------------------------------------------------------
+# the robot
+# ----------------------------------------------------------------------------------------------
+
+
+def _check_vector(name: str, value, size: int) -> None:
+    """Numeric arguments to the callable helpers are checked so wrong sizes fail clearly."""
+    array = np.asarray(value, dtype=float).reshape(-1)
+    if array.size != size:
+        raise ValueError(f"{name} must have {size} entries, got {array.size}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} contains NaN or inf: {array}")
+
+
+class SymbolicRobot:
+    """CasADi Functions of the robot's kinematics and dynamics (fixed-base chains of 1-DoF joints)."""
+
+    def __init__(self, robot: Robot):
+        self.robot = robot
+        model = robot.model
+        self.model = model
+        self.nq, self.nv = model.nq, model.nv
+        if self.nq != self.nv:
+            raise NotImplementedError("csqp.symbolic supports 1-DoF joints only (nq == nv)")
+        self.kinds = [JointKind.of(model.joints[i]) for i in range(1, model.njoints)]
+        self.joint_placements = [Placement.from_se3(model.jointPlacements[i]) for i in range(model.njoints)]
+        self.inertias = [spatial_inertia(model.inertias[i]) for i in range(model.njoints)]
+        self.parents = list(model.parents)
+        self.armature = np.asarray(model.armature, dtype=float)
+        gravity = np.concatenate([model.gravity.linear, model.gravity.angular])
+        self.base_acceleration = _const(-gravity.reshape(6, 1))  # a_0 = -g: gravity as a fictitious lift
+        self.q = SX.sym("q", self.nq)
+        self.v = SX.sym("v", self.nv)
+        self.tau = SX.sym("tau", self.nv)
+        self.a = SX.sym("a", self.nv)
+
+    # -- kinematics -----------------------------------------------------------------------------
+    def parent_from_joint(self, q: SX) -> list[Placement]:
+        """liMi: placement of joint i in its parent's frame (index 0 unused)."""
+        out = [Placement(SX.eye(3), SX(3, 1))]
+        for i, kind in enumerate(self.kinds, start=1):
+            out.append(self.joint_placements[i] * kind.placement(q[self.model.joints[i].idx_q]))
+        return out
+
+    def joint_world_placements(self, q: SX) -> list[Placement]:
+        local = self.parent_from_joint(q)
+        world = [local[0]]
+        for i in range(1, self.model.njoints):
+            world.append(world[self.parents[i]] * local[i])
+        return world
+
+    def frame_world_placement(self, q: SX, frame_id: int) -> Placement:
+        frame = self.model.frames[frame_id]
+        return self.joint_world_placements(q)[frame.parentJoint] * Placement.from_se3(frame.placement)
+
+    def frame_placement(self, name: str) -> ca.Function:
+        """Function q -> (R, p) of the named frame in the world."""
+        if not self.model.existFrame(name):
+            raise KeyError(f"unknown frame {name!r}; valid: {[f.name for f in self.model.frames]}")
+        placement = self.frame_world_placement(self.q, self.model.getFrameId(name))
+        return ca.Function(f"placement_{name}", [self.q], [placement.R, placement.p], ["q"], ["R", "p"])
+
+    def placement_in_joint(self, q: SX, joint_id: int, in_joint: pin.SE3) -> Placement:
+        """World placement of a body-fixed frame given by its placement in a joint frame."""
+        return self.joint_world_placements(q)[joint_id] * Placement.from_se3(in_joint)
+
+    # -- dynamics -------------------------------------------------------------------------------
+    def rnea_expr(self, q: SX, v: SX, a: SX) -> SX:
+        """Recursive Newton-Euler with armature: tau = M(q) a + C(q, v) v + g(q)."""
+        n = self.model.njoints
+        local = self.parent_from_joint(q)
+        vel = [SX(6, 1)] * n
+        acc = [self.base_acceleration] + [None] * (n - 1)
+        force = [SX(6, 1)] * n
+        for i, kind in enumerate(self.kinds, start=1):
+            S, lam, idx = kind.subspace, self.parents[i], self.model.joints[i].idx_v
+            X = local[i].inverse_action()
+            vJ = S * v[idx]
+            vel[i] = X @ vel[lam] + vJ
+            acc[i] = X @ acc[lam] + S * a[idx] + motion_cross(vel[i], vJ)
+            force[i] = self.inertias[i] @ acc[i] + force_cross(vel[i], self.inertias[i] @ vel[i])
+        tau = [None] * self.nv
+        for i in range(n - 1, 0, -1):
+            S, lam, idx = self.kinds[i - 1].subspace, self.parents[i], self.model.joints[i].idx_v
+            tau[idx] = ca.dot(S, force[i]) + self.armature[idx] * a[idx]
+            if lam > 0:
+                force[lam] = force[lam] + local[i].inverse_action().T @ force[i]
+        return ca.vertcat(*tau)
+
+    def crba_expr(self, q: SX) -> SX:
+        """Joint-space inertia M(q) with armature, by composite rigid bodies."""
+        n = self.model.njoints
+        local = self.parent_from_joint(q)
+        composite = list(self.inertias)
+        M = SX(self.nv, self.nv)
+        for i in range(n - 1, 0, -1):
+            lam = self.parents[i]
+            if lam > 0:
+                X = local[i].inverse_action()
+                composite[lam] = composite[lam] + X.T @ composite[i] @ X
+        for i in range(1, n):
+            idx = self.model.joints[i].idx_v
+            F = composite[i] @ self.kinds[i - 1].subspace
+            M[idx, idx] = ca.dot(self.kinds[i - 1].subspace, F) + self.armature[idx]
+            j = i
+            while self.parents[j] > 0:
+                F = local[j].inverse_action().T @ F
+                j = self.parents[j]
+                jdx = self.model.joints[j].idx_v
+                M[idx, jdx] = M[jdx, idx] = ca.dot(self.kinds[j - 1].subspace, F)
+        return M
+
+    def aba_expr(self, q: SX, v: SX, tau: SX) -> SX:
+        """Articulated-body algorithm (Featherstone) with armature added to each joint's D_i."""
+        n = self.model.njoints
+        local = self.parent_from_joint(q)
+        X = [None] + [local[i].inverse_action() for i in range(1, n)]
+        vel = [SX(6, 1)] * n
+        bias_acc = [SX(6, 1)] * n
+        IA = list(self.inertias)
+        pA = [SX(6, 1)] * n
+        for i, kind in enumerate(self.kinds, start=1):
+            S, lam, idx = kind.subspace, self.parents[i], self.model.joints[i].idx_v
+            vJ = S * v[idx]
+            vel[i] = X[i] @ vel[lam] + vJ
+            bias_acc[i] = motion_cross(vel[i], vJ)
+            pA[i] = force_cross(vel[i], self.inertias[i] @ vel[i])
+        U, D, u = [None] * n, [None] * n, [None] * n
+        for i in range(n - 1, 0, -1):
+            S, lam, idx = self.kinds[i - 1].subspace, self.parents[i], self.model.joints[i].idx_v
+            U[i] = IA[i] @ S
+            D[i] = ca.dot(S, U[i]) + self.armature[idx]
+            u[i] = tau[idx] - ca.dot(S, pA[i])
+            if lam > 0:
+                Ia = IA[i] - (U[i] @ U[i].T) / D[i]
+                pa = pA[i] + Ia @ bias_acc[i] + U[i] * (u[i] / D[i])
+                IA[lam] = IA[lam] + X[i].T @ Ia @ X[i]
+                pA[lam] = pA[lam] + X[i].T @ pa
+        acc = [self.base_acceleration] + [None] * (n - 1)
+        qdd = [None] * self.nv
+        for i, kind in enumerate(self.kinds, start=1):
+            S, lam, idx = kind.subspace, self.parents[i], self.model.joints[i].idx_v
+            a_prime = X[i] @ acc[lam] + bias_acc[i]
+            qdd[idx] = (u[i] - ca.dot(U[i], a_prime)) / D[i]
+            acc[i] = a_prime + S * qdd[idx]
+        return ca.vertcat(*qdd)
+
+    def aba_derivatives_expr(self, q: SX, v: SX, tau: SX) -> tuple[SX, SX, SX, SX]:
+        """(a, da/dq, da/dv, da/dtau) with da/d(q, v) = -M^-1 dRNEA/d(q, v) at a = ABA."""
+        a = self.aba_expr(q, v, tau)
+        rnea = self.rnea_expr(q, v, self.a)
+        drnea_dq = ca.substitute(ca.jacobian(rnea, q), self.a, a)
+        drnea_dv = ca.substitute(ca.jacobian(rnea, v), self.a, a)
+        minv = ca.jacobian(a, tau)  # ABA is affine in tau: its tau-Jacobian is M^-1, O(n^2) to build
+        return a, -minv @ drnea_dq, -minv @ drnea_dv, minv
+
+    # -- Functions (built on first use) ------------------------------------------------------------
+    @cached_property
+    def rnea(self) -> ca.Function:
+        return ca.Function("rnea", [self.q, self.v, self.a], [self.rnea_expr(self.q, self.v, self.a)], ["q", "v", "a"], ["tau"])
+
+    @cached_property
+    def gravity(self) -> ca.Function:
+        zero = SX.zeros(self.nv)
+        return ca.Function("gravity", [self.q], [self.rnea_expr(self.q, zero, zero)], ["q"], ["g"])
+
+    @cached_property
+    def crba(self) -> ca.Function:
+        return ca.Function("crba", [self.q], [self.crba_expr(self.q)], ["q"], ["M"])
+
+    @cached_property
+    def aba(self) -> ca.Function:
+        return ca.Function("aba", [self.q, self.v, self.tau], [self.aba_expr(self.q, self.v, self.tau)], ["q", "v", "tau"], ["a"])
+
+    @cached_property
+    def aba_derivatives(self) -> ca.Function:
+        a, da_dq, da_dv, da_dtau = self.aba_derivatives_expr(self.q, self.v, self.tau)
+        return ca.Function(
+            "aba_derivatives",
+            [self.q, self.v, self.tau],
+            [a, da_dq, da_dv, da_dtau],
+            ["q", "v", "tau"],
+            ["a", "da_dq", "da_dv", "da_dtau"],
+        )
+
+    def euler_step_expr(self, x: SX, u: SX, dt: float) -> SX:
+        """Semi-implicit Euler: v' = v + dt a(q, v, u); q' = q + dt v'."""
+        q, v = x[: self.nq], x[self.nq :]
+        v_next = v + dt * self.aba_expr(q, v, u)
+        return ca.vertcat(q + dt * v_next, v_next)
+
+    def euler_step(self, dt: float) -> ca.Function:
+        x = SX.sym("x", self.nq + self.nv)
+        return ca.Function("euler_step", [x, self.tau], [self.euler_step_expr(x, self.tau, dt)], ["x", "u"], ["x_next"])
+
+    def euler_step_jacobians_expr(self, x: SX, u: SX, dt: float) -> tuple[SX, SX, SX]:
+        """(x', dx'/dx, dx'/du) built from the M^-1 form of the ABA derivatives."""
+        nq = self.nq
+        q, v = x[:nq], x[nq:]
+        a, da_dq, da_dv, da_du = self.aba_derivatives_expr(q, v, u)
+        v_next = v + dt * a
+        eye = SX.eye(nq)
+        dvn_dx = ca.horzcat(dt * da_dq, eye + dt * da_dv)
+        dvn_du = dt * da_du
+        dqn_dx = ca.horzcat(eye, SX(nq, nq)) + dt * dvn_dx
+        return ca.vertcat(q + dt * v_next, v_next), ca.vertcat(dqn_dx, dvn_dx), ca.vertcat(dt * dvn_du, dvn_du)
+
+    # -- validated numeric helpers ---------------------------------------------------------------
+    def check_state(self, q, v=None) -> None:
+        _check_vector("q", q, self.nq)
+        if v is not None:
+            _check_vector("v", v, self.nv)

@@ -1,0 +1,126 @@
+"""Scenario loading: the bundled file parses, and every kind of bad file is named precisely."""
+
+import copy
+import json
+
+import numpy as np
+import pytest
+
+from csqp import robot as robot_module
+from csqp import scenario as scenario_module
+from csqp.scenario import ScenarioError
+from csqp.shapes import Box, ConvexMesh, Ellipsoid
+
+
+@pytest.fixture(scope="module")
+def raw():
+    return json.loads(scenario_module.resolve("panda_sphere").read_text())
+
+
+def _write(tmp_path, data, name="s.json"):
+    path = tmp_path / name
+    path.write_text(json.dumps(data))
+    return path
+
+
+def test_bundled_scenario_matches_the_shared_one(scenario):
+    assert scenario.name == "panda_sphere_avoidance_v1"
+    assert scenario.ocp.N == 20 and scenario.ocp.dt == 0.05 and scenario.ocp.eps == 0.05
+    assert scenario.max_K == 48 and scenario.default_K == 5
+    assert scenario.collision_pairs(5) == [(0, 0), (1, 0), (2, 0), (3, 0), (4, 0)]
+    assert scenario.collision_pairs(13)[-1] == (0, 1)
+    assert set(scenario.variants) == {"static", "moving_obstacle", "ee_push"}
+
+
+def test_robot_model(robot, scenario):
+    assert robot.model.nq == robot.model.nv == 7
+    assert np.allclose(robot.model.armature, 0.1)
+    assert [c.name for c in robot.capsules] == [c.name for c in scenario.robot_capsules]
+
+
+def test_yaml_with_same_keys_loads(tmp_path, raw):
+    yaml = pytest.importorskip("yaml")
+    path = tmp_path / "s.yaml"
+    path.write_text(yaml.safe_dump(raw))
+    assert scenario_module.load(path).name == raw["name"]
+
+
+def _mutated(raw, edit):
+    data = copy.deepcopy(raw)
+    edit(data)
+    return data
+
+
+BAD_FILES = [
+    ("unknown key", lambda d: d["ocp"].update(horizon=3), "ocp.horizon", "unknown key"),
+    ("wrong length", lambda d: d["initial_state"].update(v=[0.0] * 6), "initial_state.v", "expected 7 numbers"),
+    ("radius", lambda d: d["robot_capsules"][2].update(radius=0.0), "robot_capsules[2].radius", "must be > 0"),
+    ("nan", lambda d: d["goals"][0].update(translation=[0.5, float("nan"), 0.2]), "goals[0].translation", "finite"),
+    ("nan scalar", lambda d: d["ocp"].update(dt=float("nan")), "ocp.dt", "finite"),
+    ("type", lambda d: d["obstacles"][0].update(type="torus"), "obstacles[0].type", "not one of"),
+    ("missing", lambda d: d["ocp"].pop("N"), "ocp.N", "missing"),
+    ("motion", lambda d: d["obstacles"][0].update(motion={"type": "sinusoid", "axis": [0, 0, 0], "amplitude": 1, "period": 1}),
+     "obstacles[0].motion.axis", "non-zero"),
+    ("variant obstacle", lambda d: d["variants"]["moving_obstacle"]["obstacles_motion"].update(ghost={"type": "static"}),
+     "variants.moving_obstacle.obstacles_motion.ghost", "unknown obstacle"),
+    ("rotation", lambda d: d["goals"][1].update(rotation_matrix=[[1, 0, 0], [0, 1, 0], [0, 0, 2]]), "goals[1].rotation_matrix", "not a rotation"),
+    ("schedule", lambda d: d["simulation"]["goal_schedule"].update(sequence=["A", "C"]), "simulation.goal_schedule.sequence", "goal names"),
+]
+
+
+@pytest.mark.parametrize("label, edit, field, reason", BAD_FILES, ids=[b[0] for b in BAD_FILES])
+def test_bad_files_name_file_field_and_reason(tmp_path, raw, label, edit, field, reason):
+    path = _write(tmp_path, _mutated(raw, edit))
+    with pytest.raises(ScenarioError) as error:
+        scenario_module.load(path)
+    assert error.value.field_path == field
+    assert reason in error.value.reason
+    assert str(path) in str(error.value)
+
+
+def test_unknown_frame_is_reported_at_robot_load(tmp_path, raw):
+    path = _write(tmp_path, _mutated(raw, lambda d: d["robot_capsules"][4].update(frame="panda_link99")))
+    scenario = scenario_module.load(path)
+    with pytest.raises(ScenarioError, match=r"robot_capsules\[4\].frame.*panda_link99"):
+        robot_module.load_panda(scenario)
+
+
+def test_unparseable_and_missing_files(tmp_path):
+    broken = tmp_path / "broken.json"
+    broken.write_text("{ not json")
+    with pytest.raises(ScenarioError, match="cannot parse"):
+        scenario_module.load(broken)
+    with pytest.raises(ScenarioError, match="no such file"):
+        scenario_module.load(tmp_path / "absent.json")
+    listed = tmp_path / "list.json"
+    listed.write_text("[1, 2]")
+    with pytest.raises(ScenarioError, match="expected an object"):
+        scenario_module.load(listed)
+
+
+def test_every_obstacle_type_is_accepted(tmp_path, raw):
+    def add(d):
+        d["obstacles"] += [
+            {"name": "box", "type": "box", "center": [1, 1, 1], "size": [0.1, 0.2, 0.3], "rpy": [0.1, 0, 0]},
+            {"name": "ell", "type": "ellipsoid", "center": [1, 1, 1], "radii": [0.1, 0.2, 0.3]},
+            {"name": "cyl", "type": "cylinder", "center": [1, 1, 1], "radius": 0.1, "length": 0.3},
+            {"name": "cap", "type": "capsule", "center": [1, 1, 1], "radius": 0.1, "length": 0.3},
+            {"name": "mesh", "type": "convex_mesh", "center": [1, 1, 1], "vertices": [[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]],
+             "motion": {"type": "waypoints", "times": [0, 1], "points": [[1, 1, 1], [1, 2, 1]]}},
+        ]
+        d["collision_pairs"]["max_K"] = 12 * 9
+
+    scenario = scenario_module.load(_write(tmp_path, _mutated(raw, add)))
+    shapes = [o.shape for o in scenario.obstacles]
+    assert isinstance(shapes[4], Box) and isinstance(shapes[5], Ellipsoid) and isinstance(shapes[8], ConvexMesh)
+    assert scenario.obstacles[8].motion.type == "waypoints"
+
+
+def test_variant_applies_motion(scenario):
+    moving = scenario.with_variant("moving_obstacle")
+    assert moving.obstacles[0].motion.type == "sinusoid"
+    assert scenario.obstacles[0].motion.type == "static"
+    with pytest.raises(KeyError, match="unknown variant"):
+        scenario.with_variant("windy")
+    with pytest.raises(ValueError, match="1..48"):
+        scenario.collision_pairs(49)
