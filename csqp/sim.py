@@ -18,8 +18,6 @@ from csqp.robot import Robot
 from csqp.scenario import Motion, Obstacle, Scenario
 from csqp.shapes import rpy_to_matrix
 
-POSE_SIZE = 12  # position (3) + rotation matrix, column-major (9): the layout the OCP reads
-
 
 def motion_center(motion: Motion, center: np.ndarray, t: float) -> np.ndarray:
     """Obstacle centre at time t for a scenario `Motion` starting from `center`."""
@@ -34,14 +32,14 @@ def motion_center(motion: Motion, center: np.ndarray, t: float) -> np.ndarray:
     raise ValueError(f"unknown motion type {motion.type!r}")
 
 
-def pose_vector(rotation: np.ndarray, position: np.ndarray) -> np.ndarray:
+def pose_vector(position: np.ndarray, rotation: np.ndarray) -> np.ndarray:
     """Pack a pose into the 12-number layout: position, then rotation column-major."""
     return np.concatenate([np.asarray(position, dtype=float), np.asarray(rotation, dtype=float).ravel(order="F")])
 
 
 def obstacle_poses_at(obstacles: tuple[Obstacle, ...], t: float) -> np.ndarray:
     """World poses (n_obstacles, 12) of the obstacles at time t (they translate, never rotate)."""
-    return np.stack([pose_vector(rpy_to_matrix(o.rpy), motion_center(o.motion, o.center, t)) for o in obstacles])
+    return np.stack([pose_vector(motion_center(o.motion, o.center, t), rpy_to_matrix(o.rpy)) for o in obstacles])
 
 
 class Simulator:

@@ -7,20 +7,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from csqp import scenario as scenario_mod
-from csqp.robot import capsule_placements, load_panda
+from csqp.robot import capsule_placements
 from csqp.scenario import Motion
 from csqp.sim import Simulator, motion_center, obstacle_poses_at, pose_vector
-
-
-@pytest.fixture(scope="module")
-def scenario():
-    return scenario_mod.load()
-
-
-@pytest.fixture(scope="module")
-def robot(scenario):
-    return load_panda(scenario)
 
 
 def compensation(robot, q, v):
@@ -108,7 +97,7 @@ def test_motion_functions():
     np.testing.assert_allclose(motion_center(path, c0, 3.0), [1.0, 1.0, 0.0])
     np.testing.assert_allclose(motion_center(path, c0, 9.0), points[-1])  # held after the last
     R = pin.rpy.rpyToMatrix(0.1, 0.2, 0.3)
-    np.testing.assert_array_equal(pose_vector(R, [1, 2, 3])[3:].reshape(3, 3, order="F"), R)
+    np.testing.assert_array_equal(pose_vector([1, 2, 3], R)[3:].reshape(3, 3, order="F"), R)
 
 
 def test_simulator_moves_obstacles(robot, scenario):
