@@ -9,7 +9,8 @@ import pytest
 
 from csqp.robot import capsule_placements
 from csqp.scenario import Motion
-from csqp.sim import Simulator, motion_center, obstacle_poses_at, pose_vector
+from csqp.motion import motion_center, obstacle_poses_at, pose_vector
+from csqp.sim import Simulator
 
 
 def compensation(robot, q, v):

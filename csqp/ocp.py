@@ -1,0 +1,257 @@
+"""The optimal control problem of the paper as CasADi functions per node kind.
+
+Decision variables: u_0..u_{N-1} and x_1..x_N (x_0 is the measured state, a parameter: node 0's
+constraints cannot be acted upon, so they are not in the problem). Costs are squared residuals,
+cost = 0.5 |r|^2, with the crocoddyl weights folded into r (sqrt(w * dt * diag) for running
+terms), so the Gauss-Newton Hessian J^T J is PSD by construction.
+
+Runtime parameter vector p (layout in `ParamLayout`): goal pose, state-regularisation
+reference, margin eps, obstacle poses (12 each). Changing any of them needs no regeneration.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+
+from csqp.geometry.pairs import POSE_SIZE, Pair, collision_pairs, pair_distances_from_pairs
+from csqp.robot import Robot
+from csqp.scenario import CostTerms, Scenario
+from csqp.motion import obstacle_poses_at, pose_vector
+from csqp.symbolic import SymbolicRobot, log6
+
+
+@dataclass(frozen=True)
+class ParamLayout:
+    """Offsets of the runtime parameters inside p."""
+
+    nx: int
+    n_obstacles: int
+
+    @property
+    def goal(self) -> slice:
+        return slice(0, 12)
+
+    @property
+    def x_ref(self) -> slice:
+        return slice(12, 12 + self.nx)
+
+    @property
+    def eps(self) -> int:
+        return 12 + self.nx
+
+    @property
+    def obstacles(self) -> slice:
+        return slice(13 + self.nx, 13 + self.nx + POSE_SIZE * self.n_obstacles)
+
+    @property
+    def size(self) -> int:
+        return 13 + self.nx + POSE_SIZE * self.n_obstacles
+
+
+@dataclass
+class Params:
+    """Runtime parameters of one OCP instance (what changes between MPC steps)."""
+
+    goal_position: np.ndarray
+    goal_rotation: np.ndarray
+    x_ref: np.ndarray
+    eps: float
+    obstacle_poses: np.ndarray  # (n_obstacles, 12)
+
+    def vector(self, layout: ParamLayout) -> np.ndarray:
+        p = np.empty(layout.size)
+        p[layout.goal] = pose_vector(self.goal_position, self.goal_rotation)
+        p[layout.x_ref] = self.x_ref
+        p[layout.eps] = self.eps
+        poses = np.asarray(self.obstacle_poses, dtype=float)
+        if poses.shape != (layout.n_obstacles, POSE_SIZE):
+            raise ValueError(f"obstacle_poses must have shape ({layout.n_obstacles}, {POSE_SIZE}), got {poses.shape}")
+        p[layout.obstacles] = poses.ravel()
+        if not np.all(np.isfinite(p)):
+            raise ValueError("parameters contain NaN or inf")
+        return p
+
+
+@dataclass(frozen=True)
+class OcpOptions:
+    K: int | None = None
+    distance_backend: str = "auto"
+    penalty_weight: float | None = None  # None: hard constraints; W: quadratic barrier W/2 min(d - eps, 0)^2
+    joint_limits: bool | None = None  # None: the scenario's flags
+    torque_limits: bool | None = None
+
+
+def _residual_weights(terms: CostTerms, scale: float, nq: int) -> tuple[float, np.ndarray, np.ndarray]:
+    """sqrt of (weight * scale * diag) so that w/2 * sum diag r^2 * scale = 0.5 |sqrt(.) r|^2."""
+    goal = np.sqrt(terms.goal_weight * scale)
+    state = np.sqrt(terms.state_weight * scale * np.concatenate([terms.state_diag_q, terms.state_diag_v]))
+    control = np.sqrt(terms.control_weight * scale * terms.control_diag) if terms.control_diag.size else np.zeros(nq)
+    return goal, state, control
+
+
+class OCP:
+    """The OCP of one scenario: sizes, parameter layout, and node Functions with their derivatives."""
+
+    def __init__(self, scenario: Scenario, robot: Robot, options: OcpOptions = OcpOptions()):
+        self.scenario, self.robot, self.options = scenario, robot, options
+        self.symbolic = SymbolicRobot(robot)
+        self.nq = robot.nq
+        self.nx, self.nu = 2 * robot.nq, robot.nv
+        self.N, self.dt = scenario.ocp.N, scenario.ocp.dt
+        self.pairs: list[Pair] = collision_pairs(robot, scenario, options.K, options.distance_backend)
+        self.K = len(self.pairs)
+        self.hard = options.penalty_weight is None
+        self.ng = self.K if self.hard else 0
+        self.layout = ParamLayout(self.nx, len(scenario.obstacles))
+        self.joint_limits = scenario.robot.joint_limits_used_in_ocp if options.joint_limits is None else options.joint_limits
+        self.torque_limits = scenario.robot.torque_limits_used_in_ocp if options.torque_limits is None else options.torque_limits
+        self._x = ca.SX.sym("x", self.nx)
+        self._u = ca.SX.sym("u", self.nu)
+        self._p = ca.SX.sym("p", self.layout.size)
+
+    # -- building blocks ----------------------------------------------------------------------------
+    @cached_property
+    def distances(self) -> ca.Function:
+        return pair_distances_from_pairs(self.symbolic, self.pairs, self.layout.n_obstacles)
+
+    @property
+    def symbolic_distances(self) -> bool:
+        """True when every pair is closed form, so the node functions are pure SX (and pure C)."""
+        return all(pair.backend == "closed_form" for pair in self.pairs)
+
+    def _goal_residual(self, q, p):
+        ee = self.symbolic.frame_world_placement(q, self.robot.ee_frame_id)
+        goal_p, goal_R = p[0:3], ca.reshape(p[3:12], 3, 3)
+        return log6(goal_R.T @ ee.R, goal_R.T @ (ee.p - goal_p))
+
+    def _residual(self, x, u, p, terminal: bool):
+        terms = self.scenario.ocp.terminal if terminal else self.scenario.ocp.running
+        scale = 1.0 if terminal else self.dt
+        w_goal, w_state, w_control = _residual_weights(terms, scale, self.nq)
+        q = x[: self.nq]
+        parts = [w_goal * self._goal_residual(q, p), w_state * (x - p[self.layout.x_ref])]
+        if not terminal:
+            parts.append(w_control * (u - self.symbolic.rnea_expr(q, ca.SX.zeros(self.nq), ca.SX.zeros(self.nq))))
+        return ca.vertcat(*parts)
+
+    def _distance_expr(self, x, p):
+        """d(q) - eps for the pairs, as an expression of the node's symbols (SX or MX)."""
+        return self.distances(x[: self.nq], p[self.layout.obstacles]) - p[self.layout.eps]
+
+    def _penalty_residual(self, x, p, scale: float):
+        """sqrt(W scale) min(d - eps, 0): the paper's quadratic barrier as a residual."""
+        return np.sqrt(self.options.penalty_weight * scale) * ca.fmin(self._distance_expr(x, p), 0)
+
+    # -- node Functions -------------------------------------------------------------------------------
+    def _symbols(self):
+        if self.symbolic_distances:
+            return self._x, self._u, self._p
+        return ca.MX.sym("x", self.nx), ca.MX.sym("u", self.nu), ca.MX.sym("p", self.layout.size)
+
+    @cached_property
+    def running_node(self) -> ca.Function:
+        """(x, u, p) -> f, A, B, r, Jr_x, Jr_u, g, Jg_x at one running node."""
+        x, u, p = self._symbols()
+        f_x, f_u = self.dynamics_jacobians(x, u)
+        residual = self._residual_call(x, u, p, terminal=False)
+        if not self.hard:
+            residual = ca.vertcat(residual, self._penalty_residual(x, p, self.dt))
+        g = self._distance_expr(x, p) if self.hard else type(x)(0, 1)
+        return ca.Function(
+            "running_node",
+            [x, u, p],
+            [f_x[0], f_x[1], f_u, residual, ca.jacobian(residual, x), ca.jacobian(residual, u), g, ca.jacobian(g, x)],
+            ["x", "u", "p"],
+            ["f", "A", "B", "r", "Jr_x", "Jr_u", "g", "Jg_x"],
+        )
+
+    @cached_property
+    def terminal_node(self) -> ca.Function:
+        """(x, p) -> r, Jr_x, g, Jg_x at the terminal node."""
+        x, _, p = self._symbols()
+        residual = self._residual_call(x, None, p, terminal=True)
+        if not self.hard:
+            residual = ca.vertcat(residual, self._penalty_residual(x, p, 1.0))
+        g = self._distance_expr(x, p) if self.hard else type(x)(0, 1)
+        return ca.Function(
+            "terminal_node", [x, p], [residual, ca.jacobian(residual, x), g, ca.jacobian(g, x)], ["x", "p"], ["r", "Jr_x", "g", "Jg_x"]
+        )
+
+    @cached_property
+    def _step_sx(self) -> ca.Function:
+        x_next, A, B = self.symbolic.euler_step_jacobians_expr(self._x, self._u, self.dt)
+        return ca.Function("euler_step_jac", [self._x, self._u], [x_next, A, B])
+
+    @cached_property
+    def _residual_sx(self) -> tuple[ca.Function, ca.Function]:
+        x, u, p = self._x, self._u, self._p
+        return (
+            ca.Function("running_residual", [x, u, p], [self._residual(x, u, p, False)]),
+            ca.Function("terminal_residual", [x, p], [self._residual(x, None, p, True)]),
+        )
+
+    def dynamics_jacobians(self, x, u):
+        """((x_next, A), B) on SX or MX symbols; the Jacobians use the M^-1 form of ABA derivatives."""
+        x_next, A, B = self._step_sx(x, u)
+        return (x_next, A), B
+
+    def _residual_call(self, x, u, p, terminal: bool):
+        running, terminal_fn = self._residual_sx
+        return terminal_fn(x, p) if terminal else running(x, u, p)
+
+    @cached_property
+    def step(self) -> ca.Function:
+        """(x, u) -> x_next: the discrete dynamics alone, for rollouts."""
+        return ca.Function("step", [self._x, self._u], [self.symbolic.euler_step_expr(self._x, self._u, self.dt)])
+
+    @cached_property
+    def cost_residuals(self) -> tuple[ca.Function, ca.Function]:
+        """(running (x,u,p) -> r, terminal (x,p) -> r) including the penalty term in penalty mode."""
+        x, u, p = self._symbols()
+        r_run = self._residual_call(x, u, p, False)
+        r_term = self._residual_call(x, None, p, True)
+        if not self.hard:
+            r_run = ca.vertcat(r_run, self._penalty_residual(x, p, self.dt))
+            r_term = ca.vertcat(r_term, self._penalty_residual(x, p, 1.0))
+        return ca.Function("running_cost_residual", [x, u, p], [r_run]), ca.Function("terminal_cost_residual", [x, p], [r_term])
+
+    @cached_property
+    def gravity(self) -> ca.Function:
+        return self.symbolic.gravity
+
+    # -- parameters -----------------------------------------------------------------------------------
+    def x_init(self) -> np.ndarray:
+        return np.concatenate([self.scenario.q0, np.zeros(self.nq)])
+
+    def obstacle_poses_at(self, t: float = 0.0) -> np.ndarray:
+        """Obstacle poses (n, 12) at time t from the scenario's motions."""
+        return obstacle_poses_at(self.scenario.obstacles, t)
+
+    def params(self, goal_name: str, obstacle_poses: np.ndarray | None = None, eps: float | None = None) -> Params:
+        goal = self.scenario.goal(goal_name)
+        return Params(
+            goal_position=goal.translation,
+            goal_rotation=goal.rotation,
+            x_ref=self.x_init(),
+            eps=self.scenario.ocp.eps if eps is None else eps,
+            obstacle_poses=self.obstacle_poses_at(0.0) if obstacle_poses is None else obstacle_poses,
+        )
+
+    # -- bounds -----------------------------------------------------------------------------------------
+    def state_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        inf = np.full(self.nx, np.inf)
+        if not self.joint_limits:
+            return -inf, inf
+        lower, upper = -inf.copy(), inf.copy()
+        lower[: self.nq], upper[: self.nq] = self.robot.position_lower, self.robot.position_upper
+        lower[self.nq :], upper[self.nq :] = -self.robot.velocity_limit, self.robot.velocity_limit
+        return lower, upper
+
+    def control_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        if not self.torque_limits:
+            return np.full(self.nu, -np.inf), np.full(self.nu, np.inf)
+        return -self.robot.effort_limit, self.robot.effort_limit

@@ -1,0 +1,71 @@
+"""One Solver interface for every back-end: the Python reference SQP, the generated C, baselines.
+
+`solve(x0, params, warm_start) -> Result`; a Result never holds NaN: on bad input or failure it
+carries the warm start (or a gravity hold) and a status saying why.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Protocol
+
+import numpy as np
+
+from csqp.ocp import Params
+
+
+class Status(str, Enum):
+    CONVERGED = "converged"
+    MAX_ITER = "max_iter"
+    TIME_BUDGET = "time_budget"
+    QP_FAILED = "qp_failed"
+    INFEASIBLE = "infeasible"
+    BAD_INPUT = "bad_input"
+
+    @property
+    def usable(self) -> bool:
+        """A plan the controller may apply (feasible or the best effort of a bounded solve)."""
+        return self in (Status.CONVERGED, Status.MAX_ITER, Status.TIME_BUDGET)
+
+
+@dataclass
+class WarmStart:
+    xs: np.ndarray  # (N+1, nx)
+    us: np.ndarray  # (N, nu)
+    duals: np.ndarray | None = None  # back-end specific multipliers, reused when shapes match
+
+
+@dataclass
+class Result:
+    xs: np.ndarray
+    us: np.ndarray
+    status: Status
+    iterations: int
+    qp_iterations: int
+    kkt: float
+    cost: float
+    max_violation: float  # max over nodes 1..N of max(0, eps - d) and of |gaps|
+    elastic: bool = False  # the last QP needed L1 slacks (hard QP infeasible)
+    max_slack: float = 0.0
+    timings: dict[str, float] = field(default_factory=dict)
+    duals: np.ndarray | None = None
+    message: str = ""
+
+    @property
+    def u0(self) -> np.ndarray:
+        return self.us[0]
+
+    def warm_start(self) -> WarmStart:
+        return WarmStart(self.xs.copy(), self.us.copy(), None if self.duals is None else self.duals.copy())
+
+
+class Solver(Protocol):
+    def solve(
+        self,
+        x0: np.ndarray,
+        params: Params,
+        warm_start: WarmStart | None = None,
+        max_iter: int | None = None,
+        time_budget: float | None = None,
+    ) -> Result: ...

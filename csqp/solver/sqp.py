@@ -1,0 +1,234 @@
+"""The reference SQP: Gauss-Newton QPs solved by OSQP, a filter line search, a KKT stopping test.
+
+Readable and tested; it is the specification the generated C runtime must reproduce. Each
+iteration: one call to the CasADi subproblem Function (all nodes at once), a KKT test at the
+current point with the last QP's multipliers, one QP (re-solved in elastic mode with L1 slacks on
+the collision rows when the hard QP is infeasible), then a backtracking filter line search on
+(cost, infeasibility).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from csqp.ocp import OCP, Params
+from csqp.solver import Result, Status, WarmStart
+from csqp.solver.transcription import Transcription
+
+
+@dataclass(frozen=True)
+class SqpOptions:
+    max_iter: int = 100
+    tolerance: float = 1e-6  # KKT residual (inf-norm of stationarity, gaps, violation, complementarity)
+    time_budget: float = math.inf  # seconds of wall clock
+    elastic_weight: float = 1e4  # L1 price of a metre of margin violation when the hard QP is infeasible
+    filter_margin: float = 1e-5
+    min_step: float = 2.0**-10
+    qp_eps: float = 1e-6  # ADMM accuracy; polishing then solves the identified active set exactly
+    qp_max_iter: int = 20000
+    qp_adaptive_rho_interval: int = 25  # fixed, not time-based, so runs are reproducible
+    compiled: bool = False  # compile the subproblem Function to C (closed-form distances only)
+
+    def __post_init__(self):
+        if self.max_iter < 1 or self.tolerance <= 0 or self.time_budget <= 0 or self.elastic_weight <= 0:
+            raise ValueError(f"invalid SqpOptions: {self}")
+
+
+class _Filter:
+    """Pairs (cost, infeasibility) of accepted iterates; a trial must improve on every one of them."""
+
+    def __init__(self, margin: float):
+        self.margin, self.entries = margin, []
+
+    def acceptable(self, cost: float, infeasibility: float) -> bool:
+        return all(
+            cost < c - self.margin * h or infeasibility < (1 - self.margin) * h for c, h in self.entries
+        )
+
+    def add(self, cost: float, infeasibility: float) -> None:
+        self.entries = [(c, h) for c, h in self.entries if c < cost or h < infeasibility] + [(cost, infeasibility)]
+
+
+class OsqpBackend:
+    """OSQP on the fixed-sparsity CSC QP; only values change between solves."""
+
+    def __init__(self, transcription: Transcription, options: SqpOptions):
+        self.t, self.options = transcription, options
+        self.solver: osqp.OSQP | None = None
+
+    def solve(self, P: np.ndarray, q: np.ndarray, A: np.ndarray, l: np.ndarray, u: np.ndarray, y0: np.ndarray | None):
+        if self.solver is None:
+            self.solver = osqp.OSQP()
+            self.solver.setup(
+                P=self.t.csc("P", P), q=q, A=self.t.csc("A", A), l=l, u=u, verbose=False,
+                eps_abs=self.options.qp_eps, eps_rel=self.options.qp_eps, polishing=True, warm_starting=True,
+                max_iter=self.options.qp_max_iter, adaptive_rho_interval=self.options.qp_adaptive_rho_interval,
+            )  # fmt: skip
+        else:
+            self.solver.update(q=q, l=l, u=u, Px=P, Ax=A)
+        if y0 is not None:
+            self.solver.warm_start(x=np.zeros(q.size), y=y0)
+        result = self.solver.solve()
+        status = result.info.status_val
+        polished = result.info.status_polish == 1  # polishing solves the identified active set exactly
+        solved = polished or status in (int(osqp.SolverStatus.OSQP_SOLVED), int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE))
+        infeasible = status in (
+            int(osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE),
+            int(osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE),
+        )
+        ok = solved and np.all(np.isfinite(result.x)) and np.all(np.isfinite(result.y))
+        return ok, infeasible, result.x, result.y, int(result.info.iter)
+
+
+class SQPSolver:
+    """Reference SQP behind the common Solver interface."""
+
+    def __init__(self, ocp: OCP, options: SqpOptions = SqpOptions(), transcription: Transcription | None = None):
+        self.ocp, self.options = ocp, options
+        self.transcription = transcription or Transcription(ocp, compiled=options.compiled)
+        self.layout = self.transcription.layout
+        self.qp = OsqpBackend(self.transcription, options)
+        self._collision_rows = slice(ocp.N * ocp.nx, ocp.N * ocp.nx + self.layout.n_slack)
+
+    # -- helpers -------------------------------------------------------------------------------
+    def initial_guess(self, x0: np.ndarray) -> WarmStart:
+        """x0 repeated and u = g(q0): crocoddyl's quasiStatic start."""
+        gravity = np.array(self.ocp.gravity(x0[: self.ocp.nq])).ravel()
+        return WarmStart(np.tile(x0, (self.ocp.N + 1, 1)), np.tile(gravity, (self.ocp.N, 1)))
+
+    def _check_inputs(self, x0, warm_start: WarmStart | None) -> str:
+        o = self.ocp
+        x0 = np.asarray(x0, dtype=float)
+        if x0.shape != (o.nx,):
+            return f"x0 must have shape ({o.nx},), got {x0.shape}"
+        if not np.all(np.isfinite(x0)):
+            return "x0 contains NaN or inf"
+        if warm_start is not None:
+            if warm_start.xs.shape != (o.N + 1, o.nx) or warm_start.us.shape != (o.N, o.nu):
+                return f"warm start must have xs ({o.N + 1}, {o.nx}) and us ({o.N}, {o.nu})"
+            if not (np.all(np.isfinite(warm_start.xs)) and np.all(np.isfinite(warm_start.us))):
+                return "warm start contains NaN or inf"
+        return ""
+
+    def _bad_input(self, x0, warm_start: WarmStart | None, message: str) -> Result:
+        o = self.ocp
+        if warm_start is not None and self._check_inputs(np.asarray(warm_start.xs[0]), warm_start) == "":
+            xs, us = warm_start.xs.copy(), warm_start.us.copy()
+        else:
+            q = o.x_init()[: o.nq]
+            guess = self.initial_guess(np.concatenate([q, np.zeros(o.nq)]))
+            xs, us = guess.xs, guess.us
+        return Result(xs, us, Status.BAD_INPUT, 0, 0, math.inf, math.inf, math.inf, message=message)
+
+    def _violation(self, gaps: np.ndarray, g: np.ndarray) -> tuple[float, float]:
+        """(L1 infeasibility for the filter, inf-norm for reporting)."""
+        negative = np.minimum(g, 0.0)
+        return float(np.abs(gaps).sum() + np.abs(negative).sum()), float(max(np.abs(gaps).max(initial=0), -negative.min(initial=0)))
+
+    def _kkt(self, q: np.ndarray, A: sp.csc_matrix, y: np.ndarray, gaps: np.ndarray, g: np.ndarray) -> float:
+        n = self.layout.n_primal
+        stationarity = np.abs(q[:n] + A[:, :n].T @ y).max()
+        complementarity = np.abs(y[self._collision_rows] * g.T.ravel()).max(initial=0.0)
+        return float(max(stationarity, self._violation(gaps, g)[1], complementarity))
+
+    # -- the SQP --------------------------------------------------------------------------------
+    def solve(
+        self,
+        x0: np.ndarray,
+        params: Params,
+        warm_start: WarmStart | None = None,
+        max_iter: int | None = None,
+        time_budget: float | None = None,
+    ) -> Result:
+        start = time.perf_counter()
+        o, L, opts = self.ocp, self.layout, self.options
+        try:
+            p = params.vector(o.layout)
+        except ValueError as error:
+            return self._bad_input(x0, warm_start, str(error))
+        message = self._check_inputs(x0, warm_start)
+        if message:
+            return self._bad_input(x0, warm_start, message)
+        x0 = np.asarray(x0, dtype=float)
+        guess = warm_start or self.initial_guess(x0)
+        X, U = guess.xs.T.copy(), guess.us.T.copy()
+        X[:, 0] = x0
+        max_iter = opts.max_iter if max_iter is None else max_iter
+        budget = opts.time_budget if time_budget is None else time_budget
+        n_rows = self.transcription.sparsity["A"][2][0]
+        y = guess.duals if guess.duals is not None and guess.duals.shape == (n_rows,) else np.zeros(n_rows)
+        timings = {"derivatives": 0.0, "qp": 0.0, "line_search": 0.0}
+        accepted = _Filter(opts.filter_margin)
+        status, iterations, qp_iterations, elastic, max_slack = Status.MAX_ITER, 0, 0, False, 0.0
+        kkt = math.inf
+        while True:
+            tic = time.perf_counter()
+            P_dm, q, A_dm, l, u, cost, gaps, g = self.transcription.subproblem(X, U, p)
+            P_values, A_values = np.array(P_dm.nonzeros()), np.array(A_dm.nonzeros())
+            q, l, u, gaps, g = (np.array(v) for v in (q, l, u, gaps, g))
+            q, l, u, cost = q.ravel(), l.ravel(), u.ravel(), float(cost)
+            timings["derivatives"] += time.perf_counter() - tic
+            A_matrix = self.transcription.csc("A", A_values)
+            kkt = self._kkt(q, A_matrix, y, gaps, g)
+            infeasibility, _ = self._violation(gaps, g)
+            if not accepted.entries:
+                accepted.add(cost, infeasibility)
+            if kkt <= opts.tolerance:
+                status = Status.CONVERGED
+                break
+            if iterations >= max_iter:
+                status = Status.MAX_ITER
+                break
+            if time.perf_counter() - start >= budget:
+                status = Status.TIME_BUDGET
+                break
+            iterations += 1
+            tic = time.perf_counter()
+            ok, infeasible, w, y_qp, n_qp = self.qp.solve(P_values, q, A_values, l, u, y)
+            qp_iterations += n_qp
+            elastic = False
+            if not ok and infeasible and L.n_slack:
+                u_elastic, q_elastic = u.copy(), q.copy()
+                u_elastic[-L.n_slack :] = np.inf
+                q_elastic[L.n_primal :] = opts.elastic_weight
+                ok, _, w, y_qp, n_qp = self.qp.solve(P_values, q_elastic, A_values, l, u_elastic, None)
+                qp_iterations += n_qp
+                elastic = ok
+            timings["qp"] += time.perf_counter() - tic
+            if not ok:
+                status = Status.INFEASIBLE if infeasible else Status.QP_FAILED
+                break
+            max_slack = float(w[L.n_primal :].max(initial=0.0)) if elastic else 0.0
+            tic = time.perf_counter()
+            X, U, y = self._line_search(X, U, p, w, y, y_qp, accepted)
+            timings["line_search"] += time.perf_counter() - tic
+        if status != Status.CONVERGED and elastic and max_slack > opts.tolerance:
+            status = Status.INFEASIBLE
+        _, violation = self._violation(gaps, g)
+        timings["total"] = time.perf_counter() - start
+        return Result(
+            xs=X.T.copy(), us=U.T.copy(), status=status, iterations=iterations, qp_iterations=qp_iterations, kkt=kkt,
+            cost=cost, max_violation=violation, elastic=elastic, max_slack=max_slack, timings=timings, duals=y.copy(),
+        )  # fmt: skip
+
+    def _line_search(self, X, U, p, w, y, y_qp, accepted: _Filter):
+        """Backtrack along the QP step until the filter accepts; the last trial is taken anyway."""
+        dX, dU = self.layout.split(w)
+        alpha = 1.0
+        while True:
+            X_trial = X.copy()
+            X_trial[:, 1:] += alpha * dX.T
+            U_trial = U + alpha * dU.T
+            cost, gaps, g = (np.array(v) for v in self.transcription.merit_terms(X_trial, U_trial, p))
+            cost = float(cost.item())
+            infeasibility, _ = self._violation(gaps, g)
+            if accepted.acceptable(float(cost), infeasibility) or alpha <= self.options.min_step:
+                accepted.add(float(cost), infeasibility)
+                return X_trial, U_trial, (1 - alpha) * y + alpha * y_qp
+            alpha *= 0.5
