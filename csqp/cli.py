@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
+from pathlib import Path
 
 from csqp.scenario import DEFAULT_SCENARIO, ScenarioError
 
@@ -22,6 +24,63 @@ def _validate(args: argparse.Namespace) -> int:
     return 0 if ok else 1
 
 
+def _print_summary(summary: dict, out: Path) -> None:
+    timing = summary["solve_time_ms"] or {}
+    print(f"closed loop: {summary['t_final']:.2f} s simulated, {summary['mpc_steps']} MPC steps")
+    print(f"  solve time ms: mean {timing.get('mean', float('nan')):.2f}  p50 {timing.get('p50', float('nan')):.2f}  "
+          f"p99 {timing.get('p99', float('nan')):.2f}  max {timing.get('max', float('nan')):.2f}")
+    print(f"  statuses: {summary['status_counts']}  fallbacks: {summary['configuration']['fallbacks']}")
+    print(f"  min true distance: constrained pairs {summary['min_distance_selected'] * 100:.2f} cm (eps "
+          f"{summary['eps'] * 100:.1f} cm, {summary['time_below_eps_ms']:.0f} ms below), all capsules "
+          f"{summary['min_distance_all'] * 100:.2f} cm; collided: {summary['collided']}")
+    for goal in (g for g in summary["goals"] if g["complete"]):
+        print(f"  goal {goal['goal']} at {goal['t_end']:.1f} s: position error {goal['position_error'] * 100:.2f} cm, "
+              f"rotation error {goal['rotation_error']:.3f} rad, reached: {goal['reached']}")
+    print(f"  success: {summary['success']}")
+    print(f"results in {out}/: summary.json, log.npz, distances.png, solve_time.png, goal_distance.png, "
+          f"ee_path.png, animation.html (open it in a browser)")
+
+
+def _simulate(args: argparse.Namespace) -> int:
+    from csqp.closed_loop import SimulationRequest, simulate
+
+    out = Path(args.out or f"out/{Path(str(args.scenario)).stem}_{args.variant}")
+    request = SimulationRequest(
+        scenario=args.scenario, variant=args.variant, solver=args.solver, K=args.pairs, eps=args.eps,
+        profile=args.profile, penalty=args.penalty, duration=args.duration, time_budget=args.budget, out=out,
+        animation=not args.no_animation,
+    )  # fmt: skip
+    _print_summary(simulate(request), out)
+    return 0
+
+
+def _solve(args: argparse.Namespace) -> int:
+    from csqp.open_loop import solve_open_loop
+
+    report = solve_open_loop(args.scenario, K=args.pairs, eps=args.eps, solver=args.solver)
+    for key in ("status", "iterations", "qp_iterations", "kkt", "cost", "solve_time_s", "min_node_distance",
+                "terminal_position_error"):  # fmt: skip
+        print(f"  {key:24s} {report[key]}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=1))
+        print(f"wrote {args.json}")
+    return 0 if report["status"] in ("converged", "max_iter") else 1
+
+
+def _add_simulate_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO)
+    parser.add_argument("--variant", default="static", help="static, moving_obstacle or ee_push (scenario variants)")
+    parser.add_argument("--solver", default="python", choices=("native", "python"))
+    parser.add_argument("--pairs", type=int, default=None, help="number of collision pairs K (scenario default)")
+    parser.add_argument("--eps", type=float, default=None, help="safety margin in m (scenario default)")
+    parser.add_argument("--profile", default=None, help="converge (up to 10 SQP iterations) or rti (1)")
+    parser.add_argument("--penalty", type=float, default=None, help="replace the hard constraint by a barrier of weight W")
+    parser.add_argument("--duration", type=float, default=None, help="simulated seconds (scenario default 12)")
+    parser.add_argument("--budget", type=float, default=None, help="wall-clock budget per MPC solve in s")
+    parser.add_argument("--out", default=None, help="output directory (default out/<scenario>_<variant>)")
+    parser.add_argument("--no-animation", action="store_true")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="csqp", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
@@ -31,10 +90,22 @@ def build_parser() -> argparse.ArgumentParser:
     validate.add_argument("--samples", type=int, default=200)
     validate.set_defaults(run=_validate)
 
-    demo = commands.add_parser("demo", help="the main job on the default scenario")
-    demo.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO)
-    demo.add_argument("--samples", type=int, default=200)
-    demo.set_defaults(run=_validate)
+    simulate = commands.add_parser("simulate", help="closed-loop MPC in the simulated Panda, with plots and animation")
+    _add_simulate_arguments(simulate)
+    simulate.set_defaults(run=_simulate)
+
+    demo = commands.add_parser("demo", help="the main job: closed loop on the default scenario (static variant)")
+    _add_simulate_arguments(demo)
+    demo.set_defaults(run=_simulate)
+
+    solve = commands.add_parser("solve", help="solve the scenario's open-loop problem once")
+    solve.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO)
+    solve.add_argument("--pairs", type=int, default=None)
+    solve.add_argument("--eps", type=float, default=None)
+    solve.add_argument("--solver", default="python", choices=("native", "python"))
+    solve.add_argument("--open-loop", action="store_true", help="the scenario's open-loop problem (the only mode)")
+    solve.add_argument("--json", default=None, help="write the solution and statistics as JSON")
+    solve.set_defaults(run=_solve)
     return parser
 
 
@@ -44,6 +115,9 @@ def main(argv: list[str] | None = None) -> int:
         return args.run(args)
     except ScenarioError as error:
         print(f"csqp: bad scenario: {error}", file=sys.stderr)
+        return 2
+    except (ValueError, KeyError) as error:
+        print(f"csqp: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("csqp: interrupted", file=sys.stderr)

@@ -1,0 +1,74 @@
+"""The main job: build the OCP and a solver, run the closed loop, write log, summary and pictures."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from csqp import report
+from csqp.mpc import MpcController, run_closed_loop, stderr_progress
+from csqp.ocp import OCP, OcpOptions
+from csqp.robot import load_panda
+from csqp.scenario import load
+from csqp.solver import Solver
+from csqp.solver.sqp import SQPSolver, SqpOptions
+
+SOLVERS = ("native", "python")
+
+
+@dataclass(frozen=True)
+class SimulationRequest:
+    scenario: str
+    variant: str = "static"
+    solver: str = "python"
+    K: int | None = None
+    eps: float | None = None
+    profile: str | None = None
+    penalty: float | None = None
+    duration: float | None = None
+    time_budget: float | None = None
+    out: Path = Path("out")
+    animation: bool = True
+
+
+def make_solver(ocp: OCP, kind: str, tolerance: float) -> Solver:
+    """The requested back-end; 'native' is the generated C solver, built (and cached) on demand."""
+    if kind == "python":
+        return SQPSolver(ocp, SqpOptions(tolerance=tolerance, compiled=ocp.symbolic_distances))
+    if kind == "native":
+        from csqp.native import native_solver
+
+        return native_solver(ocp, tolerance=tolerance)
+    raise ValueError(f"solver {kind!r} is not one of {SOLVERS}")
+
+
+def simulate(request: SimulationRequest, progress=stderr_progress) -> dict:
+    """Run one closed-loop simulation; return the summary (also written to OUT/summary.json)."""
+    scenario = load(request.scenario)
+    if request.variant not in scenario.variants:
+        raise ValueError(f"unknown variant {request.variant!r}; valid: {sorted(scenario.variants)}")
+    robot = load_panda(scenario)
+    profile = request.profile or scenario.solver.default_profile
+    if profile not in scenario.solver.profiles:
+        raise ValueError(f"unknown profile {profile!r}; valid: {sorted(scenario.solver.profiles)}")
+    ocp = OCP(scenario, robot, OcpOptions(K=request.K, penalty_weight=request.penalty))
+    eps = scenario.ocp.eps if request.eps is None else request.eps
+    solver = make_solver(ocp, request.solver, scenario.solver.sqp_termination_tolerance)
+    controller = MpcController(ocp, solver, scenario.solver.profiles[profile], request.time_budget, eps)
+    log = run_closed_loop(scenario, robot, controller, request.variant, request.duration, progress)
+    out = Path(request.out)
+    out.mkdir(parents=True, exist_ok=True)
+    report.save_log(out / "log.npz", log)
+    pairs = scenario.collision_pairs(request.K)
+    summary = report.summarize(log, scenario.with_variant(request.variant), robot, pairs, eps)
+    summary["configuration"] = {
+        "scenario": scenario.name, "variant": request.variant, "solver": request.solver, "pairs": len(pairs),
+        "eps": eps, "profile": profile, "penalty": request.penalty, "time_budget": request.time_budget,
+        "fallbacks": controller.fallbacks,
+    }  # fmt: skip
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float))
+    report.plot_all(log, scenario.with_variant(request.variant), robot, pairs, eps, out)
+    if request.animation:
+        report.write_animation(log, robot, scenario.with_variant(request.variant), out / "animation.html")
+    return summary

@@ -1,0 +1,175 @@
+"""Receding-horizon control: warm-start shifting, goal schedule, fallbacks, and the closed loop.
+
+Every MPC period the controller takes the measured state and the obstacles' current poses,
+shifts the previous plan by one period (linear interpolation between nodes, last node held),
+solves, and returns the first torque. A failed solve never reaches the robot as NaN: it falls
+back to the previous plan (read at its age), then to a gravity hold once that plan has run out.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from csqp.ocp import OCP
+from csqp.robot import Robot
+from csqp.scenario import Scenario
+from csqp.sim import Simulator
+from csqp.solver import Result, Solver, Status, WarmStart
+
+
+def shift(values: np.ndarray, fraction: float) -> np.ndarray:
+    """Trajectory sampled `fraction` of a node later: row k becomes values(k + fraction), last held."""
+    position = np.arange(values.shape[0]) + fraction
+    lower = np.minimum(np.floor(position).astype(int), values.shape[0] - 1)
+    upper = np.minimum(lower + 1, values.shape[0] - 1)
+    weight = (position - np.floor(position))[:, None]
+    return (1 - weight) * values[lower] + weight * values[upper]
+
+
+def goal_index(scenario: Scenario, t: float) -> int:
+    """Index into scenario.goals of the goal active at time t (the schedule repeats)."""
+    schedule = scenario.simulation
+    name = schedule.goal_sequence[int(t // schedule.switch_period) % len(schedule.goal_sequence)]
+    return [g.name for g in scenario.goals].index(name)
+
+
+@dataclass
+class StepRecord:
+    t: float
+    solve_time: float
+    status: str
+    sqp_iterations: int
+    qp_iterations: int
+    kkt: float
+    goal_index: int
+    fallback: str  # "", "previous_plan" or "gravity_hold"
+
+
+@dataclass
+class MpcController:
+    """Warm-started MPC over one OCP and one Solver back-end."""
+
+    ocp: OCP
+    solver: Solver
+    max_iter: int
+    time_budget: float | None = None
+    eps: float | None = None
+    plan: Result | None = None
+    plan_age: int = 0  # MPC periods since `plan` was computed
+    fallbacks: dict[str, int] = field(default_factory=lambda: {"previous_plan": 0, "gravity_hold": 0})
+
+    @property
+    def period_fraction(self) -> float:
+        return self.ocp.scenario.simulation.mpc_period / self.ocp.dt
+
+    def _params(self, t: float, obstacle_poses: np.ndarray):
+        goal = self.ocp.scenario.goals[goal_index(self.ocp.scenario, t)]
+        return self.ocp.params(goal.name, obstacle_poses=obstacle_poses, eps=self.eps)
+
+    def initial_solve(self, x0: np.ndarray, obstacle_poses: np.ndarray) -> Result:
+        """One cold solve at t = 0 from the quasi-static guess (not part of the MPC statistics)."""
+        max_iter = self.ocp.scenario.solver.initial_solve_max_iters
+        result = self.solver.solve(x0, self._params(0.0, obstacle_poses), None, max_iter=max_iter)
+        if result.status != Status.BAD_INPUT and np.all(np.isfinite(result.us)):
+            self.plan, self.plan_age = result, 0
+        return result
+
+    def _warm_start(self, x: np.ndarray) -> WarmStart | None:
+        if self.plan is None:
+            return None
+        fraction = self.period_fraction * (self.plan_age + 1)
+        xs, us = shift(self.plan.xs, fraction), shift(self.plan.us, fraction)
+        xs[0] = x
+        return WarmStart(xs, us, self.plan.duals)
+
+    def _fallback(self, x: np.ndarray) -> tuple[np.ndarray, str]:
+        horizon_periods = self.ocp.N / self.period_fraction
+        if self.plan is not None and self.plan_age + 1 < horizon_periods:
+            self.plan_age += 1
+            return shift(self.plan.us, self.period_fraction * self.plan_age)[0], "previous_plan"
+        return np.array(self.ocp.gravity(x[: self.ocp.nq])).ravel(), "gravity_hold"
+
+    def step(self, t: float, x: np.ndarray, obstacle_poses: np.ndarray) -> tuple[np.ndarray, StepRecord]:
+        """Torque to apply from t until the next update, and what happened."""
+        params = self._params(t, obstacle_poses)
+        warm = self._warm_start(x)
+        tic = time.perf_counter()
+        result = self.solver.solve(x, params, warm, max_iter=self.max_iter, time_budget=self.time_budget)
+        solve_time = time.perf_counter() - tic
+        fallback = ""
+        if result.status.usable and np.all(np.isfinite(result.us)):
+            self.plan, self.plan_age = result, 0
+            tau = result.us[0].copy()
+        else:
+            tau, fallback = self._fallback(x)
+            self.fallbacks[fallback] += 1
+        record = StepRecord(t, solve_time, result.status.value, result.iterations, result.qp_iterations, result.kkt,
+                            goal_index(self.ocp.scenario, t), fallback)  # fmt: skip
+        return tau, record
+
+
+def _progress_bar(t: float, duration: float, records: list[StepRecord]) -> str:
+    width = 30
+    done = int(width * t / duration)
+    mean_ms = 1e3 * np.mean([r.solve_time for r in records]) if records else 0.0
+    return f"\r[{'#' * done}{' ' * (width - done)}] {t:5.2f}/{duration:.2f} s  solve mean {mean_ms:6.2f} ms"
+
+
+def run_closed_loop(
+    scenario: Scenario,
+    robot: Robot,
+    controller: MpcController,
+    variant: str = "static",
+    duration: float | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> dict:
+    """Simulate the MPC on the 1 kHz plant; return the log fields of csqp.report.save_log."""
+    sim = Simulator(robot, scenario, variant)
+    duration = scenario.simulation.duration if duration is None else duration
+    steps = int(round(duration / sim.dt))
+    per_update = int(round(scenario.simulation.mpc_period / sim.dt))
+    samples = {k: [] for k in ("t", "q", "v", "tau", "obstacle_poses", "true_distances")}
+    records: list[StepRecord] = []
+    x = np.concatenate([sim.q, sim.v])
+    controller.initial_solve(x, sim.obstacle_poses())
+    tau = np.zeros(robot.nv)
+    last_report = -1.0
+    for k in range(steps):
+        x = np.concatenate([sim.q, sim.v])
+        if k % per_update == 0:
+            tau, record = controller.step(sim.t, x, sim.obstacle_poses())
+            records.append(record)
+        samples["t"].append(sim.t)
+        samples["q"].append(sim.q)
+        samples["v"].append(sim.v)
+        samples["tau"].append(tau)
+        samples["obstacle_poses"].append(sim.obstacle_poses())
+        samples["true_distances"].append(sim.true_distances())
+        sim.step(tau)
+        if progress and (sim.t - last_report >= 0.25 or k == steps - 1):
+            last_report = sim.t
+            progress(_progress_bar(sim.t, duration, records))
+    if progress:
+        progress("\n")
+    log = {key: np.asarray(value) for key, value in samples.items()}
+    log.update(
+        t_mpc=np.array([r.t for r in records]),
+        solve_time=np.array([r.solve_time for r in records]),
+        status=np.array([r.status for r in records]),
+        sqp_iterations=np.array([r.sqp_iterations for r in records]),
+        qp_iterations=np.array([r.qp_iterations for r in records]),
+        kkt=np.array([r.kkt for r in records]),
+        goal_index=np.array([r.goal_index for r in records]),
+        fallback=np.array([r.fallback for r in records]),
+    )
+    return log
+
+
+def stderr_progress(text: str) -> None:
+    sys.stderr.write(text)
+    sys.stderr.flush()
