@@ -88,7 +88,7 @@ class MpcController:
         return WarmStart(xs, us, self.plan.duals)
 
     def _fallback(self, x: np.ndarray) -> tuple[np.ndarray, str]:
-        horizon_periods = self.ocp.N / self.period_fraction
+        horizon_periods = round(self.ocp.N / self.period_fraction)  # MPC periods one plan covers
         if self.plan is not None and self.plan_age + 1 < horizon_periods:
             self.plan_age += 1
             return shift(self.plan.us, self.period_fraction * self.plan_age)[0], "previous_plan"

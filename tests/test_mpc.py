@@ -1,0 +1,105 @@
+"""The closed loop: short runs with the reference solver, log consistency, shifting and fallbacks."""
+
+import json
+
+import coal
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from csqp.closed_loop import SimulationRequest, simulate
+from csqp.mpc import MpcController, goal_index, run_closed_loop, shift
+from csqp.ocp import OCP, OcpOptions
+from csqp.report import load_log
+from csqp.robot import capsule_placements
+from csqp.solver import Result, Status
+from csqp.solver.sqp import SQPSolver, SqpOptions
+
+
+@pytest.fixture(scope="module")
+def ocp_k2(scenario, robot):
+    return OCP(scenario, robot, OcpOptions(K=2))
+
+
+def test_shift_interpolates_and_holds_the_last_node():
+    values = np.arange(5.0)[:, None] * np.array([[1.0, 10.0]])
+    shifted = shift(values, 0.2)
+    np.testing.assert_allclose(shifted[:, 0], [0.2, 1.2, 2.2, 3.2, 4.0])
+    np.testing.assert_allclose(shift(values, 1.0)[:, 1], [10, 20, 30, 40, 40])
+
+
+def test_goal_schedule_alternates(scenario):
+    names = [scenario.goals[goal_index(scenario, t)].name for t in (0.0, 3.99, 4.0, 7.5, 8.0, 12.5)]
+    assert names == ["A", "A", "B", "B", "A", "B"]
+
+
+def test_short_closed_loop_is_safe_and_consistent(scenario, robot, ocp_k2):
+    solver = SQPSolver(ocp_k2, SqpOptions(tolerance=1e-4))
+    controller = MpcController(ocp_k2, solver, max_iter=10)
+    log = run_closed_loop(scenario, robot, controller, duration=0.3)
+    assert log["t"].size == 300 and log["t_mpc"].size == 30
+    assert np.all(np.isfinite(log["tau"])) and np.all(np.isfinite(log["q"]))
+    assert set(log["status"]) <= {s.value for s in Status}
+    assert log["true_distances"].min() >= 0
+    data = robot.model.createData()
+    for k in (0, 150, 299):  # the logged true distances are coal's on the logged q
+        pin.forwardKinematics(robot.model, data, log["q"][k])
+        placement = capsule_placements(robot, data)[0]
+        result = coal.DistanceResult()
+        obstacle = scenario.obstacles[0]
+        coal.distance(robot.capsules[0].spec.shape.to_coal(), coal.Transform3s(placement.rotation, placement.translation),
+                      obstacle.shape.to_coal(), coal.Transform3s(np.eye(3), log["obstacle_poses"][k, 0, :3]),
+                      coal.DistanceRequest(), result)  # fmt: skip
+        assert abs(result.min_distance - log["true_distances"][k, 0, 0]) < 1e-9
+    # torque is held between MPC updates
+    assert np.array_equal(log["tau"][1], log["tau"][9]) and not np.array_equal(log["tau"][9], log["tau"][10])
+
+
+class _FailingSolver:
+    """Solves once, then fails every call with NaN controls, to exercise the fallbacks."""
+
+    def __init__(self, inner):
+        self.inner, self.calls = inner, 0
+
+    def solve(self, x0, params, warm_start=None, max_iter=None, time_budget=None) -> Result:
+        self.calls += 1
+        if self.calls == 1:
+            return self.inner.solve(x0, params, warm_start, max_iter=max_iter, time_budget=time_budget)
+        nan = np.full((20, 7), np.nan)
+        return Result(np.full((21, 14), np.nan), nan, Status.QP_FAILED, 1, 0, np.inf, np.inf, np.inf)
+
+
+def test_failed_solves_fall_back_to_previous_plan_then_gravity(scenario, robot, ocp_k2):
+    controller = MpcController(ocp_k2, _FailingSolver(SQPSolver(ocp_k2)), max_iter=3)
+    x = np.concatenate([scenario.q0, np.zeros(7)])
+    poses = ocp_k2.obstacle_poses_at(0.0)
+    plan = controller.initial_solve(x, poses)
+    kinds, torques = [], []
+    for k in range(102):
+        tau, record = controller.step(0.01 * k, x, poses)
+        assert np.all(np.isfinite(tau))
+        kinds.append(record.fallback)
+        torques.append(tau)
+    horizon_periods = 100  # N * dt / mpc_period: the previous plan lasts one horizon
+    assert kinds == ["previous_plan"] * (horizon_periods - 1) + ["gravity_hold"] * 3
+    np.testing.assert_allclose(torques[0], shift(plan.us, 0.2)[0])
+    np.testing.assert_allclose(torques[-1], np.array(ocp_k2.gravity(scenario.q0)).ravel())
+    assert controller.fallbacks == {"previous_plan": 99, "gravity_hold": 3}
+
+
+def test_simulate_writes_log_summary_plots_and_animation(tmp_path):
+    request = SimulationRequest(scenario="panda_sphere", K=1, duration=0.2, out=tmp_path)
+    summary = simulate(request, progress=None)
+    for name in ("log.npz", "summary.json", "distances.png", "solve_time.png", "goal_distance.png", "ee_path.png", "animation.html"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    assert json.loads((tmp_path / "summary.json").read_text())["mpc_steps"] == 20 == summary["mpc_steps"]
+    log = load_log(tmp_path / "log.npz")
+    assert log["q"].shape == (200, 7) and log["true_distances"].shape == (200, 12, 4)
+    assert not summary["collided"]
+
+
+def test_simulate_rejects_unknown_variant_and_profile(tmp_path):
+    with pytest.raises(ValueError, match="unknown variant"):
+        simulate(SimulationRequest(scenario="panda_sphere", variant="windy", out=tmp_path), progress=None)
+    with pytest.raises(ValueError, match="unknown profile"):
+        simulate(SimulationRequest(scenario="panda_sphere", profile="fast", out=tmp_path), progress=None)
