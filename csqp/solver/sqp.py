@@ -74,7 +74,7 @@ class OsqpBackend:
             self.solver.update(q=q, l=l, u=u, Px=P, Ax=A)
         if y0 is not None:
             self.solver.warm_start(x=np.zeros(q.size), y=y0)
-        result = self.solver.solve()
+        result = self.solver.solve(raise_error=False)  # a failed QP is a status here, not an exception
         status = result.info.status_val
         polished = result.info.status_polish == 1  # polishing solves the identified active set exactly
         solved = polished or status in (int(osqp.SolverStatus.OSQP_SOLVED), int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE))
@@ -95,6 +95,7 @@ class SQPSolver:
         self.layout = self.transcription.layout
         self.qp = OsqpBackend(self.transcription, options)
         self._collision_rows = slice(ocp.N * ocp.nx, ocp.N * ocp.nx + self.layout.n_slack)
+        self._slack_rows = slice(self._collision_rows.stop, self._collision_rows.stop + self.layout.n_slack)  # bound rows follow
 
     # -- helpers -------------------------------------------------------------------------------
     def initial_guess(self, x0: np.ndarray) -> WarmStart:
@@ -193,9 +194,9 @@ class SQPSolver:
             ok, infeasible, w, y_qp, n_qp = self.qp.solve(P_values, q, A_values, l, u, y)
             qp_iterations += n_qp
             elastic = False
-            if not ok and infeasible and L.n_slack:
+            if not ok and L.n_slack:  # ADMM often hits max_iter instead of certifying infeasibility
                 u_elastic, q_elastic = u.copy(), q.copy()
-                u_elastic[-L.n_slack :] = np.inf
+                u_elastic[self._slack_rows] = np.inf
                 q_elastic[L.n_primal :] = opts.elastic_weight
                 ok, _, w, y_qp, n_qp = self.qp.solve(P_values, q_elastic, A_values, l, u_elastic, None)
                 qp_iterations += n_qp
