@@ -37,8 +37,8 @@ def _print_summary(summary: dict, out: Path) -> None:
         print(f"  goal {goal['goal']} at {goal['t_end']:.1f} s: position error {goal['position_error'] * 100:.2f} cm, "
               f"rotation error {goal['rotation_error']:.3f} rad, reached: {goal['reached']}")
     print(f"  success: {summary['success']}")
-    print(f"results in {out}/: summary.json, log.npz, distances.png, solve_time.png, goal_distance.png, "
-          f"ee_path.png, animation.html (open it in a browser)")
+    animation = ", animation.html (open it in a browser)" if (out / "animation.html").exists() else ""
+    print(f"results in {out}/: summary.json, log.npz, distances.png, solve_time.png, goal_distance.png, ee_path.png{animation}")
 
 
 def _simulate(args: argparse.Namespace) -> int:
