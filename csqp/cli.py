@@ -67,6 +67,13 @@ def _solve(args: argparse.Namespace) -> int:
     return 0 if report["status"] in ("converged", "max_iter") else 1
 
 
+def _bench(args: argparse.Namespace) -> int:
+    from csqp.bench import config_from_args, run
+
+    run(config_from_args(args, " ".join(["csqp"] + sys.argv[1:])))
+    return 0
+
+
 def _add_simulate_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO)
     parser.add_argument("--variant", default="static", help="static, moving_obstacle or ee_push (scenario variants)")
@@ -106,6 +113,16 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--open-loop", action="store_true", help="the scenario's open-loop problem (the only mode)")
     solve.add_argument("--json", default=None, help="write the solution and statistics as JSON")
     solve.set_defaults(run=_solve)
+
+    bench = commands.add_parser("bench", help="all solvers side by side in the same closed loop (JSON, table, plot)")
+    bench.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO)
+    for flag, default, text in (("--variants", "static", "comma-separated variants"), ("--pairs", "1,5,12,20,40", "K values"),
+                                ("--methods", "all", "comma-separated, see csqp.bench.METHODS"), ("--out", "out/bench", "")):
+        bench.add_argument(flag, default=default, help=text)  # fmt: skip
+    bench.add_argument("--duration", type=float, default=None, help="simulated s (scenario default)")
+    bench.add_argument("--python-duration", type=float, default=1.0, help="simulated s for the Python reference")
+    bench.add_argument("--passes", type=int, default=2)
+    bench.set_defaults(run=_bench)
     return parser
 
 

@@ -1,0 +1,337 @@
+"""`csqp bench`: every solver through the same closed loop, side by side, in one invocation.
+
+Each method is a csqp `Solver` inside the same `MpcController` and `run_closed_loop` (same 1 kHz
+simulator, goal schedule, warm-start shift and fallbacks), so only the solver differs. Runs are
+interleaved (pass -> variant -> K -> method) so that machine noise hits every method alike, and
+the per-step minimum over passes is reported next to the first pass: the closed loops are
+deterministic, so step k is the same problem in every pass and its minimum is its least-disturbed
+timing. Only the solve call is timed: a baseline's own `timings["solve"]` (the library call, not
+the Python parameter updates around it), otherwise the whole `Solver.solve` call.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+
+from csqp import report
+from csqp.baselines import AnchorCheckError, missing_anchor_packages
+from csqp.mpc import MpcController, run_closed_loop
+from csqp.ocp import OCP, OcpOptions, Params
+from csqp.robot import Robot, load_panda
+from csqp.scenario import DEFAULT_SCENARIO, Scenario, load
+from csqp.solver import Result, Solver, WarmStart
+
+REFERENCE = "mim-csqp"  # the ratio column divides by this method's time
+
+
+@dataclass(frozen=True)
+class Method:
+    name: str
+    profile: str  # scenario profile giving the SQP iterations per MPC step
+    make: Callable[[OCP, Scenario, Robot, int], Solver]
+    needs: str  # "", "native" or "anchors"
+    reference_duration: bool = False  # slow Python reference: runs --python-duration only
+
+
+def _python(ocp: OCP, scenario: Scenario, robot: Robot, K: int) -> Solver:
+    from csqp.solver.sqp import SQPSolver, SqpOptions
+
+    return SQPSolver(ocp, SqpOptions(tolerance=scenario.solver.sqp_termination_tolerance, compiled=True))
+
+
+def _native(ocp: OCP, scenario: Scenario, robot: Robot, K: int) -> Solver:
+    from csqp.native import native_solver
+
+    return native_solver(ocp, tolerance=scenario.solver.sqp_termination_tolerance)
+
+
+def _crocoddyl(penalty: float | None) -> Callable[[OCP, Scenario, Robot, int], Solver]:
+    def make(ocp: OCP, scenario: Scenario, robot: Robot, K: int) -> Solver:
+        from csqp.baselines.crocoddyl_ocp import CrocoddylSolver
+
+        return CrocoddylSolver(scenario, robot, K, penalty_weight=penalty)
+
+    return make
+
+
+METHODS = {
+    m.name: m
+    for m in (
+        Method("csqp-python", "converge", _python, "", reference_duration=True),
+        Method("csqp-native-converge", "converge", _native, "native"),
+        Method("csqp-native-rti", "rti", _native, "native"),
+        Method("mim-csqp", "converge", _crocoddyl(None), "anchors"),
+        Method("mim-csqp-rti", "rti", _crocoddyl(None), "anchors"),
+        Method("fddp-w10", "converge", _crocoddyl(10.0), "anchors"),
+        Method("fddp-w100", "converge", _crocoddyl(100.0), "anchors"),
+    )
+}
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    scenario: str = DEFAULT_SCENARIO
+    variants: tuple[str, ...] = ("static",)
+    pairs: tuple[int, ...] = (1, 5, 12, 20, 40)
+    methods: tuple[str, ...] = tuple(METHODS)
+    duration: float | None = None  # simulated seconds; None: the scenario's
+    python_duration: float = 1.0  # the Python reference is ~100x slower: fewer steps
+    passes: int = 2
+    out: Path = Path("out/bench")
+    command: str = ""
+
+
+def unavailable(method: Method) -> str:
+    """Why `method` cannot run in this environment ('' when it can)."""
+    if method.needs == "anchors":
+        missing = missing_anchor_packages()
+        if missing:
+            return f"missing {', '.join(missing)} (anchors run in .venv-anchor: scripts/setup_anchor_env.sh)"
+    if method.needs == "native":
+        try:
+            import csqp.native  # noqa: F401
+        except Exception as error:  # not built / not yet written: skip, say why
+            return f"csqp.native does not import ({type(error).__name__}: {error})"
+    return ""
+
+
+class _Timed:
+    """Records the solve time of every call (the first is the initial solve, not an MPC step)."""
+
+    def __init__(self, solver: Solver):
+        self.solver, self.times = solver, []
+
+    def solve(self, x0: np.ndarray, params: Params, warm_start: WarmStart | None = None,
+              max_iter: int | None = None, time_budget: float | None = None) -> Result:  # fmt: skip
+        tic = time.perf_counter()
+        result = self.solver.solve(x0, params, warm_start, max_iter, time_budget)
+        self.times.append(result.timings.get("solve", time.perf_counter() - tic))
+        return result
+
+
+def _stats_ms(seconds: np.ndarray) -> dict[str, float]:
+    ms = 1e3 * np.asarray(seconds, dtype=float)
+    return {"mean": float(ms.mean()), "p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99)),
+            "max": float(ms.max())}  # fmt: skip
+
+
+@dataclass
+class _Run:
+    """One method at one (variant, K): per-pass step times, first-pass outcome."""
+
+    times: list[np.ndarray] = field(default_factory=list)
+    iterations: list[np.ndarray] = field(default_factory=list)
+    summary: dict | None = None
+    extra: dict = field(default_factory=dict)
+
+
+def _run_once(method: Method, ocp: OCP, scenario: Scenario, robot: Robot, variant: str, duration: float) -> tuple:
+    timed = _Timed(method.make(ocp, scenario, robot, ocp.K))
+    controller = MpcController(ocp, timed, scenario.solver.profiles[method.profile], None, scenario.ocp.eps)
+    log = run_closed_loop(scenario, robot, controller, variant, duration)
+    pairs = scenario.collision_pairs(ocp.K)
+    summary = report.summarize(log, scenario.with_variant(variant), robot, pairs, scenario.ocp.eps)
+    summary["fallbacks"] = dict(controller.fallbacks)
+    check = getattr(timed.solver, "check", None)
+    return np.asarray(timed.times[1:]), log, summary, check
+
+
+def _entry(run: _Run) -> dict:
+    s = run.summary
+    step_min = np.min(np.stack(run.times), axis=0)
+    return {
+        **run.extra,
+        "steps": int(step_min.size),
+        "first_pass_ms": _stats_ms(run.times[0]),
+        "min_over_passes_ms": _stats_ms(step_min),
+        "step_min_s": step_min.tolist(),
+        "deterministic": all(np.array_equal(run.iterations[0], it) for it in run.iterations),
+        "sqp_iterations_mean": s["sqp_iterations_mean"],
+        "qp_iterations_mean": s["qp_iterations_mean"],
+        "status_counts": s["status_counts"],
+        "fallbacks": s["fallbacks"],
+        "min_true_distance_m": s["min_distance_all"],
+        "min_distance_constrained_m": s["min_distance_selected"],
+        "time_below_eps_ms": s["time_below_eps_ms"],
+        "collided": s["collided"],
+        "success": s["success"],
+        "t_final": s["t_final"],
+    }
+
+
+def _ratios(results: dict) -> None:
+    """Mean step time over the steps both ran, divided by the reference method's."""
+    for per_K in results.values():
+        for entries in per_K.values():
+            reference = entries.get(REFERENCE, {}).get("step_min_s")
+            for entry in entries.values():
+                if reference and "step_min_s" in entry:
+                    n = min(len(reference), len(entry["step_min_s"]))
+                    entry["ratio_to_mim_csqp"] = float(np.mean(entry["step_min_s"][:n]) / np.mean(reference[:n]))
+
+
+def environment() -> dict:
+    """Machine and package versions, stored with the numbers."""
+    cpu = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                if line.startswith("model name")), platform.processor()) if Path("/proc/cpuinfo").exists() else ""  # fmt: skip
+    versions = {}
+    for package in ("pin", "coal", "crocoddyl", "mim-solvers", "colmpc", "casadi", "osqp", "numpy"):
+        try:
+            versions[package] = metadata.version(package)
+        except metadata.PackageNotFoundError:
+            versions[package] = None
+    return {"cpu": cpu, "cores": os.cpu_count(), "platform": platform.platform(), "python": sys.version.split()[0],
+            "executable": sys.executable, "packages": versions}  # fmt: skip
+
+
+def run(config: BenchConfig, log: Callable[[str], None] = lambda text: print(text, file=sys.stderr)) -> dict:
+    """Run the benchmark; write bench.json, bench.md and bench.png into config.out; return the JSON."""
+    scenario = load(config.scenario)
+    robot = load_panda(scenario)
+    duration = config.duration or scenario.simulation.duration
+    skipped = {}
+    methods = []
+    for name in config.methods:
+        if name not in METHODS:
+            raise ValueError(f"unknown method {name!r}; valid: {sorted(METHODS)}")
+        reason = unavailable(METHODS[name])
+        if reason:
+            skipped[name] = reason
+            log(f"skipping {name}: {reason}")
+        else:
+            methods.append(METHODS[name])
+    ocps = {K: OCP(scenario, robot, OcpOptions(K=K)) for K in config.pairs}
+    runs: dict[tuple[str, int, str], _Run] = {}
+    refused = {}
+    for p in range(config.passes):
+        for variant in config.variants:
+            for K in config.pairs:
+                for method in methods:
+                    key = (variant, K, method.name)
+                    if method.name in refused:
+                        continue
+                    length = min(duration, config.python_duration) if method.reference_duration else duration
+                    tic = time.perf_counter()
+                    try:
+                        times, mpc_log, summary, check = _run_once(method, ocps[K], scenario, robot, variant, length)
+                    except AnchorCheckError as error:
+                        refused[method.name] = str(error)
+                        log(f"REFUSED {method.name}: {error}")
+                        continue
+                    entry = runs.setdefault(key, _Run())
+                    entry.times.append(times)
+                    entry.iterations.append(np.asarray(mpc_log["sqp_iterations"]))
+                    if entry.summary is None:
+                        entry.summary = summary
+                        entry.extra = {"profile": method.profile, "duration_s": length,
+                                       **({"anchor_check": check} if check else {})}  # fmt: skip
+                    log(f"pass {p + 1}/{config.passes} {variant} K={K:2d} {method.name:22s} "
+                        f"mean {1e3 * times.mean():7.2f} ms  p99 {1e3 * np.percentile(times, 99):7.2f} ms  "
+                        f"success {summary['success']}  ({time.perf_counter() - tic:.0f} s wall)")  # fmt: skip
+    results: dict = {}
+    for (variant, K, name), entry in runs.items():
+        if name not in refused:
+            results.setdefault(variant, {}).setdefault(str(K), {})[name] = _entry(entry)
+    _ratios(results)
+    output = {
+        "command": config.command,
+        "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(config).items()},
+        "scenario": scenario.name,
+        "environment": environment(),
+        "skipped": skipped,
+        "refused": refused,
+        "results": results,
+    }
+    out = Path(config.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "bench.json").write_text(json.dumps(output, indent=1))
+    (out / "bench.md").write_text(markdown(output))
+    if results:
+        plot(output, out / "bench.png")
+    return output
+
+
+def _fmt(value, spec: str = ".2f") -> str:
+    return "-" if value is None else format(value, spec)
+
+
+def markdown(output: dict) -> str:
+    """The results table, with the command and the machine it came from."""
+    env = output["environment"]
+    lines = [
+        f"# csqp bench: {output['scenario']}",
+        "",
+        f"Command: `{output['command']}`",
+        "",
+        f"Machine: {env['cpu']}, {env['cores']} cores, {env['platform']}, Python {env['python']}; "
+        + ", ".join(f"{k} {v}" for k, v in env["packages"].items() if v),
+        "",
+        "Solve time per MPC step in ms: per-step minimum over passes (mean / p50 / p99 / max), and the",
+        "first pass (mean / p99). Ratio: mean time over the common steps / mim-csqp's. SQP it: mean",
+        "SQP iterations per step; QP it: mean QP iterations per step (mim-csqp reports only the last",
+        "QP's ADMM iterations of a step; csqp sums over its SQP iterations). Min d: minimum true",
+        "distance over all capsule-obstacle pairs (simulator, coal).",
+        "",
+        "| variant | K | method | sim s | steps | mean | p50 | p99 | max | 1st mean | 1st p99 | ratio | SQP it | QP it "
+        "| min d cm | below eps ms | collided | success |",
+        "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---|",
+    ]
+    for variant, per_K in output["results"].items():
+        for K, entries in per_K.items():
+            for name, e in entries.items():
+                m, f = e["min_over_passes_ms"], e["first_pass_ms"]
+                lines.append(
+                    f"| {variant} | {K} | {name} | {e['duration_s']:g} | {e['steps']} | {m['mean']:.2f} | {m['p50']:.2f} "
+                    f"| {m['p99']:.2f} | {m['max']:.2f} | {f['mean']:.2f} | {f['p99']:.2f} | {_fmt(e.get('ratio_to_mim_csqp'))} "
+                    f"| {_fmt(e['sqp_iterations_mean'], '.1f')} | {_fmt(e['qp_iterations_mean'], '.1f')} "
+                    f"| {100 * e['min_true_distance_m']:.2f} | {e['time_below_eps_ms']:.0f} | {e['collided']} | {e['success']} |"
+                )
+    for title, items in (("Skipped", output["skipped"]), ("Refused (failed the pre-timing checks)", output["refused"])):
+        if items:
+            lines += ["", f"{title}:", ""] + [f"- {name}: {reason}" for name, reason in items.items()]
+    return "\n".join(lines) + "\n"
+
+
+def plot(output: dict, path: Path) -> None:
+    """Mean and p99 (per-step minimum over passes) vs number of pairs, one line per method and variant."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(11, 4.2), layout="constrained")
+    axes = fig.subplots(1, 2)
+    for variant, per_K in output["results"].items():
+        names = sorted({name for entries in per_K.values() for name in entries})
+        for name in names:
+            Ks = [int(K) for K, entries in per_K.items() if name in entries]
+            for ax, stat in zip(axes, ("mean", "p99")):
+                values = [per_K[str(K)][name]["min_over_passes_ms"][stat] for K in Ks]
+                label = name if len(output["results"]) == 1 else f"{name} ({variant})"
+                ax.plot(Ks, values, marker="o", label=label)
+    for ax, stat in zip(axes, ("mean", "p99")):
+        ax.set_yscale("log")
+        ax.set_xlabel("collision pairs K")
+        ax.set_ylabel(f"{stat} solve time per MPC step [ms]")
+        ax.axhline(10.0, color="grey", linestyle=":", linewidth=1)
+        ax.grid(True, which="both", alpha=0.3)
+    axes[1].legend(fontsize=8)
+    fig.suptitle(f"{output['scenario']}: per-step minimum over passes (dotted: 10 ms MPC period)")
+    fig.savefig(path, dpi=120)
+
+
+def config_from_args(args, command: str) -> BenchConfig:
+    """BenchConfig from the `csqp bench` arguments (comma-separated lists)."""
+    split = lambda text: tuple(item for item in text.split(",") if item)  # noqa: E731
+    return BenchConfig(
+        scenario=args.scenario, variants=split(args.variants), pairs=tuple(int(k) for k in split(args.pairs)),
+        methods=tuple(METHODS) if args.methods == "all" else split(args.methods), duration=args.duration,
+        python_duration=args.python_duration, passes=args.passes, out=Path(args.out), command=command,
+    )  # fmt: skip
