@@ -1,0 +1,152 @@
+"""Scenario -> a self-contained directory with a C solver: generated node functions, the C
+runtime, the public header, build files, an example and a README.
+
+Output is deterministic (no timestamps, absolute paths or random names), so the committed
+generated/ copy can be checked against the generator byte for byte.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from codegen.functions import node_functions
+from csqp.ocp import OCP, OcpOptions
+from csqp.robot import load_panda
+from csqp.scenario import Scenario, load, resolve
+
+RUNTIME_DIR = Path(__file__).parent / "runtime"
+TEMPLATE_DIR = Path(__file__).parent / "templates"
+RUNTIME_FILES = ("sqp.c", "sqp.h", "ocp_qp.c", "ocp_qp.h", "dense.c", "dense.h")
+Progress = Callable[[str], None]
+
+
+@dataclass
+class Generated:
+    directory: Path
+    name: str
+    files: list[str]
+    seconds: float
+
+
+def default_name(scenario_arg: str | Path, K: int) -> str:
+    return f"{_identifier(Path(str(scenario_arg)).stem)}_k{K}"
+
+
+def _identifier(text: str) -> str:
+    name = re.sub(r"_+", "_", re.sub(r"[^A-Za-z0-9_]", "_", text)).strip("_").lower()
+    return name if name[:1].isalpha() else f"s_{name}"
+
+
+def _numbers(values, per_line: int = 4) -> str:
+    """repr() round-trips doubles exactly, so the C constants equal the Python ones."""
+    items = [repr(float(v)) if np.isfinite(v) else ("INFINITY" if v > 0 else "-INFINITY") for v in values]
+    return ",\n".join("    " + ", ".join(items[i : i + per_line]) for i in range(0, len(items), per_line))
+
+
+def _render(template: str, values: dict[str, str]) -> str:
+    text = (TEMPLATE_DIR / template).read_text()
+    for key, value in values.items():
+        text = text.replace(f"@{key}@", value)
+    left = re.findall(r"@[A-Z_0-9]+@", text)
+    if left:
+        raise KeyError(f"template {template} has unfilled placeholders {sorted(set(left))}")
+    return text
+
+
+def _write_function(function: ca.Function, directory: Path) -> None:
+    generator = ca.CodeGenerator(f"{function.name()}.c", {"with_header": True, "casadi_int": "int"})
+    generator.add(function)
+    cwd = os.getcwd()
+    try:  # CasADi writes into the current directory
+        os.chdir(directory)
+        generator.generate()
+    finally:
+        os.chdir(cwd)
+
+
+def _bounds(ocp: OCP) -> tuple[str, dict[str, str]]:
+    """C arrays of the state/control bounds the OCP uses, and the model-table entries."""
+    lines, entries = [], {}
+    for key, (lower, upper), used in (
+        ("X", ocp.state_bounds(), ocp.joint_limits),
+        ("U", ocp.control_bounds(), ocp.torque_limits),
+    ):
+        if not used:
+            entries[f"{key}_LB"] = entries[f"{key}_UB"] = "NULL"
+            continue
+        for side, values in (("lb", lower), ("ub", upper)):
+            lines.append(f"static const double {key.lower()}_{side}[{values.size}] = {{\n{_numbers(values)}\n}};\n")
+            entries[f"{key}_{side.upper()}"] = f"{key.lower()}_{side}"
+    return "\n" + "\n".join(lines) if lines else "", entries
+
+
+def generate(
+    scenario: Scenario | str | Path,
+    K: int | None,
+    out_dir: Path | str,
+    name: str | None = None,
+    progress: Progress | None = None,
+) -> Generated:
+    """Write the solver for `scenario` with K collision pairs (None: the scenario's default) into out_dir."""
+    start = time.perf_counter()
+    say = progress or (lambda message: None)
+    scenario_arg = scenario if not isinstance(scenario, Scenario) else scenario.name
+    scenario = scenario if isinstance(scenario, Scenario) else load(resolve(scenario))
+    say(f"building the OCP of {scenario.name}")
+    robot = load_panda(scenario)
+    ocp = OCP(scenario, robot, OcpOptions(K=K))
+    name = name or default_name(scenario_arg, ocp.K)
+    if not re.fullmatch(r"[A-Za-z][A-Za-z0-9_]*", name):
+        raise ValueError(f"solver name {name!r} is not a C identifier")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+
+    functions = node_functions(ocp, name)
+    files: list[str] = []
+    for function in functions:
+        say(f"generating {function.name()}.c ({function.n_instructions()} instructions)")
+        _write_function(function, out)
+        files += [f"{function.name()}.c", f"{function.name()}.h"]
+    for file in RUNTIME_FILES:
+        shutil.copyfile(RUNTIME_DIR / file, out / file)
+    files += list(RUNTIME_FILES)
+
+    start_goal = scenario.goal(scenario.open_loop.start_goal)
+    params = ocp.params(scenario.open_loop.target_goal)
+    bounds, bound_entries = _bounds(ocp)
+    n_duals = ocp.N * (ocp.nx + ocp.ng) + (ocp.N * ocp.nu if ocp.torque_limits else 0) + (ocp.N * ocp.nx if ocp.joint_limits else 0)
+    box_note = (" | nu_u (N*NU)" if ocp.torque_limits else "") + (" | nu_x (N*NX)" if ocp.joint_limits else "")
+    generated_sources = [f"{f.name()}.c" for f in functions]
+    values = {
+        "NAME": name, "UPPER": name.upper(), "SCENARIO": scenario.name, "SCENARIO_ARG": str(Path(str(scenario_arg)).stem),
+        "K": str(ocp.K), "N": str(ocp.N), "NX": str(ocp.nx), "NU": str(ocp.nu), "NQ": str(ocp.nq), "NG": str(ocp.ng),
+        "NP": str(ocp.layout.size), "N_OBSTACLES": str(ocp.layout.n_obstacles), "N_DUALS": str(n_duals),
+        "DUALS_BOX_NOTE": box_note, "DT": repr(float(ocp.dt)), "P_EPS": str(ocp.layout.eps),
+        "P_OBSTACLES": str(ocp.layout.obstacles.start), "P_DEFAULT": _numbers(params.vector(ocp.layout)),
+        "X0": _numbers(np.concatenate([start_goal.q_ik, np.zeros(ocp.nq)])),
+        "START_GOAL": start_goal.name, "TARGET_GOAL": scenario.open_loop.target_goal,
+        "MAX_ITER": str(scenario.open_loop.max_iters), "BOUNDS": bounds, "GENERATED_SOURCES": " ".join(generated_sources),
+        "FUNCTION_INCLUDES": "".join(f'#include "{f.name()}.h"\n' for f in functions),
+        **bound_entries,
+    }  # fmt: skip
+    outputs = {
+        f"{name}.h": "solver.h.in", f"{name}.c": "solver.c.in", "example.c": "example.c.in",
+        "Makefile": "Makefile.in", "CMakeLists.txt": "CMakeLists.txt.in", f"{name}Config.cmake": "Config.cmake.in",
+        "README.md": "README.md.in",
+    }  # fmt: skip
+    for file, template in outputs.items():
+        (out / file).write_text(_render(template, values))
+    (out / ".gitignore").write_text(f"build/\n*.o\nlib{name}.a\nlib{name}.so\nexample\n")
+    files += [*outputs, ".gitignore"]
+    seconds = time.perf_counter() - start
+    say(f"wrote {len(files)} files to {out} in {seconds:.1f} s")
+    return Generated(out, name, sorted(files), seconds)
