@@ -7,10 +7,12 @@
 #ifndef CSQP_DENSE_H
 #define CSQP_DENSE_H
 
-/* y += A x, A is m x n. */
-void csqp_gemv_n(int m, int n, const double *a, int lda, const double *x, double *y);
-/* y += A' x, A is m x n (x has m entries, y has n). */
-void csqp_gemv_t(int m, int n, const double *a, int lda, const double *x, double *y);
+/* y += alpha A x, A is m x n. */
+void csqp_gemv_n(int m, int n, double alpha, const double *a, int lda, const double *x,
+                 double *y);
+/* y += alpha A' x, A is m x n (x has m entries, y has n). */
+void csqp_gemv_t(int m, int n, double alpha, const double *a, int lda, const double *x,
+                 double *y);
 /* y += S x, S symmetric n x n, only its lower triangle is read. */
 void csqp_symv_l(int n, const double *s, int lds, const double *x, double *y);
 /* y = L x and y = L' x, L lower triangular n x n; y must not alias x. */
@@ -29,7 +31,8 @@ void csqp_gemm_tn_l(int n, int k, const double *a, int lda, const double *b, int
  * is stored in a (n x n). The first nstrict pivots must be positive (returns
  * -1 - j for the first failing pivot j). Later pivots may be (numerically)
  * zero: the matrix is then treated as positive semidefinite and the column is
- * zeroed, which keeps L L' = A exact for PSD input. Returns 0 on success. */
+ * zeroed, which keeps L L' = A exact for PSD input; a clearly negative pivot
+ * (below -1e-6 times the diagonal entry) is a failure. Returns 0 on success. */
 int csqp_potrf_l(int n, int nstrict, double *a, int lda);
 
 #endif

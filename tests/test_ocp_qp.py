@@ -1,0 +1,269 @@
+"""Stage-wise QP solver (codegen/runtime/ocp_qp.c) against exact and OSQP references.
+
+The solver is compiled into a shared library in a tmp dir and driven through
+ctypes (tests/qp_harness/ocp_qp_py.py); memory checks run a small C driver.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import shutil
+import subprocess
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from qp_harness import ocp_qp_py as H
+
+
+@pytest.fixture(scope="module")
+def lib(tmp_path_factory) -> ctypes.CDLL:
+    return H.load_library(H.compile_library(tmp_path_factory.mktemp("ocpqp")))
+
+
+@pytest.fixture(scope="module")
+def selftest(tmp_path_factory) -> Path:
+    return H.compile_selftest(tmp_path_factory.mktemp("ocpqp_selftest"))
+
+
+def solve(lib: ctypes.CDLL, prob: H.Problem, **kw) -> H.Result:
+    return H.Solver.for_problem(lib, prob).solve(prob, **kw)
+
+
+def assert_kkt(prob: H.Problem, res: H.Result, tol: float = 1e-7) -> None:
+    """Optimality of the returned primal-dual point, recomputed in numpy."""
+    k = H.kkt_residual(prob, res.sol)
+    assert k["stat"] < tol and k["dyn"] < tol and k["viol"] < tol and k["comp"] < tol, k
+    assert k["lam_min"] >= 0.0
+
+
+def assert_matches_osqp(prob: H.Problem, res: H.Result, tol: float = 1e-6) -> dict:
+    ref = H.solve_osqp(prob)
+    assert ref["status"] == "solved"
+    assert abs(res.obj - ref["obj"]) <= tol * max(1.0, abs(ref["obj"]))
+    assert np.abs(res.sol["u"] - ref["u"]).max() < tol
+    assert np.abs(res.sol["x"] - ref["x"]).max() < tol
+    return ref
+
+
+@pytest.mark.parametrize("N,nx,nu", [(1, 3, 1), (5, 4, 2), (20, 14, 7)])
+def test_unconstrained_lqr_is_exact(lib, rng, N, nx, nu):
+    prob = H.random_problem(rng, N=N, nx=nx, nu=nu, ng=0)
+    res = solve(lib, prob)
+    assert res.status == H.SOLVED and res.iter == 1  # one Newton step solves an LQ problem
+    u, x, pi = H.unconstrained_solution(prob)
+    assert np.abs(res.sol["u"] - u).max() < 1e-8
+    assert np.abs(res.sol["x"] - x).max() < 1e-8
+    # the dense KKT solve uses the opposite sign for the dynamics multipliers
+    assert np.abs(res.sol["pi"] + pi).max() < 1e-8
+
+
+def test_semidefinite_state_cost_is_exact(lib, rng):
+    """Rank-deficient Q (Gauss-Newton) with Q_t = 0 at some nodes."""
+    prob = H.random_problem(rng, ng=0)
+    prob.Q[3:8] = 0.0
+    prob.S[3:8] = 0.0
+    res = solve(lib, prob)
+    assert res.status == H.SOLVED
+    u, x, _ = H.unconstrained_solution(prob)
+    assert np.abs(res.sol["u"] - u).max() < 1e-8
+
+
+@pytest.mark.parametrize("ng,active", [(1, 0.5), (5, 0.3), (12, 0.2)])
+def test_active_rows_match_osqp(lib, rng, ng, active):
+    prob = H.random_problem(rng, ng=ng, active_fraction=active)
+    res = solve(lib, prob)
+    assert res.status == H.SOLVED
+    assert (res.sol["lam_lg"] > 1e-6).sum() > 0  # the problem really has active rows
+    assert_matches_osqp(prob, res)
+    assert_kkt(prob, res)
+
+
+def test_upper_rows_and_box_bounds_match_osqp(lib, rng):
+    prob = H.random_problem(rng, ng=5, ug=True, box=True)
+    res = solve(lib, prob)
+    assert res.status == H.SOLVED
+    assert res.sol["lam_ubu"].max() > 1e-6 or res.sol["lam_lbu"].max() > 1e-6
+    assert res.sol["lam_ubx"].max() > 1e-6
+    assert_matches_osqp(prob, res)
+    assert_kkt(prob, res)
+
+
+def test_elastic_mode_matches_osqp(lib, rng):
+    prob = H.random_problem(rng, ng=5, ug=True, box=True, elastic=True)
+    prob.w = [np.full(c.shape[0], 2.0) for c in prob.C]  # cheap slacks: some become positive
+    res = solve(lib, prob)
+    assert res.status == H.SOLVED
+    ref = assert_matches_osqp(prob, res)
+    assert np.abs(res.sol["s"] - ref["s"]).max() < 1e-6
+    assert_kkt(prob, res)
+
+
+def contradictory_rows(rng) -> H.Problem:
+    """c'x_5 >= 1 and -c'x_5 >= 0 cannot both hold."""
+    prob = H.random_problem(rng, ng=3)
+    c = rng.standard_normal(prob.nx)
+    prob.C[5] = np.vstack([prob.C[5], c, -c])
+    prob.lg[5] = np.concatenate([prob.lg[5], [1.0, 0.0]])
+    return prob
+
+
+def test_infeasible_rows_reported(lib, rng):
+    prob = contradictory_rows(rng)
+    res = solve(lib, prob)
+    assert res.status == H.INFEASIBLE
+    assert all(np.isfinite(v).all() for v in res.sol.values())
+
+
+def test_unreachable_state_bound_reported(lib, rng):
+    prob = H.random_problem(rng, ng=2, box=True)
+    prob.lbx[1, 3] = 10.0  # x_1 = B u_0 + b_0 with |u_0| bounded cannot get there
+    assert H.solve_osqp(prob)["status"] == "primal infeasible"
+    res = solve(lib, prob)
+    assert res.status == H.INFEASIBLE
+    assert all(np.isfinite(v).all() for v in res.sol.values())
+
+
+def test_lower_above_upper_is_infeasible_without_elastic(lib, rng):
+    prob = H.random_problem(rng, ng=2, ug=True)
+    prob.ug[4][1] = prob.lg[4][1] - 1.0
+    assert solve(lib, prob).status == H.INFEASIBLE
+
+
+def test_elastic_mode_makes_infeasible_rows_finite(lib, rng):
+    prob = contradictory_rows(rng)
+    prob.w = [np.full(c.shape[0], 10.0) for c in prob.C]
+    res = solve(lib, prob)
+    assert res.status == H.SOLVED
+    offs = np.cumsum([0] + prob.ng)
+    s5 = res.sol["s"][offs[5]:offs[6]]
+    assert s5[-2:].sum() == pytest.approx(1.0, abs=1e-7)  # the cheapest repair
+    assert (res.sol["s"] >= -1e-9).all()
+    assert_matches_osqp(prob, res)
+    assert_kkt(prob, res)
+
+
+@pytest.mark.parametrize("field,index", [("A", (3, 1, 2)), ("Q", (4, 0, 0)), ("q", (2, 1)),
+                                         ("b", (0, 0)), ("R", (1, 2, 2))])
+def test_nan_data_is_an_input_error(lib, rng, field, index):
+    prob = H.random_problem(rng, ng=2)
+    getattr(prob, field)[index] = np.nan
+    res = solve(lib, prob)
+    assert res.status == H.ERR_INPUT
+
+
+def test_nan_bounds_and_bad_bounds_are_input_errors(lib, rng):
+    prob = H.random_problem(rng, ng=2, box=True)
+    prob.lg[3][0] = np.nan
+    assert solve(lib, prob).status == H.ERR_INPUT
+    prob = H.random_problem(rng, ng=2, box=True)
+    prob.lbu[2, 1] = prob.ubu[2, 1] + 1.0
+    assert solve(lib, prob).status == H.ERR_INPUT
+    prob = H.random_problem(rng, ng=2)
+    prob.lg[1][0] = np.inf
+    assert solve(lib, prob).status == H.ERR_INPUT
+
+
+def test_invalid_dims_rejected(lib):
+    for N, nx, nu, ng in [(0, 2, 1, [0]), (2, 2, 1, [1, 0, 0]), (2, 0, 1, [0, 0, 0])]:
+        dims = H.Dims(N, nx, nu, (ctypes.c_int * len(ng))(*ng), 0)
+        assert lib.csqp_qp_create(ctypes.byref(dims)) is None
+        assert lib.csqp_qp_workspace_size(ctypes.byref(dims)) == 0
+
+
+def test_infinite_bounds_disable_rows(lib, rng):
+    prob = H.random_problem(rng, ng=4)
+    free = replace(prob, C=[np.zeros((0, prob.nx))] * (prob.N + 1),
+                   lg=[np.zeros(0)] * (prob.N + 1))
+    prob.lg = [np.full(lg.shape, -np.inf) for lg in prob.lg]
+    res, ref = solve(lib, prob), solve(lib, free)
+    assert res.status == H.SOLVED
+    assert np.abs(res.sol["u"] - ref.sol["u"]).max() < 1e-9
+    assert (res.sol["lam_lg"] == 0.0).all()
+
+
+def test_warm_start_saves_iterations(lib, rng):
+    prob = H.random_problem(rng, ng=5, box=True)
+    solver = H.Solver.for_problem(lib, prob)
+    first = solver.solve(prob)
+    # next SQP iteration: slightly different data, same active set
+    nxt = replace(prob, q=prob.q + 1e-3 * rng.standard_normal(prob.q.shape))
+    cold = solver.solve(nxt)
+    warm = solver.solve(nxt, guess=first.sol)
+    assert cold.status == warm.status == H.SOLVED
+    assert warm.iter < cold.iter
+    assert np.abs(warm.sol["u"] - cold.sol["u"]).max() < 1e-6
+
+
+def test_history_and_stats(lib, rng):
+    prob = H.random_problem(rng, ng=5)
+    res = solve(lib, prob, hist_cap=100)
+    assert res.hist.shape == (res.iter, H.HIST_COLS)
+    assert res.hist[0, 0] > res.res_stat and res.res_stat <= 1e-8 and res.res_comp <= 1e-8
+    assert ((res.hist[:, 3] > 0) & (res.hist[:, 3] <= 1)).all()  # step lengths
+    capped = solve(lib, prob, max_iter=2)
+    assert capped.status == H.MAX_ITER and capped.iter == 2
+
+
+def test_user_memory_workspace(lib, rng):
+    prob = H.random_problem(rng, ng=5, box=True)
+    ng = np.array(prob.ng, dtype=np.int32)
+    dims = H.Dims(prob.N, prob.nx, prob.nu, ng.ctypes.data_as(ctypes.POINTER(ctypes.c_int)),
+                  prob.flags)
+    size = lib.csqp_qp_workspace_size(ctypes.byref(dims))
+    lib.csqp_qp_init.restype = ctypes.c_void_p
+    lib.csqp_qp_init.argtypes = [ctypes.c_void_p, ctypes.c_size_t, ctypes.POINTER(H.Dims)]
+    buf = np.zeros(size // 8 + 1)
+    assert lib.csqp_qp_init(buf.ctypes.data, size - 8, ctypes.byref(dims)) is None
+    ws = lib.csqp_qp_init(buf.ctypes.data, size, ctypes.byref(dims))
+    assert ws
+    solver = H.Solver.for_problem(lib, prob)
+    ref = solver.solve(prob)
+    solver.lib.csqp_qp_free(solver.ws)
+    solver.ws = ws  # the caller-memory workspace; free() is a no-op for it
+    res = solver.solve(prob)
+    solver.ws = None
+    assert res.status == H.SOLVED and np.array_equal(res.sol["u"], ref.sol["u"])
+
+
+def test_native_build_agrees(tmp_path, rng):
+    fast = H.load_library(H.compile_library(tmp_path, flags=["-O3", "-march=native"]))
+    prob = H.random_problem(rng, ng=12, ug=True, box=True, elastic=True)
+    res = solve(fast, prob)
+    assert res.status == H.SOLVED
+    assert_kkt(prob, res)
+
+
+def run_selftest(cmd: list[str], tmp_path: Path, rng) -> subprocess.CompletedProcess:
+    prob = H.random_problem(rng, ng=5, ug=True, box=True, elastic=True)
+    path = tmp_path / "problem.bin"
+    H.write_problem(prob, path)
+    return subprocess.run([*cmd, str(path)], capture_output=True, text=True, timeout=120)
+
+
+def test_no_heap_allocation_in_solve(selftest, tmp_path, rng):
+    out = run_selftest([str(selftest)], tmp_path, rng)
+    assert out.returncode == 0, out.stderr
+    assert "mallocs_in_create=1" in out.stdout
+    assert "mallocs_in_solve=0" in out.stdout
+    assert out.stdout.count("status=0") == 2  # cold and warm-started solve
+
+
+@pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind not installed")
+def test_valgrind_memcheck_clean(selftest, tmp_path, rng):
+    out = run_selftest(["valgrind", "--error-exitcode=9", "--leak-check=full",
+                        "--errors-for-leak-kinds=definite", str(selftest)], tmp_path, rng)
+    assert out.returncode == 0, out.stderr
+    assert "ERROR SUMMARY: 0 errors" in out.stderr
+    assert "mallocs_in_solve=0" in out.stdout
+
+
+def test_sanitizers_clean(tmp_path, rng):
+    exe = H.compile_selftest(tmp_path, flags=["-O1", "-g", "-fsanitize=address,undefined",
+                                              "-fno-sanitize-recover=all",
+                                              "-fno-omit-frame-pointer"])
+    out = run_selftest([str(exe)], tmp_path, rng)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.count("status=0") == 2
