@@ -50,9 +50,9 @@ def _python(ocp: OCP, scenario: Scenario, robot: Robot, K: int) -> Solver:
 
 
 def _native(ocp: OCP, scenario: Scenario, robot: Robot, K: int) -> Solver:
-    from csqp.native import native_solver
+    from csqp.closed_loop import make_solver  # the generated C through the project's one entry point
 
-    return native_solver(ocp, tolerance=scenario.solver.sqp_termination_tolerance)
+    return make_solver(ocp, "native", scenario.solver.sqp_termination_tolerance)
 
 
 def _crocoddyl(penalty: float | None) -> Callable[[OCP, Scenario, Robot, int], Solver]:
@@ -99,9 +99,9 @@ def unavailable(method: Method) -> str:
             return f"missing {', '.join(missing)} (anchors run in .venv-anchor: scripts/setup_anchor_env.sh)"
     if method.needs == "native":
         try:
-            import csqp.native  # noqa: F401
+            from csqp.native import native_solver  # noqa: F401  (what closed_loop.make_solver calls)
         except Exception as error:  # not built / not yet written: skip, say why
-            return f"csqp.native does not import ({type(error).__name__}: {error})"
+            return f"csqp.native.native_solver does not import ({type(error).__name__}: {error})"
     return ""
 
 
