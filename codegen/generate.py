@@ -97,14 +97,24 @@ def generate(
     progress: Progress | None = None,
 ) -> Generated:
     """Write the solver for `scenario` with K collision pairs (None: the scenario's default) into out_dir."""
-    start = time.perf_counter()
     say = progress or (lambda message: None)
-    scenario_arg = scenario if not isinstance(scenario, Scenario) else scenario.name
+    scenario_arg = scenario if not isinstance(scenario, Scenario) else scenario.source
     scenario = scenario if isinstance(scenario, Scenario) else load(resolve(scenario))
     say(f"building the OCP of {scenario.name}")
-    robot = load_panda(scenario)
-    ocp = OCP(scenario, robot, OcpOptions(K=K))
-    name = name or default_name(scenario_arg, ocp.K)
+    ocp = OCP(scenario, load_panda(scenario), OcpOptions(K=K))
+    return generate_ocp(ocp, out_dir, name or default_name(scenario_arg, ocp.K), progress)
+
+
+def solver_name(ocp: OCP) -> str:
+    """`<scenario file stem>_k<K>`, with `_pen` for the penalty formulation."""
+    return default_name(ocp.scenario.source, ocp.K) + ("" if ocp.hard else "_pen")
+
+
+def generate_ocp(ocp: OCP, out_dir: Path | str, name: str, progress: Progress | None = None) -> Generated:
+    """Write the solver of an OCP (hard or penalty form) into out_dir."""
+    start = time.perf_counter()
+    say = progress or (lambda message: None)
+    scenario = ocp.scenario
     if not re.fullmatch(r"[A-Za-z][A-Za-z0-9_]*", name):
         raise ValueError(f"solver name {name!r} is not a C identifier")
     out = Path(out_dir)
@@ -127,7 +137,7 @@ def generate(
     box_note = (" | nu_u (N*NU)" if ocp.torque_limits else "") + (" | nu_x (N*NX)" if ocp.joint_limits else "")
     generated_sources = [f"{f.name()}.c" for f in functions]
     values = {
-        "NAME": name, "UPPER": name.upper(), "SCENARIO": scenario.name, "SCENARIO_ARG": str(Path(str(scenario_arg)).stem),
+        "NAME": name, "UPPER": name.upper(), "SCENARIO": scenario.name, "SCENARIO_ARG": Path(str(scenario.source)).stem,
         "K": str(ocp.K), "N": str(ocp.N), "NX": str(ocp.nx), "NU": str(ocp.nu), "NQ": str(ocp.nq), "NG": str(ocp.ng),
         "NP": str(ocp.layout.size), "N_OBSTACLES": str(ocp.layout.n_obstacles), "N_DUALS": str(n_duals),
         "DUALS_BOX_NOTE": box_note, "DT": repr(float(ocp.dt)), "P_EPS": str(ocp.layout.eps),

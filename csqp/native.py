@@ -1,0 +1,218 @@
+"""ctypes binding of a generated C solver (`csqp generate`) behind the common Solver interface.
+
+`NativeSolver` loads a built lib<name>.so and needs no generator; `native_solver(ocp)` builds
+one on demand (importing the generator lazily, and caching by content in the csqp cache). Inputs the C API
+rejects (NaN, wrong shapes) come back as Status.BAD_INPUT with a message, as from the Python
+reference; arguments outside the API's range raise ValueError; anything else raises NativeError.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import weakref
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from csqp.cbuild import _print_progress
+from csqp.ocp import OCP, Params
+from csqp.solver import Result, Status, WarmStart
+
+_STATUS = {0: Status.CONVERGED, 1: Status.MAX_ITER, 2: Status.TIME_BUDGET, 3: Status.QP_FAILED, 4: Status.INFEASIBLE}
+ERR_NULL, ERR_NONFINITE, ERR_ARGUMENT, ERR_NO_X0, ERR_EVAL = -1, -2, -3, -4, -5
+MAX_ITER_CAP = 1000
+
+
+class NativeError(RuntimeError):
+    """The C library reported an error that is not the caller's input."""
+
+
+class _Stats(ctypes.Structure):
+    _fields_ = [
+        ("iterations", ctypes.c_int), ("qp_iterations", ctypes.c_int), ("elastic", ctypes.c_int),
+        ("kkt", ctypes.c_double), ("cost", ctypes.c_double), ("max_violation", ctypes.c_double),
+        ("max_slack", ctypes.c_double), ("t_total", ctypes.c_double), ("t_derivatives", ctypes.c_double),
+        ("t_qp", ctypes.c_double), ("t_line_search", ctypes.c_double),
+    ]  # fmt: skip
+
+
+class _Options(ctypes.Structure):
+    _fields_ = [(n, ctypes.c_double) for n in ("tolerance", "elastic_weight", "filter_margin", "min_step")]
+
+
+_P = ctypes.POINTER(ctypes.c_double)
+_SIGNATURES = {  # name: (restype, argtypes); handle arguments are c_void_p
+    "create": (ctypes.c_void_p, []),
+    "free": (None, [ctypes.c_void_p]),
+    "dimensions": (ctypes.c_int, [ctypes.POINTER(ctypes.c_int)]),
+    "get_options": (ctypes.c_int, [ctypes.c_void_p, ctypes.POINTER(_Options)]),
+    "set_options": (ctypes.c_int, [ctypes.c_void_p, ctypes.POINTER(_Options)]),
+    "set_x0": (ctypes.c_int, [ctypes.c_void_p, _P]),
+    "set_params": (ctypes.c_int, [ctypes.c_void_p, _P]),
+    "set_warm_start": (ctypes.c_int, [ctypes.c_void_p, _P, _P, _P]),
+    "reset_warm_start": (ctypes.c_int, [ctypes.c_void_p]),
+    "shift_warm_start": (ctypes.c_int, [ctypes.c_void_p]),
+    "solve": (ctypes.c_int, [ctypes.c_void_p, ctypes.c_int, ctypes.c_double]),
+    "get_xs": (ctypes.c_int, [ctypes.c_void_p, _P]),
+    "get_us": (ctypes.c_int, [ctypes.c_void_p, _P]),
+    "get_duals": (ctypes.c_int, [ctypes.c_void_p, _P]),
+    "get_constraints": (ctypes.c_int, [ctypes.c_void_p, _P]),
+    "get_stats": (ctypes.c_int, [ctypes.c_void_p, ctypes.POINTER(_Stats)]),
+    "status_string": (ctypes.c_char_p, [ctypes.c_int]),
+}
+
+
+def _ptr(array: np.ndarray | None):
+    return None if array is None else array.ctypes.data_as(_P)
+
+
+def _doubles(values, shape: tuple[int, ...]) -> np.ndarray:
+    return np.ascontiguousarray(np.asarray(values, dtype=float).reshape(shape))
+
+
+class NativeLibrary:
+    """The C functions of one generated solver, prefixed by its name."""
+
+    def __init__(self, path: Path | str, name: str):
+        self.path, self.name = Path(path), name
+        self._dll = ctypes.CDLL(str(self.path))
+        for short, (restype, argtypes) in _SIGNATURES.items():
+            function = getattr(self._dll, f"{name}_{short}")
+            function.restype, function.argtypes = restype, argtypes
+            setattr(self, short, function)
+
+    def message(self, code: int) -> str:
+        return self.status_string(code).decode()
+
+
+class NativeSolver:
+    """A generated C solver behind the Solver interface: solve(x0, params, warm_start) -> Result."""
+
+    def __init__(self, library: NativeLibrary, ocp: OCP, max_iter: int = 100, time_budget: float = math.inf, tolerance: float = 1e-6):
+        self.lib, self.ocp = library, ocp
+        self.max_iter, self.time_budget = max_iter, time_budget
+        dims = (ctypes.c_int * 6)()
+        library.dimensions(dims)
+        expected = (ocp.N, ocp.nx, ocp.nu, ocp.ng, ocp.layout.size)
+        if tuple(dims[:5]) != expected:
+            raise NativeError(f"{library.path} was generated for (N, nx, nu, ng, np) = {tuple(dims[:5])}, the OCP has {expected}")
+        self.n_duals = dims[5]
+        handle = library.create()
+        if not handle:
+            raise MemoryError(f"{library.name}_create failed")
+        self._handle = ctypes.c_void_p(handle)
+        self._finalizer = weakref.finalize(self, library.free, self._handle)
+        options = _Options()
+        self._check(library.get_options(self._handle, ctypes.byref(options)))
+        options.tolerance = tolerance
+        self._check(library.set_options(self._handle, ctypes.byref(options)))
+
+    def _check(self, code: int) -> int:
+        if code == ERR_ARGUMENT:
+            raise ValueError(f"{self.lib.name}: {self.lib.message(code)}")
+        if code < 0:
+            raise NativeError(f"{self.lib.name}: {self.lib.message(code)}")
+        return code
+
+    def _bad_input(self, warm_start: WarmStart | None, message: str) -> Result:
+        """Like SQPSolver: the warm start if it is usable, else a gravity hold at the scenario's start."""
+        o = self.ocp
+        if warm_start is not None and self._warm_start_problem(warm_start) == "":
+            xs, us = warm_start.xs.copy(), warm_start.us.copy()
+        else:
+            x = np.concatenate([o.x_init()[: o.nq], np.zeros(o.nq)])
+            gravity = np.array(o.gravity(x[: o.nq])).ravel()
+            xs, us = np.tile(x, (o.N + 1, 1)), np.tile(gravity, (o.N, 1))
+        return Result(xs, us, Status.BAD_INPUT, 0, 0, math.inf, math.inf, math.inf, message=message)
+
+    def _warm_start_problem(self, warm_start: WarmStart) -> str:
+        o = self.ocp
+        if np.shape(warm_start.xs) != (o.N + 1, o.nx) or np.shape(warm_start.us) != (o.N, o.nu):
+            return f"warm start must have xs ({o.N + 1}, {o.nx}) and us ({o.N}, {o.nu})"
+        if not (np.all(np.isfinite(warm_start.xs)) and np.all(np.isfinite(warm_start.us))):
+            return "warm start contains NaN or inf"
+        return ""
+
+    def solve(
+        self,
+        x0: np.ndarray,
+        params: Params,
+        warm_start: WarmStart | None = None,
+        max_iter: int | None = None,
+        time_budget: float | None = None,
+    ) -> Result:
+        o, lib, h = self.ocp, self.lib, self._handle
+        max_iter = self.max_iter if max_iter is None else int(max_iter)
+        budget = self.time_budget if time_budget is None else float(time_budget)
+        if not 0 <= max_iter <= MAX_ITER_CAP or not budget > 0:
+            raise ValueError(f"need 0 <= max_iter <= {MAX_ITER_CAP} and time_budget > 0, got {max_iter}, {budget}")
+        try:
+            p = _doubles(params.vector(o.layout), (o.layout.size,))
+        except ValueError as error:
+            return self._bad_input(warm_start, str(error))
+        x0 = np.asarray(x0, dtype=float)
+        if x0.shape != (o.nx,):
+            return self._bad_input(warm_start, f"x0 must have shape ({o.nx},), got {x0.shape}")
+        if warm_start is not None and (problem := self._warm_start_problem(warm_start)):
+            return self._bad_input(warm_start, problem)
+        x0 = _doubles(x0, (o.nx,))
+        for code, what in ((lib.set_x0(h, _ptr(x0)), "x0"), (lib.set_params(h, _ptr(p)), "the parameter vector")):
+            if code == ERR_NONFINITE:
+                return self._bad_input(warm_start, f"{what} contains NaN or inf")
+            self._check(code)
+        if warm_start is None:
+            self._check(lib.reset_warm_start(h))
+        else:
+            duals = warm_start.duals
+            duals = _doubles(duals, (self.n_duals,)) if duals is not None and np.shape(duals) == (self.n_duals,) else None
+            xs, us = _doubles(warm_start.xs, (o.N + 1, o.nx)), _doubles(warm_start.us, (o.N, o.nu))
+            code = lib.set_warm_start(h, _ptr(xs), _ptr(us), _ptr(duals))
+            if code == ERR_NONFINITE:
+                return self._bad_input(warm_start, "warm start duals contain NaN or inf")
+            self._check(code)
+        status = self._check(lib.solve(h, max_iter, budget))
+        return self._result(_STATUS[status])
+
+    def _result(self, status: Status) -> Result:
+        o, lib, h = self.ocp, self.lib, self._handle
+        xs, us, duals = np.empty((o.N + 1, o.nx)), np.empty((o.N, o.nu)), np.empty(self.n_duals)
+        for getter, array in ((lib.get_xs, xs), (lib.get_us, us), (lib.get_duals, duals)):
+            self._check(getter(h, _ptr(array)))
+        stats = _Stats()
+        self._check(lib.get_stats(h, ctypes.byref(stats)))
+        timings = {"derivatives": stats.t_derivatives, "qp": stats.t_qp, "line_search": stats.t_line_search, "total": stats.t_total}
+        return Result(
+            xs=xs, us=us, status=status, iterations=stats.iterations, qp_iterations=stats.qp_iterations, kkt=stats.kkt,
+            cost=stats.cost, max_violation=stats.max_violation, elastic=bool(stats.elastic), max_slack=stats.max_slack,
+            timings=timings, duals=duals,
+        )  # fmt: skip
+
+    def constraints(self) -> np.ndarray:
+        """(N, ng): d - eps at nodes 1..N of the last solve's final iterate."""
+        g = np.empty((self.ocp.N, self.ocp.ng))
+        self._check(self.lib.get_constraints(self._handle, _ptr(g)))
+        return g
+
+
+_built: dict[tuple, tuple[Path, str]] = {}  # per process: (library, name) of each OCP form already built
+
+
+def native_solver(
+    ocp: OCP,
+    tolerance: float = 1e-6,
+    max_iter: int = 100,
+    time_budget: float = math.inf,
+    cache_dir: Path | None = None,
+    progress: Callable[[str], None] | None = _print_progress,
+) -> NativeSolver:
+    """The generated C solver of `ocp`, generated and compiled on first use (cached by content)."""
+    key = (ocp.scenario.source, ocp.K, ocp.options, None if cache_dir is None else str(cache_dir))
+    if key not in _built:
+        from codegen.build import build  # the generator is only needed to build
+
+        built = build(ocp, cache_dir=cache_dir, progress=progress)
+        _built[key] = (built.library, built.name)
+    library, name = _built[key]
+    return NativeSolver(NativeLibrary(library, name), ocp, max_iter, time_budget, tolerance)
