@@ -9,13 +9,17 @@
 // to B and l = R^T (w - p) the witness point in the shape's frame, dd/dp_b = n, dd/dR_b[i,j] =
 // n_i l_b[j], and the opposite signs for A (same as csqp/geometry/coal_callback.py).
 //
-// Re-entrant: the only global state is the shape table, built once (thread-safe function-local
-// static) from the generated coal_shapes.h. Each call uses a stack GJKSolver; coal's EPA resizes
-// its std::vector storage on that solver when the shapes penetrate, so penetrating calls allocate.
+// Re-entrant: the shape table is built once (thread-safe function-local static) from the generated
+// coal_shapes.h; the only other state is per-thread solver scratch (see solvers()). After the first
+// call on a thread, closed-form pairs (capsule/sphere/capsule-capsule, cylinder-sphere) do not
+// allocate. GJK/EPA pairs (box, ellipsoid, convex mesh) still make 2-3 small allocations per call
+// inside coal: its release-mode COAL_ASSERT constructs the exception object (and message string)
+// even when the check passes. Avoiding that would need a patched coal.
 // Errors (bad pair index, non-finite input or result, coal exceptions) return 1, never abort.
 
 #include <cmath>
 #include <memory>
+#include <stdexcept>
 #include <vector>
 
 #include <coal/collision_data.h>
@@ -36,7 +40,7 @@ struct ShapeSpec {
   unsigned int n_vertices;
 };
 
-#include "coal_shapes.h"  // CSQP_GJK_TOLERANCE, CSQP_EPA_TOLERANCE, csqp_shape_table[][2]
+#include "coal_shapes.h"  // CSQP_*_TOLERANCE, csqp_shape_table[][2]
 
 constexpr casadi_int kNumPairs = sizeof(csqp_shape_table) / sizeof(csqp_shape_table[0]);
 
@@ -63,8 +67,12 @@ struct Table {
   coal::DistanceRequest request;
   Table() {
     for (casadi_int i = 0; i < kNumPairs; ++i)
-      for (int k = 0; k < 2; ++k) geometry.push_back(make_geometry(csqp_shape_table[i][k]));
+      for (int k = 0; k < 2; ++k) {
+        geometry.push_back(make_geometry(csqp_shape_table[i][k]));
+        if (!geometry.back()) throw std::invalid_argument("unknown shape kind");
+      }
     request.enable_signed_distance = true;
+    request.gjk_initial_guess = coal::GJKInitialGuess::DefaultGuess;  // no warm start from earlier calls
     request.gjk_tolerance = CSQP_GJK_TOLERANCE;
     request.epa_tolerance = CSQP_EPA_TOLERANCE;
   }
@@ -82,6 +90,21 @@ coal::Transform3s to_transform(const casadi_real* pose) {
   return coal::Transform3s(R, coal::Vec3s(pose[0], pose[1], pose[2]));
 }
 
+// One ComputeDistance per pair and thread. Each owns a GJKSolver whose EPA and support-function
+// storage is then allocated on first use instead of on every call (coal::distance builds a fresh
+// solver per call), and no two threads share a solver. With GJK warm starts disabled (see Table)
+// the cached solvers carry no state from one call to the next that could change a result.
+std::vector<coal::ComputeDistance>& solvers(const Table& t) {
+  thread_local std::vector<coal::ComputeDistance> per_pair = [&t] {
+    std::vector<coal::ComputeDistance> v;
+    v.reserve(kNumPairs);
+    for (casadi_int i = 0; i < kNumPairs; ++i)
+      v.emplace_back(t.geometry[2 * i].get(), t.geometry[2 * i + 1].get());
+    return v;
+  }();
+  return per_pair;
+}
+
 // Runs the query for arg = (pair_index, pose_a, pose_b); false on any unusable input or result.
 bool query(const casadi_real** arg, coal::DistanceResult& result) {
   if (!arg[1] || !arg[2]) return false;  // a structurally zero pose has no rotation
@@ -91,14 +114,16 @@ bool query(const casadi_real** arg, coal::DistanceResult& result) {
     if (!std::isfinite(arg[1][k]) || !std::isfinite(arg[2][k])) return false;
   try {
     const Table& t = table();
-    const casadi_int pair = static_cast<casadi_int>(index);
-    coal::distance(t.geometry[2 * pair].get(), to_transform(arg[1]), t.geometry[2 * pair + 1].get(),
-                   to_transform(arg[2]), t.request, result);
+    solvers(t)[static_cast<std::size_t>(index)](to_transform(arg[1]), to_transform(arg[2]), t.request,
+                                               result);
   } catch (...) {  // coal reports internal inconsistencies with exceptions; never cross into C
     return false;
   }
-  return std::isfinite(result.min_distance) && result.nearest_points[0].allFinite() &&
-         result.nearest_points[1].allFinite() && std::abs(result.normal.squaredNorm() - 1.0) < 1e-6;
+  // w_b - w_a = d n must hold; this also rejects coal's "no answer" (+-DBL_MAX distance, NaN
+  // witness points), as every comparison with NaN is false.
+  const coal::Vec3s gap = result.nearest_points[1] - result.nearest_points[0];
+  return std::abs(result.normal.squaredNorm() - 1.0) < 1e-6 &&
+         std::abs(result.normal.dot(gap) - result.min_distance) < CSQP_CONSISTENCY_TOLERANCE;
 }
 
 const casadi_int kScalar[3] = {1, 1, 1};             // dense 1x1

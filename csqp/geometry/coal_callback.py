@@ -18,10 +18,14 @@ import numpy as np
 
 from csqp.shapes import Shape
 
-# Tighter than coal's 1e-6 defaults so that the analytic Jacobian agrees with finite differences
-# on curved shapes (ellipsoid, cylinder) and in penetration (EPA). The C++ external uses the same.
-GJK_TOLERANCE = 1e-9
-EPA_TOLERANCE = 1e-9
+# GJK's tolerance bounds the distance error; the witness normal (hence the Jacobian) is only about
+# its square root accurate on curved shapes, so it is much tighter than coal's 1e-6 default. EPA
+# fails outright (coal then reports -DBL_MAX) on some ellipsoid penetrations below ~1e-8, so EPA
+# stays near its default. The C++ external is built with the same values.
+GJK_TOLERANCE = 1e-12
+EPA_TOLERANCE = 1e-7
+# coal's witness data must satisfy w_b - w_a = d n; beyond this (m) the result is not trusted.
+CONSISTENCY_TOLERANCE = 1e-6
 
 
 class DistanceError(RuntimeError):
@@ -36,6 +40,8 @@ def distance_request():
     request.enable_signed_distance = True
     request.gjk_tolerance = GJK_TOLERANCE
     request.epa_tolerance = EPA_TOLERANCE
+    # A reused solver must not warm-start from the previous call: results stay history-independent.
+    request.gjk_initial_guess = coal.GJKInitialGuess.DefaultGuess
     return request
 
 
@@ -57,7 +63,9 @@ class _CoalPair:
         import coal
 
         self.label = f"{name!r} ({shape_a} vs {shape_b})"
-        self._compute = coal.ComputeDistance(shape_a.to_coal(), shape_b.to_coal())
+        # ComputeDistance keeps raw pointers: the geometries must live as long as it does.
+        self._geometries = (shape_a.to_coal(), shape_b.to_coal())
+        self._compute = coal.ComputeDistance(*self._geometries)
         self._request = distance_request()
         self._result = coal.DistanceResult()
         self._tf_a = coal.Transform3s()  # reused: setting is cheaper than constructing
@@ -65,33 +73,35 @@ class _CoalPair:
 
     def distance(self, pose_a: np.ndarray, pose_b: np.ndarray) -> float:
         """Signed distance; raises DistanceError rather than ever returning NaN."""
-        # One dot product catches NaN/inf anywhere in either pose (and absurdly large entries).
-        if not math.isfinite(pose_a @ pose_a + pose_b @ pose_b):
+        # Dot products catch NaN/inf anywhere in either pose (and absurdly large entries); `.dot` is
+        # several times cheaper than `@` on such tiny arrays.
+        if not math.isfinite(pose_a.dot(pose_a) + pose_b.dot(pose_b)):
             raise DistanceError(f"coal distance {self.label}: non-finite pose input")
         self._tf_a.setTranslation(pose_a[:3])
         self._tf_a.setRotation(pose_a[3:].reshape(3, 3, order="F"))
         self._tf_b.setTranslation(pose_b[:3])
         self._tf_b.setRotation(pose_b[3:].reshape(3, 3, order="F"))
+        self._result.clear()  # coal only keeps a result if it beats the stored minimum
         try:
             d = self._compute(self._tf_a, self._tf_b, self._request, self._result)
         except Exception as exc:  # coal reports internal inconsistencies as C++ exceptions
             raise DistanceError(f"coal distance {self.label}: coal failed: {exc}") from exc
-        if not math.isfinite(d):
-            raise DistanceError(f"coal distance {self.label}: non-finite result d={d}")
+        res = self._result
+        normal = res.normal
+        gap = res.getNearestPoint2() - res.getNearestPoint1()
+        # Also catches coal's "no answer" (+-DBL_MAX distance, NaN witness points); NaN fails every test.
+        if not (abs(normal.dot(normal) - 1.0) < 1e-6 and abs(normal.dot(gap) - d) < CONSISTENCY_TOLERANCE):
+            raise DistanceError(
+                f"coal distance {self.label}: unusable result d={d}, normal={normal}, "
+                f"witness points {res.getNearestPoint1()}, {res.getNearestPoint2()}"
+            )
         return d
 
     def jacobian(self, pose_a: np.ndarray, pose_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Gradients w.r.t. both poses from the witness points and normal of a fresh query."""
+        """Gradients w.r.t. both poses from the witness points and normal of a fresh, checked query."""
         self.distance(pose_a, pose_b)
         res = self._result
-        normal = res.normal
-        jac_a, jac_b = distance_jacobian(pose_a, pose_b, res.getNearestPoint1(), res.getNearestPoint2(), normal)
-        if not (abs(normal @ normal - 1.0) < 1e-6 and math.isfinite(jac_a @ jac_a + jac_b @ jac_b)):
-            raise DistanceError(
-                f"coal distance {self.label}: unusable witness data, normal={normal}, "
-                f"points {res.getNearestPoint1()}, {res.getNearestPoint2()}"
-            )
-        return jac_a, jac_b
+        return distance_jacobian(pose_a, pose_b, res.getNearestPoint1(), res.getNearestPoint2(), res.normal)
 
 
 _POSE = casadi.Sparsity.dense(12, 1)
@@ -126,8 +136,9 @@ class _CoalDistanceJacobian(casadi.Callback):
         pose_a = np.frombuffer(arg[0], dtype=np.float64)
         pose_b = np.frombuffer(arg[1], dtype=np.float64)
         jac_a, jac_b = self._pair.jacobian(pose_a, pose_b)
-        np.frombuffer(res[0], dtype=np.float64)[:] = jac_a
-        np.frombuffer(res[1], dtype=np.float64)[:] = jac_b
+        for buffer, value in zip(res, (jac_a, jac_b)):
+            if buffer is not None:  # CasADi passes None for an output it does not need (e.g. d/dp_b in d/dq)
+                np.frombuffer(buffer, dtype=np.float64)[:] = value
         return 0
 
 
@@ -141,7 +152,9 @@ class CoalDistance(casadi.Callback):
     def __init__(self, shape_a: Shape, shape_b: Shape, name: str, opts: dict | None = None) -> None:
         casadi.Callback.__init__(self)
         self._pair = _CoalPair(shape_a, shape_b, name)
-        self._jacobian: _CoalDistanceJacobian | None = None  # kept here so it is not collected
+        # Every Jacobian callback handed to CasADi is kept: CasADi does not own Python callbacks and
+        # may ask again (its cache holds weak references), while older expressions still use the first.
+        self._jacobians: list[_CoalDistanceJacobian] = []
         self.construct(name, opts or {})
 
     def get_n_in(self) -> int:
@@ -166,17 +179,17 @@ class CoalDistance(casadi.Callback):
         return True
 
     def eval_buffer(self, arg, res) -> int:
-        pose_a = np.frombuffer(arg[0], dtype=np.float64)
-        pose_b = np.frombuffer(arg[1], dtype=np.float64)
-        np.frombuffer(res[0], dtype=np.float64)[0] = self._pair.distance(pose_a, pose_b)
+        d = self._pair.distance(np.frombuffer(arg[0], dtype=np.float64), np.frombuffer(arg[1], dtype=np.float64))
+        if res[0] is not None:  # None when the caller needs none of this call's outputs
+            np.frombuffer(res[0], dtype=np.float64)[0] = d
         return 0
 
     def has_jacobian(self) -> bool:
         return True
 
     def get_jacobian(self, name: str, inames: list[str], onames: list[str], opts: dict) -> casadi.Function:
-        self._jacobian = _CoalDistanceJacobian(self._pair, name, opts)
-        return self._jacobian
+        self._jacobians.append(_CoalDistanceJacobian(self._pair, name, opts))
+        return self._jacobians[-1]
 
 
 def coal_distance_function(shape_a: Shape, shape_b: Shape, name: str) -> CoalDistance:
