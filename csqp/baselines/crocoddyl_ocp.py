@@ -13,6 +13,7 @@ Node 0: csqp's OCP does not constrain x_0 (it is the measured state). Here too: 
 model has no constraint manager, nodes 1..N-1 and the terminal node carry d - eps >= 0. (Stock
 mim-solvers examples constrain node 0 as well; with x_0 inside the margin that stalls CSQP.)
 
+The problem runs on one thread (crocoddyl's default is OpenMP over the nodes), like csqp.
 Only the library's `solve` call is timed (Result.timings["solve"]); parameter updates are not.
 """
 
@@ -120,6 +121,7 @@ def build_problem(scenario: Scenario, robot: Robot, K: int, penalty_weight: floa
     running = [models["first"][1]] + [models["running"][1]] * (N - 1)
     x0 = np.concatenate([scenario.q0, scenario.v0])
     problem = crocoddyl.ShootingProblem(x0, running, models["terminal"][1])
+    problem.nthreads = 1  # csqp is single-threaded, and OpenMP threads contend on a shared machine
     checked = models["running"][0] if penalty_weight is None else build_problem(scenario, robot, K, None, eps).constrained_model
     return CrocoddylOcp(problem, goals, geom, obstacle_ids, checked, eps, K)
 
