@@ -92,17 +92,18 @@ def _bounds(ocp: OCP) -> tuple[str, dict[str, str]]:
 def generate(
     scenario: Scenario | str | Path,
     K: int | None,
-    out_dir: Path | str,
+    out_dir: Path | str | None,
     name: str | None = None,
     progress: Progress | None = None,
 ) -> Generated:
-    """Write the solver for `scenario` with K collision pairs (None: the scenario's default) into out_dir."""
+    """Write the solver for `scenario` with K pairs (None: its default) into out_dir (None: generated/NAME)."""
     say = progress or (lambda message: None)
     scenario_arg = scenario if not isinstance(scenario, Scenario) else scenario.source
     scenario = scenario if isinstance(scenario, Scenario) else load(resolve(scenario))
     say(f"building the OCP of {scenario.name}")
     ocp = OCP(scenario, load_panda(scenario), OcpOptions(K=K))
-    return generate_ocp(ocp, out_dir, name or default_name(scenario_arg, ocp.K), progress)
+    name = name or default_name(scenario_arg, ocp.K)
+    return generate_ocp(ocp, Path("generated") / name if out_dir is None else out_dir, name, progress)
 
 
 def solver_name(ocp: OCP) -> str:

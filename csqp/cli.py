@@ -74,6 +74,21 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _generate(args: argparse.Namespace) -> int:
+    from codegen.build import make
+    from codegen.generate import generate
+
+    def say(message: str) -> None:
+        print(message, flush=True)
+
+    generated = generate(args.scenario, args.pairs, args.out, args.name, progress=say)
+    print(f"generation: {generated.seconds:.1f} s")
+    if not args.no_build:
+        seconds = make(generated.directory, "all", progress=say)
+        print(f"compilation: {seconds:.1f} s (make -j, -O2); try {generated.directory}/example")
+    return 0
+
+
 def _add_simulate_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO)
     parser.add_argument("--variant", default="static", help="static, moving_obstacle or ee_push (scenario variants)")
@@ -113,6 +128,14 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--open-loop", action="store_true", help="the scenario's open-loop problem (the only mode)")
     solve.add_argument("--json", default=None, help="write the solution and statistics as JSON")
     solve.set_defaults(run=_solve)
+
+    generate = commands.add_parser("generate", help="write (and build) the C solver of a scenario")
+    generate.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO)
+    generate.add_argument("--pairs", type=int, default=None, help="number of collision pairs K (scenario default)")
+    generate.add_argument("-o", "--out", default=None, help="output directory (default generated/NAME)")
+    generate.add_argument("--name", default=None, help="C prefix and library name (default <scenario>_k<K>)")
+    generate.add_argument("--no-build", action="store_true", help="only write the sources")
+    generate.set_defaults(run=_generate)
 
     bench = commands.add_parser("bench", help="all solvers side by side in the same closed loop (JSON, table, plot)")
     bench.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO)

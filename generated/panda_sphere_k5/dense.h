@@ -1,0 +1,48 @@
+/* Small dense linear-algebra kernels for the stage-wise QP solver.
+ *
+ * All matrices are column-major: element (i, j) of a matrix with leading
+ * dimension ld is a[i + j * ld]. Sizes are small (tens), so the kernels are
+ * plain loops; no BLAS dependency. The "padded" kernels work on columns
+ * whose row count np is a multiple of 4 (zero-filled past the logical size):
+ * their inner loops then have a fixed length of 4, which gcc vectorises even
+ * at -O2. */
+#ifndef CSQP_DENSE_H
+#define CSQP_DENSE_H
+
+#define CSQP_PAD4(n) (((n) + 3) & ~3)
+
+/* y += alpha A x, A is m x n. */
+void csqp_gemv_n(int m, int n, double alpha, const double *a, int lda, const double *x,
+                 double *y);
+/* y += alpha A' x, A is m x n (x has m entries, y has n). */
+void csqp_gemv_t(int m, int n, double alpha, const double *a, int lda, const double *x,
+                 double *y);
+/* y += S x, S symmetric n x n, only its lower triangle is read. */
+void csqp_symv_l(int n, const double *s, int lds, const double *x, double *y);
+/* y = L x and y = L' x, L lower triangular n x n; y must not alias x. */
+void csqp_trmv_ln(int n, const double *l, int ldl, const double *x, double *y);
+void csqp_trmv_lt(int n, const double *l, int ldl, const double *x, double *y);
+/* In-place solves L x = b and L' x = b, L lower triangular, nonzero diagonal. */
+void csqp_trsv_ln(int n, const double *l, int ldl, double *x);
+void csqp_trsv_lt(int n, const double *l, int ldl, double *x);
+
+/* Padded: y = X x, X is np x n (np % 4 == 0); y must not alias X or x. */
+void csqp_gemv_np(int np, int n, const double *a, int lda, const double *x, double *y);
+/* Padded: Y = X L, X is np x n, L lower triangular n x n; Y distinct from X, L. */
+void csqp_gemm_nl(int np, int n, const double *x, int ldx, const double *l, int ldl, double *y,
+                  int ldy);
+/* Padded: lower part of M += Y Y' for the columns j0 <= j < n, Y is np x k.
+ * Rows from j rounded down to a multiple of 4 are written, so a few upper
+ * entries of M change too (never read by the padded Cholesky). */
+void csqp_syrk_ln(int np, int j0, int n, int k, const double *y, int ldy, double *m, int ldm);
+/* Padded in-place lower Cholesky factor of the first n columns of the np-row
+ * symmetric matrix whose lower triangle is stored in a (rows past the matrix
+ * size must be zero; the strict upper triangle is overwritten with zeros).
+ * The first nstrict pivots must be positive (returns -1 - j for the first
+ * failing pivot j). Later pivots may be (numerically) zero: the matrix is then
+ * treated as positive semidefinite and the column is zeroed, which keeps
+ * L L' = A exact for PSD input; a clearly negative pivot (below -1e-6 times
+ * the diagonal entry) is a failure. Returns 0 on success. */
+int csqp_potrf_lp(int np, int n, int nstrict, double *a, int lda);
+
+#endif

@@ -1,0 +1,1037 @@
+/* Stage-wise QP solver: Mehrotra predictor-corrector interior point method
+ * with a square-root Riccati recursion for every Newton system. See ocp_qp.h
+ * for the problem, the data layout and the sign conventions. */
+#include "ocp_qp.h"
+
+#include "dense.h"
+
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+/* Inequalities are kept in one flat array of m entries, grouped in segments
+ * (empty when the flag is off). Each entry k reads val_k - d_k = t_k >= 0
+ * where val = (signed) D z:
+ *   LG : C_t x_t + s   (d = lg)      UG : -C_t x_t (d = -ug)   S : s (d = 0)
+ *   LBU: u  (d = lbu)  UBU: -u (d = -ubu)   LBX: x (d = lbx)  UBX: -x (d = -ubx) */
+enum { SEG_LG, SEG_UG, SEG_S, SEG_LBU, SEG_UBU, SEG_LBX, SEG_UBX, SEG_COUNT };
+
+#define STEP_FRACTION 0.995 /* fraction to the boundary */
+#define ALPHA_STALL 1e-10   /* steps shorter than this mean the method is stuck */
+#define EPS_INFEAS 1e-7     /* relative accuracy of a Farkas certificate */
+
+/* A primal-dual point (or step): u N*nu, x (N+1)*nx with x_0 = 0, s sum(ng),
+ * pi N*nx, t and lam m. */
+typedef struct {
+    double *u, *x, *s, *pi, *t, *lam;
+} qp_point;
+
+/* Right-hand side of a Newton system: stationarity (ru, rx, rs), dynamics,
+ * inequality residual val - d - t and complementarity target residual. */
+typedef struct {
+    double *ru, *rx, *rs, *rdyn, *rp, *rc;
+} qp_rhs;
+
+struct csqp_qp_ws {
+    int N, nx, nu, flags;
+    int np;            /* nu + nx padded to a multiple of 4: rows of the factor blocks */
+    int ngt, ngmax, m; /* sum(ng), max(ng), inequality count */
+    int seg[SEG_COUNT + 1]; /* segment offsets into the flat arrays */
+    int *ng, *ngoff;        /* N+1 each */
+    int owns_memory;
+
+    double *L;   /* N+1 blocks np x np: chol of [Rbar Sbar; Sbar' Qbar], P_t at (nu, nu) */
+    double *XT;  /* N blocks np x nx: [B_t A_t]' (zero padded), copied per solve */
+    double *Y;   /* np x (nx + ngmax) scratch: XT L_P and sqrt(W) C' columns */
+    double *tmp; /* np scratch */
+
+    qp_point it, st, cr; /* iterate, step, refinement correction */
+    qp_rhs res, cres;    /* KKT residuals at the iterate, residuals of the step */
+
+    /* per-solve inequality data and Newton weights */
+    double *d, *mask, *W, *yk, *val;
+    double *wg, *yg, *sden, *sg; /* per general row */
+    double *qt, *rt, *p, *wv;    /* Riccati right-hand sides and backward-pass vectors */
+};
+
+/* ---------------------------------------------------------------- layout */
+
+static int dims_valid(const csqp_qp_dims *dims)
+{
+    int t;
+    if (!dims || dims->N < 1 || dims->nx < 1 || dims->nu < 1 || !dims->ng)
+        return 0;
+    if (dims->flags & ~(CSQP_QP_UG | CSQP_QP_BOXU | CSQP_QP_BOXX | CSQP_QP_ELASTIC))
+        return 0;
+    if (dims->ng[0] != 0)
+        return 0;
+    for (t = 1; t <= dims->N; ++t)
+        if (dims->ng[t] < 0)
+            return 0;
+    return 1;
+}
+
+/* Computes the flat segment offsets; returns m. */
+static int segment_offsets(const csqp_qp_dims *dims, int ngt, int seg[SEG_COUNT + 1])
+{
+    const int N = dims->N, f = dims->flags;
+    int sz[SEG_COUNT], k;
+    sz[SEG_LG] = ngt;
+    sz[SEG_UG] = (f & CSQP_QP_UG) ? ngt : 0;
+    sz[SEG_S] = (f & CSQP_QP_ELASTIC) ? ngt : 0;
+    sz[SEG_LBU] = sz[SEG_UBU] = (f & CSQP_QP_BOXU) ? N * dims->nu : 0;
+    sz[SEG_LBX] = sz[SEG_UBX] = (f & CSQP_QP_BOXX) ? N * dims->nx : 0;
+    seg[0] = 0;
+    for (k = 0; k < SEG_COUNT; ++k)
+        seg[k + 1] = seg[k] + sz[k];
+    return seg[SEG_COUNT];
+}
+
+/* Carves the workspace out of mem (or just measures it when ws == NULL). */
+static size_t layout(const csqp_qp_dims *dims, struct csqp_qp_ws *ws, char *mem)
+{
+    const int N = dims->N, nx = dims->nx, nu = dims->nu, np = CSQP_PAD4(nx + nu);
+    int t, ngt = 0, ngmax = 0, seg[SEG_COUNT + 1], m;
+    size_t off = 0;
+    for (t = 0; t <= N; ++t) {
+        ngt += dims->ng[t];
+        if (dims->ng[t] > ngmax)
+            ngmax = dims->ng[t];
+    }
+    m = segment_offsets(dims, ngt, seg);
+
+#define CARVE(ptr, type, count)                                                         \
+    do {                                                                                \
+        if (ws)                                                                         \
+            ws->ptr = (type *)(void *)(mem + off);                                      \
+        off += (((size_t)(count) * sizeof(type)) + 7u) & ~(size_t)7u;                   \
+    } while (0)
+
+    off = (sizeof(struct csqp_qp_ws) + 7u) & ~(size_t)7u;
+    CARVE(ng, int, N + 1);
+    CARVE(ngoff, int, N + 2);
+    CARVE(L, double, (size_t)(N + 1) * np * np);
+    CARVE(XT, double, (size_t)N * np * nx);
+    CARVE(Y, double, (size_t)np * (nx + ngmax));
+    CARVE(tmp, double, np);
+#define CARVE_POINT(pt)                                                                 \
+    do {                                                                                \
+        CARVE(pt.u, double, N * nu);                                                    \
+        CARVE(pt.x, double, (N + 1) * nx);                                              \
+        CARVE(pt.s, double, ngt);                                                       \
+        CARVE(pt.pi, double, N * nx);                                                   \
+        CARVE(pt.t, double, m);                                                         \
+        CARVE(pt.lam, double, m);                                                       \
+    } while (0)
+#define CARVE_RHS(r)                                                                    \
+    do {                                                                                \
+        CARVE(r.ru, double, N * nu);                                                    \
+        CARVE(r.rx, double, (N + 1) * nx);                                              \
+        CARVE(r.rs, double, ngt);                                                       \
+        CARVE(r.rdyn, double, N * nx);                                                  \
+        CARVE(r.rp, double, m);                                                         \
+        CARVE(r.rc, double, m);                                                         \
+    } while (0)
+    CARVE_POINT(it);
+    CARVE_POINT(st);
+    CARVE_POINT(cr);
+    CARVE_RHS(res);
+    CARVE_RHS(cres);
+#undef CARVE_POINT
+#undef CARVE_RHS
+    CARVE(d, double, m);
+    CARVE(mask, double, m);
+    CARVE(W, double, m);
+    CARVE(yk, double, m);
+    CARVE(val, double, m);
+    CARVE(wg, double, ngt);
+    CARVE(yg, double, ngt);
+    CARVE(sden, double, ngt);
+    CARVE(sg, double, ngt);
+    CARVE(qt, double, (N + 1) * nx);
+    CARVE(rt, double, N * nu);
+    CARVE(p, double, (N + 1) * nx);
+    CARVE(wv, double, N * nu);
+#undef CARVE
+
+    if (ws) {
+        ws->N = N;
+        ws->nx = nx;
+        ws->nu = nu;
+        ws->np = np;
+        ws->flags = dims->flags;
+        ws->ngt = ngt;
+        ws->ngmax = ngmax;
+        ws->m = m;
+        memcpy(ws->seg, seg, sizeof(seg));
+        ws->ngoff[0] = 0;
+        for (t = 0; t <= N; ++t) {
+            ws->ng[t] = dims->ng[t];
+            ws->ngoff[t + 1] = ws->ngoff[t] + dims->ng[t];
+        }
+        ws->owns_memory = 0;
+    }
+    return off;
+}
+
+size_t csqp_qp_workspace_size(const csqp_qp_dims *dims)
+{
+    return dims_valid(dims) ? layout(dims, NULL, NULL) : 0;
+}
+
+csqp_qp_ws *csqp_qp_init(void *mem, size_t size, const csqp_qp_dims *dims)
+{
+    struct csqp_qp_ws *ws = (struct csqp_qp_ws *)mem;
+    if (!mem || ((size_t)mem & 7u) || !dims_valid(dims) || size < layout(dims, NULL, NULL))
+        return NULL;
+    memset(mem, 0, layout(dims, NULL, NULL));
+    layout(dims, ws, (char *)mem);
+    return ws;
+}
+
+csqp_qp_ws *csqp_qp_create(const csqp_qp_dims *dims)
+{
+    size_t size = csqp_qp_workspace_size(dims);
+    void *mem = size ? malloc(size) : NULL;
+    csqp_qp_ws *ws = csqp_qp_init(mem, size, dims);
+    if (!ws) {
+        free(mem);
+        return NULL;
+    }
+    ws->owns_memory = 1;
+    return ws;
+}
+
+void csqp_qp_free(csqp_qp_ws *ws)
+{
+    if (ws && ws->owns_memory)
+        free(ws);
+}
+
+void csqp_qp_default_settings(csqp_qp_settings *set)
+{
+    set->max_iter = 50;
+    set->tol_stat = 1e-8;
+    set->tol_eq = 1e-8;
+    set->tol_comp = 1e-8;
+    set->mu0 = 1.0;
+    set->warm_thr = 1e-2;
+}
+
+/* ------------------------------------------------------------ validation */
+
+static int all_finite(const double *v, int n)
+{
+    int i;
+    for (i = 0; i < n; ++i)
+        if (!isfinite(v[i]))
+            return 0;
+    return 1;
+}
+
+static int lower_finite(const double *a, int n)
+{
+    int i, j;
+    for (j = 0; j < n; ++j)
+        for (i = j; i < n; ++i)
+            if (!isfinite(a[i + j * n]))
+                return 0;
+    return 1;
+}
+
+/* Bound value -> (d, mask). Returns 0 for NaN or a bound that forbids
+ * everything (lower = +inf / upper = -inf). */
+static int set_bound(double bnd, double sign, double *d, double *mask)
+{
+    if (isnan(bnd) || sign * bnd >= CSQP_QP_INF)
+        return 0;
+    if (sign * bnd <= -CSQP_QP_INF) {
+        *d = 0.0;
+        *mask = 0.0;
+    } else {
+        *d = sign * bnd;
+        *mask = 1.0;
+    }
+    return 1;
+}
+
+/* Checks the data and fills d / mask. Returns 0, CSQP_QP_ERR_INPUT, or
+ * CSQP_QP_INFEASIBLE for lg > ug without elastic slacks. */
+static int load_data(struct csqp_qp_ws *ws, const csqp_qp_data *dt)
+{
+    const int N = ws->N, nx = ws->nx, nu = ws->nu, f = ws->flags, ngt = ws->ngt;
+    const int *seg = ws->seg;
+    int t, i, infeasible = 0;
+    if (!dt->A || !dt->B || !dt->b || !dt->Q || !dt->S || !dt->R || !dt->q || !dt->r)
+        return CSQP_QP_ERR_INPUT;
+    if (ngt > 0 && (!dt->C || !dt->lg))
+        return CSQP_QP_ERR_INPUT;
+    if (((f & CSQP_QP_UG) && ngt > 0 && !dt->ug) || ((f & CSQP_QP_ELASTIC) && ngt > 0 && !dt->w) ||
+        ((f & CSQP_QP_BOXU) && (!dt->lbu || !dt->ubu)) ||
+        ((f & CSQP_QP_BOXX) && (!dt->lbx || !dt->ubx)))
+        return CSQP_QP_ERR_INPUT;
+
+    for (t = 0; t < N; ++t) {
+        if (!all_finite(dt->A + (size_t)t * nx * nx, nx * nx) ||
+            !all_finite(dt->B + (size_t)t * nx * nu, nx * nu) ||
+            !all_finite(dt->b + (size_t)t * nx, nx) || !lower_finite(dt->R + (size_t)t * nu * nu, nu) ||
+            !all_finite(dt->r + (size_t)t * nu, nu))
+            return CSQP_QP_ERR_INPUT;
+        if (t > 0 && !all_finite(dt->S + (size_t)t * nu * nx, nu * nx))
+            return CSQP_QP_ERR_INPUT;
+    }
+    for (t = 1; t <= N; ++t)
+        if (!lower_finite(dt->Q + (size_t)t * nx * nx, nx) || !all_finite(dt->q + (size_t)t * nx, nx))
+            return CSQP_QP_ERR_INPUT;
+    if (ngt > 0 && !all_finite(dt->C + (size_t)nx * ws->ngoff[1], nx * ngt))
+        return CSQP_QP_ERR_INPUT;
+
+    for (i = 0; i < ngt; ++i) {
+        if (!set_bound(dt->lg[i], 1.0, ws->d + seg[SEG_LG] + i, ws->mask + seg[SEG_LG] + i))
+            return CSQP_QP_ERR_INPUT;
+        if (f & CSQP_QP_UG) {
+            if (!set_bound(dt->ug[i], -1.0, ws->d + seg[SEG_UG] + i, ws->mask + seg[SEG_UG] + i))
+                return CSQP_QP_ERR_INPUT;
+            if (dt->lg[i] > dt->ug[i])
+                infeasible = 1;
+        }
+        if (f & CSQP_QP_ELASTIC) {
+            if (!(dt->w[i] > 0.0) || !isfinite(dt->w[i]))
+                return CSQP_QP_ERR_INPUT;
+            ws->d[seg[SEG_S] + i] = 0.0;
+            ws->mask[seg[SEG_S] + i] = 1.0;
+        }
+    }
+    if (f & CSQP_QP_BOXU)
+        for (i = 0; i < N * nu; ++i)
+            if (!set_bound(dt->lbu[i], 1.0, ws->d + seg[SEG_LBU] + i, ws->mask + seg[SEG_LBU] + i) ||
+                !set_bound(dt->ubu[i], -1.0, ws->d + seg[SEG_UBU] + i, ws->mask + seg[SEG_UBU] + i) ||
+                dt->lbu[i] > dt->ubu[i])
+                return CSQP_QP_ERR_INPUT;
+    if (f & CSQP_QP_BOXX)
+        for (i = 0; i < N * nx; ++i) {
+            const double lo = dt->lbx[nx + i], hi = dt->ubx[nx + i];
+            if (!set_bound(lo, 1.0, ws->d + seg[SEG_LBX] + i, ws->mask + seg[SEG_LBX] + i) ||
+                !set_bound(hi, -1.0, ws->d + seg[SEG_UBX] + i, ws->mask + seg[SEG_UBX] + i) ||
+                lo > hi)
+                return CSQP_QP_ERR_INPUT;
+        }
+    for (t = 0; t < N; ++t) { /* XT_t = [B_t A_t]', the padding rows stay zero */
+        const double *A = dt->A + (size_t)t * nx * nx, *B = dt->B + (size_t)t * nx * nu;
+        double *X = ws->XT + (size_t)t * ws->np * nx;
+        int p;
+        for (p = 0; p < nx; ++p) {
+            for (i = 0; i < nu; ++i)
+                X[i + p * ws->np] = B[p + i * nx];
+            for (i = 0; i < nx; ++i)
+                X[nu + i + p * ws->np] = A[p + i * nx];
+        }
+    }
+    return (infeasible && !(f & CSQP_QP_ELASTIC)) ? CSQP_QP_INFEASIBLE : 0;
+}
+
+/* --------------------------------------------------------------- helpers */
+
+static double norm_inf(const double *v, int n)
+{
+    double r = 0.0;
+    int i;
+    for (i = 0; i < n; ++i)
+        if (fabs(v[i]) > r)
+            r = fabs(v[i]);
+    return r;
+}
+
+/* out = C_t x_t stacked over t = 1..N (sum(ng) entries). */
+static void eval_c(const struct csqp_qp_ws *ws, const csqp_qp_data *dt, const double *x, double *out)
+{
+    int t, i;
+    for (t = 1; t <= ws->N; ++t) {
+        const int ng = ws->ng[t], o = ws->ngoff[t];
+        for (i = 0; i < ng; ++i)
+            out[o + i] = 0.0;
+        csqp_gemv_n(ng, ws->nx, 1.0, dt->C + (size_t)ws->nx * o, ng, x + t * ws->nx, out + o);
+    }
+}
+
+/* val = signed D z for (u, x, s); x_0 is never read. */
+static void ineq_eval(const struct csqp_qp_ws *ws, const csqp_qp_data *dt, const double *u,
+                      const double *x, const double *s, double *val)
+{
+    const int nx = ws->nx;
+    const int *seg = ws->seg;
+    int i;
+    eval_c(ws, dt, x, val + seg[SEG_LG]);
+    for (i = 0; i < seg[SEG_UG + 1] - seg[SEG_UG]; ++i)
+        val[seg[SEG_UG] + i] = -val[seg[SEG_LG] + i];
+    if (ws->flags & CSQP_QP_ELASTIC)
+        for (i = 0; i < ws->ngt; ++i) {
+            val[seg[SEG_LG] + i] += s[i];
+            val[seg[SEG_S] + i] = s[i];
+        }
+    for (i = 0; i < seg[SEG_LBU + 1] - seg[SEG_LBU]; ++i) {
+        val[seg[SEG_LBU] + i] = u[i];
+        val[seg[SEG_UBU] + i] = -u[i];
+    }
+    for (i = 0; i < seg[SEG_LBX + 1] - seg[SEG_LBX]; ++i) {
+        val[seg[SEG_LBX] + i] = x[nx + i];
+        val[seg[SEG_UBX] + i] = -x[nx + i];
+    }
+}
+
+/* Gradient of the Lagrangian at z: H z + G'pi - D'lam (+ the linear cost
+ * terms when affine). The dual part G'pi - D'lam is formed first; its
+ * inf-norm is returned (the Farkas test needs it). */
+static double stationarity(struct csqp_qp_ws *ws, const csqp_qp_data *dt, const qp_point *z,
+                           int affine, double *ru, double *rx, double *rs)
+{
+    const int N = ws->N, nx = ws->nx, nu = ws->nu, ngt = ws->ngt;
+    const int *seg = ws->seg;
+    const int ug = ws->flags & CSQP_QP_UG, elastic = ws->flags & CSQP_QP_ELASTIC;
+    int t, i;
+    double dual_norm;
+
+    memset(ru, 0, sizeof(double) * (size_t)(N * nu));
+    memset(rx, 0, sizeof(double) * (size_t)((N + 1) * nx));
+    for (t = 0; t < N; ++t) {
+        const double *pin = z->pi + t * nx;
+        double *g = ws->tmp; /* [B'pi; A'pi] */
+        csqp_gemv_np(ws->np, nx, ws->XT + (size_t)t * ws->np * nx, ws->np, pin, g);
+        for (i = 0; i < nu; ++i)
+            ru[t * nu + i] += g[i];
+        if (t > 0)
+            for (i = 0; i < nx; ++i)
+                rx[t * nx + i] += g[nu + i];
+        for (i = 0; i < nx; ++i)
+            rx[(t + 1) * nx + i] -= pin[i];
+    }
+    for (i = 0; i < ngt; ++i) /* lam_lg - lam_ug, yg is scratch here */
+        ws->yg[i] = z->lam[seg[SEG_LG] + i] - (ug ? z->lam[seg[SEG_UG] + i] : 0.0);
+    for (t = 1; t <= N; ++t) {
+        const int ng = ws->ng[t], o = ws->ngoff[t];
+        csqp_gemv_t(ng, nx, -1.0, dt->C + (size_t)nx * o, ng, ws->yg + o, rx + t * nx);
+    }
+    for (i = 0; i < seg[SEG_LBU + 1] - seg[SEG_LBU]; ++i)
+        ru[i] -= z->lam[seg[SEG_LBU] + i] - z->lam[seg[SEG_UBU] + i];
+    for (i = 0; i < seg[SEG_LBX + 1] - seg[SEG_LBX]; ++i)
+        rx[nx + i] -= z->lam[seg[SEG_LBX] + i] - z->lam[seg[SEG_UBX] + i];
+    if (elastic)
+        for (i = 0; i < ngt; ++i)
+            rs[i] = -z->lam[seg[SEG_LG] + i] - z->lam[seg[SEG_S] + i];
+    dual_norm = norm_inf(ru, N * nu);
+    if (norm_inf(rx + nx, N * nx) > dual_norm)
+        dual_norm = norm_inf(rx + nx, N * nx);
+    if (elastic && norm_inf(rs, ngt) > dual_norm)
+        dual_norm = norm_inf(rs, ngt);
+
+    for (t = 0; t < N; ++t) {
+        const double *ut = z->u + t * nu;
+        csqp_symv_l(nu, dt->R + (size_t)t * nu * nu, nu, ut, ru + t * nu);
+        if (affine)
+            for (i = 0; i < nu; ++i)
+                ru[t * nu + i] += dt->r[t * nu + i];
+        if (t > 0) {
+            const double *St = dt->S + (size_t)t * nu * nx;
+            csqp_gemv_n(nu, nx, 1.0, St, nu, z->x + t * nx, ru + t * nu);
+            csqp_gemv_t(nu, nx, 1.0, St, nu, ut, rx + t * nx);
+        }
+    }
+    for (t = 1; t <= N; ++t) {
+        csqp_symv_l(nx, dt->Q + (size_t)t * nx * nx, nx, z->x + t * nx, rx + t * nx);
+        if (affine)
+            for (i = 0; i < nx; ++i)
+                rx[t * nx + i] += dt->q[t * nx + i];
+    }
+    if (elastic && affine)
+        for (i = 0; i < ngt; ++i)
+            rs[i] += dt->w[i];
+    return dual_norm;
+}
+
+/* KKT residuals at the iterate into ws->res. Returns the inf-norm of the dual
+ * part of the stationarity and stores the Farkas value d'lam + b'pi. */
+static double residuals(struct csqp_qp_ws *ws, const csqp_qp_data *dt, double *farkas)
+{
+    const int N = ws->N, nx = ws->nx, nu = ws->nu, m = ws->m;
+    const qp_point *z = &ws->it;
+    const qp_rhs *r = &ws->res;
+    int t, i;
+    double fk = 0.0, dual_norm = stationarity(ws, dt, z, 1, r->ru, r->rx, r->rs);
+
+    for (i = 0; i < N * nx; ++i)
+        fk += dt->b[i] * z->pi[i];
+    for (i = 0; i < m; ++i)
+        fk += ws->d[i] * z->lam[i]; /* d = 0 where masked */
+    *farkas = fk;
+
+    for (t = 0; t < N; ++t) { /* A x + B u + b - x_next */
+        double *rd = r->rdyn + t * nx;
+        for (i = 0; i < nx; ++i)
+            rd[i] = dt->b[t * nx + i] - z->x[(t + 1) * nx + i];
+        if (t > 0)
+            csqp_gemv_n(nx, nx, 1.0, dt->A + (size_t)t * nx * nx, nx, z->x + t * nx, rd);
+        csqp_gemv_n(nx, nu, 1.0, dt->B + (size_t)t * nx * nu, nx, z->u + t * nu, rd);
+    }
+    ineq_eval(ws, dt, z->u, z->x, z->s, ws->val);
+    for (i = 0; i < m; ++i)
+        r->rp[i] = ws->mask[i] * (ws->val[i] - ws->d[i] - z->t[i]);
+    return dual_norm;
+}
+
+/* --------------------------------------------------------------- Riccati */
+
+#define LBLK(ws, t) ((ws)->L + (size_t)(t) * (size_t)(ws)->np * (size_t)(ws)->np)
+#define PBLK(ws, t) (LBLK(ws, t) + (ws)->nu + (size_t)(ws)->nu * (size_t)(ws)->np)
+
+/* Writes the lower triangle of the stage-t block [Rtil S_t'; S_t Qtil] into M
+ * (ld np, zero padding rows), where Rtil and Qtil carry the box weights; for
+ * t = 0 only the R part counts (x_0 is fixed) and for t = N the R part is the
+ * identity, so that every node uses the same padded Cholesky. */
+static void build_stage(struct csqp_qp_ws *ws, const csqp_qp_data *dt, int t, double *M)
+{
+    const int N = ws->N, nx = ws->nx, nu = ws->nu, np = ws->np;
+    const double *R = dt->R + (size_t)(t < N ? t : 0) * nu * nu;
+    const double *S = dt->S + (size_t)(t < N ? t : 0) * nu * nx;
+    const double *Q = dt->Q + (size_t)t * nx * nx;
+    int i, j;
+    for (j = 0; j < nu; ++j) {
+        double *mj = M + (size_t)j * np;
+        for (i = j; i < nu; ++i)
+            mj[i] = t < N ? R[i + j * nu] : (double)(i == j);
+        for (i = 0; i < nx; ++i)
+            mj[nu + i] = (t > 0 && t < N) ? S[j + i * nu] : 0.0;
+        for (i = nu + nx; i < np; ++i)
+            mj[i] = 0.0;
+    }
+    if ((ws->flags & CSQP_QP_BOXU) && t < N)
+        for (i = 0; i < nu; ++i)
+            M[i + i * np] += ws->W[ws->seg[SEG_LBU] + t * nu + i] + ws->W[ws->seg[SEG_UBU] + t * nu + i];
+    if (t == 0)
+        return;
+    for (j = 0; j < nx; ++j) {
+        double *mj = M + (size_t)(nu + j) * np + nu;
+        for (i = j; i < nx; ++i)
+            mj[i] = Q[i + j * nx];
+        for (i = nx; i < np - nu; ++i)
+            mj[i] = 0.0;
+    }
+    if (ws->flags & CSQP_QP_BOXX)
+        for (i = 0; i < nx; ++i)
+            M[nu + i + (nu + i) * np] += ws->W[ws->seg[SEG_LBX] + (t - 1) * nx + i] +
+                                         ws->W[ws->seg[SEG_UBX] + (t - 1) * nx + i];
+}
+
+/* Builds and factorises the node-t block. With P_{t+1} = L L':
+ *   M = [Rtil S'; S Qtil] + (XT L)(XT L)' + (sqrt(W) C)'(sqrt(W) C) on the x part,
+ * then M = chol; its (nu, nu) block is the factor of P_t. shift * max(diag
+ * Rbar) is added to the R diagonal before factorising. */
+static int factor_stage(struct csqp_qp_ws *ws, const csqp_qp_data *dt, int t, double shift)
+{
+    const int N = ws->N, nx = ws->nx, nu = ws->nu, np = ws->np, nz = nx + nu;
+    const int ng = ws->ng[t], o = ws->ngoff[t];
+    double *M = LBLK(ws, t), *Yc = ws->Y + (size_t)np * nx, dmax = 0.0;
+    int i, j;
+    build_stage(ws, dt, t, M);
+    if (t < N) {
+        csqp_gemm_nl(np, nx, ws->XT + (size_t)t * np * nx, np, PBLK(ws, t + 1), np, ws->Y, np);
+        csqp_syrk_ln(np, 0, t > 0 ? nz : nu, nx, ws->Y, np, M, np);
+    }
+    if (t > 0 && ng > 0) {
+        const double *C = dt->C + (size_t)nx * o;
+        for (i = 0; i < ng; ++i) {
+            const double sw = sqrt(ws->wg[o + i]);
+            double *yi = Yc + (size_t)i * np;
+            for (j = 0; j < np; ++j)
+                yi[j] = 0.0;
+            for (j = 0; j < nx; ++j)
+                yi[nu + j] = sw * C[i + j * ng];
+        }
+        csqp_syrk_ln(np, nu, nz, ng, Yc, np, M, np);
+    }
+    if (shift > 0.0) {
+        for (i = 0; i < nu; ++i)
+            dmax = fabs(M[i + i * np]) > dmax ? fabs(M[i + i * np]) : dmax;
+        for (i = 0; i < nu; ++i)
+            M[i + i * np] += shift * dmax;
+    }
+    return csqp_potrf_lp(np, t > 0 ? nz : nu, nu, M, np);
+}
+
+/* Factorises the Newton matrix for the current weights W (and wg). Very large
+ * weights near convergence can make Rbar numerically indefinite; the node is
+ * then refactorised with a diagonal shift just above the rounding level (an
+ * inexact Newton step; the residuals stay exact). Returns 0 or -1. */
+static int factorize(struct csqp_qp_ws *ws, const csqp_qp_data *dt)
+{
+    int t;
+    for (t = ws->N; t >= 0; --t)
+        if (factor_stage(ws, dt, t, 0.0) != 0 && (t == ws->N || factor_stage(ws, dt, t, 1e-12) != 0))
+            return -1;
+    return 0;
+}
+
+/* Solves the factorised LQ system for the right-hand sides ws->qt, ws->rt and
+ * the dynamics offsets rdyn; writes out->u, out->x (and out->pi). */
+static void riccati_solve(struct csqp_qp_ws *ws, const csqp_qp_data *dt, const double *rdyn,
+                          qp_point *out, int want_pi)
+{
+    const int N = ws->N, nx = ws->nx, nu = ws->nu, np = ws->np;
+    /* Y is free after the factorisation */
+    double *v = ws->Y, *z = ws->Y + np, *g = ws->tmp;
+    int t, i;
+
+    memcpy(ws->p + N * nx, ws->qt + N * nx, sizeof(double) * (size_t)nx);
+    for (t = N - 1; t >= 0; --t) {
+        const double *M = LBLK(ws, t), *Pn = PBLK(ws, t + 1), *pn = ws->p + (t + 1) * nx;
+        double *w = ws->wv + t * nu;
+        /* v = P_{t+1} b_t + p_{t+1}, g = [B'v; A'v] */
+        csqp_trmv_lt(nx, Pn, np, rdyn + t * nx, z);
+        csqp_trmv_ln(nx, Pn, np, z, v);
+        for (i = 0; i < nx; ++i)
+            v[i] += pn[i];
+        csqp_gemv_np(np, nx, ws->XT + (size_t)t * np * nx, np, v, g);
+        for (i = 0; i < nu; ++i)
+            w[i] = ws->rt[t * nu + i] + g[i];
+        csqp_trsv_ln(nu, M, np, w);
+        if (t > 0) {
+            double *pt = ws->p + t * nx;
+            for (i = 0; i < nx; ++i)
+                pt[i] = ws->qt[t * nx + i] + g[nu + i];
+            csqp_gemv_n(nx, nu, -1.0, M + nu, np, w, pt);
+        }
+    }
+
+    memset(out->x, 0, sizeof(double) * (size_t)nx);
+    for (t = 0; t < N; ++t) {
+        const double *M = LBLK(ws, t), *xt = out->x + t * nx;
+        double *ut = out->u + t * nu, *xn = out->x + (t + 1) * nx;
+        memcpy(ut, ws->wv + t * nu, sizeof(double) * (size_t)nu);
+        if (t > 0)
+            csqp_gemv_t(nx, nu, 1.0, M + nu, np, xt, ut);
+        csqp_trsv_lt(nu, M, np, ut);
+        for (i = 0; i < nu; ++i)
+            ut[i] = -ut[i];
+        memcpy(xn, rdyn + t * nx, sizeof(double) * (size_t)nx);
+        if (t > 0)
+            csqp_gemv_n(nx, nx, 1.0, dt->A + (size_t)t * nx * nx, nx, xt, xn);
+        csqp_gemv_n(nx, nu, 1.0, dt->B + (size_t)t * nx * nu, nx, ut, xn);
+        if (want_pi) { /* pi_{t+1} = P_{t+1} x_{t+1} + p_{t+1} */
+            const double *Pn = PBLK(ws, t + 1), *pn = ws->p + (t + 1) * nx;
+            double *dp = out->pi + t * nx;
+            csqp_trmv_lt(nx, Pn, np, xn, z);
+            csqp_trmv_ln(nx, Pn, np, z, dp);
+            for (i = 0; i < nx; ++i)
+                dp[i] += pn[i];
+        }
+    }
+}
+
+/* ----------------------------------------------------------- Newton step */
+
+/* Newton weights W = lam / t and the row weights wg used by the factorisation. */
+static void newton_weights(struct csqp_qp_ws *ws)
+{
+    const int *seg = ws->seg, ngt = ws->ngt;
+    int i;
+    for (i = 0; i < ws->m; ++i)
+        ws->W[i] = ws->mask[i] * ws->it.lam[i] / ws->it.t[i];
+    for (i = 0; i < ngt; ++i) {
+        double wl = ws->W[seg[SEG_LG] + i];
+        if (ws->flags & CSQP_QP_ELASTIC) { /* slack eliminated: series weight */
+            const double w2 = ws->W[seg[SEG_S] + i];
+            ws->sden[i] = wl + w2;
+            wl = wl * w2 / ws->sden[i];
+        }
+        ws->wg[i] = wl + ((ws->flags & CSQP_QP_UG) ? ws->W[seg[SEG_UG] + i] : 0.0);
+    }
+}
+
+/* Solves the Newton system with right-hand side r (linearised at ws->it) for
+ * the step out. Inequalities are eliminated through
+ *   dlam = -(rc + lam dt) / t,  dt = D dz + rp,
+ * the elastic slacks row by row, and the rest is an LQ problem for Riccati. */
+static void newton_step(struct csqp_qp_ws *ws, const csqp_qp_data *dt, const qp_rhs *r,
+                        qp_point *out, int want_pi)
+{
+    const int N = ws->N, nx = ws->nx, nu = ws->nu, ngt = ws->ngt, m = ws->m;
+    const int *seg = ws->seg;
+    const int elastic = ws->flags & CSQP_QP_ELASTIC;
+    const double *t_ = ws->it.t, *lam = ws->it.lam;
+    int t, i;
+
+    for (i = 0; i < m; ++i)
+        ws->yk[i] = ws->mask[i] * (lam[i] * r->rp[i] + r->rc[i]) / t_[i];
+    for (i = 0; i < ngt; ++i) {
+        double yl = ws->yk[seg[SEG_LG] + i];
+        if (elastic) {
+            /* written without differences of large terms: W_lg ~ 1 / t_lg
+             * explodes on rows that end up active */
+            const int k = seg[SEG_LG] + i;
+            const double w1 = ws->W[k], w2 = ws->W[seg[SEG_S] + i];
+            const double rsy = r->rs[i] + ws->yk[seg[SEG_S] + i];
+            ws->sg[i] = rsy + ws->mask[k] * r->rc[k] / t_[k];
+            yl = (w2 * yl - w1 * rsy) / ws->sden[i];
+        }
+        ws->yg[i] = yl - ((ws->flags & CSQP_QP_UG) ? ws->yk[seg[SEG_UG] + i] : 0.0);
+    }
+
+    /* LQ right-hand sides: stationarity residual + D'y */
+    memcpy(ws->rt, r->ru, sizeof(double) * (size_t)(N * nu));
+    memcpy(ws->qt, r->rx, sizeof(double) * (size_t)((N + 1) * nx));
+    for (t = 1; t <= N; ++t) {
+        const int ng = ws->ng[t], o = ws->ngoff[t];
+        csqp_gemv_t(ng, nx, 1.0, dt->C + (size_t)nx * o, ng, ws->yg + o, ws->qt + t * nx);
+    }
+    for (i = 0; i < seg[SEG_LBU + 1] - seg[SEG_LBU]; ++i)
+        ws->rt[i] += ws->yk[seg[SEG_LBU] + i] - ws->yk[seg[SEG_UBU] + i];
+    for (i = 0; i < seg[SEG_LBX + 1] - seg[SEG_LBX]; ++i)
+        ws->qt[nx + i] += ws->yk[seg[SEG_LBX] + i] - ws->yk[seg[SEG_UBX] + i];
+
+    riccati_solve(ws, dt, r->rdyn, out, want_pi);
+
+    if (elastic) { /* recover the eliminated slack step, a = C dx + rp_lg */
+        eval_c(ws, dt, out->x, ws->val);
+        for (i = 0; i < ngt; ++i) {
+            const double a = ws->val[i] + r->rp[seg[SEG_LG] + i];
+            out->s[i] = -(ws->sg[i] + ws->W[seg[SEG_LG] + i] * a) / ws->sden[i];
+        }
+    }
+    ineq_eval(ws, dt, out->u, out->x, out->s, out->t);
+    for (i = 0; i < m; ++i)
+        out->t[i] = ws->mask[i] * (out->t[i] + r->rp[i]);
+    if (elastic) /* dt_lg = a + ds without the cancellation */
+        for (i = 0; i < ngt; ++i) {
+            const int k = seg[SEG_LG] + i;
+            const double a = ws->val[i] + r->rp[k];
+            out->t[k] = ws->mask[k] * (ws->W[seg[SEG_S] + i] * a - ws->sg[i]) / ws->sden[i];
+        }
+    for (i = 0; i < m; ++i)
+        out->lam[i] = -ws->mask[i] * (r->rc[i] + lam[i] * out->t[i]) / t_[i];
+}
+
+/* One step of iterative refinement: with huge weights W the Riccati solve
+ * loses accuracy in proportion to W, which shows up in the stationarity of
+ * the step. Its residual (free of W) is re-solved with the same factors.
+ * Returns the inf-norm of the residual before the correction. */
+static double refine_step(struct csqp_qp_ws *ws, const csqp_qp_data *dt, double tol)
+{
+    const int N = ws->N, nx = ws->nx, nu = ws->nu, ngt = ws->ngt, m = ws->m;
+    const qp_rhs *r = &ws->res, *e = &ws->cres;
+    qp_point *s = &ws->st, *c = &ws->cr;
+    double err;
+    int i;
+    stationarity(ws, dt, s, 0, e->ru, e->rx, e->rs);
+    for (i = 0; i < N * nu; ++i)
+        e->ru[i] += r->ru[i];
+    for (i = nx; i < (N + 1) * nx; ++i)
+        e->rx[i] += r->rx[i];
+    for (i = 0; i < ((ws->flags & CSQP_QP_ELASTIC) ? ngt : 0); ++i)
+        e->rs[i] += r->rs[i];
+    err = norm_inf(e->ru, N * nu);
+    if (norm_inf(e->rx + nx, N * nx) > err)
+        err = norm_inf(e->rx + nx, N * nx);
+    if ((ws->flags & CSQP_QP_ELASTIC) && norm_inf(e->rs, ngt) > err)
+        err = norm_inf(e->rs, ngt);
+    if (err <= tol)
+        return err;
+    newton_step(ws, dt, e, c, 1); /* rdyn, rp, rc of the step are zero */
+    for (i = 0; i < N * nu; ++i)
+        s->u[i] += c->u[i];
+    for (i = nx; i < (N + 1) * nx; ++i)
+        s->x[i] += c->x[i];
+    for (i = 0; i < ngt; ++i)
+        s->s[i] += c->s[i];
+    for (i = 0; i < N * nx; ++i)
+        s->pi[i] += c->pi[i];
+    for (i = 0; i < m; ++i) {
+        s->t[i] += c->t[i];
+        s->lam[i] += c->lam[i];
+    }
+    return err;
+}
+
+/* Largest alpha in (0, 1] keeping t + alpha dt and lam + alpha dlam >= 0. */
+static double max_step(const struct csqp_qp_ws *ws)
+{
+    const double *t = ws->it.t, *lam = ws->it.lam, *dt = ws->st.t, *dlam = ws->st.lam;
+    double a = 1.0;
+    int i;
+    for (i = 0; i < ws->m; ++i) {
+        if (dt[i] < 0.0 && a * dt[i] < -t[i])
+            a = -t[i] / dt[i];
+        if (dlam[i] < 0.0 && a * dlam[i] < -lam[i])
+            a = -lam[i] / dlam[i];
+    }
+    return a;
+}
+
+static int point_finite(const struct csqp_qp_ws *ws, const qp_point *z)
+{
+    const int N = ws->N, nx = ws->nx, nu = ws->nu;
+    return all_finite(z->u, N * nu) && all_finite(z->x, (N + 1) * nx) && all_finite(z->s, ws->ngt) &&
+           all_finite(z->pi, N * nx) && all_finite(z->t, ws->m) && all_finite(z->lam, ws->m);
+}
+
+static void axpy(int n, double a, const double *x, double *y)
+{
+    int i;
+    for (i = 0; i < n; ++i)
+        y[i] += a * x[i];
+}
+
+/* ------------------------------------------------------------ start/end */
+
+static void initialize(struct csqp_qp_ws *ws, const csqp_qp_data *dt, const csqp_qp_settings *set,
+                       const csqp_qp_sol *g)
+{
+    const int N = ws->N, nx = ws->nx, nu = ws->nu, ngt = ws->ngt;
+    const int *seg = ws->seg;
+    const double *lam_in[SEG_COUNT] = {0};
+    const double thr = g ? set->warm_thr : 1.0;
+    qp_point *z = &ws->it;
+    int k, i;
+
+    memset(z->u, 0, sizeof(double) * (size_t)(N * nu));
+    memset(z->x, 0, sizeof(double) * (size_t)((N + 1) * nx));
+    memset(z->s, 0, sizeof(double) * (size_t)ngt);
+    memset(z->pi, 0, sizeof(double) * (size_t)(N * nx));
+    if (g) {
+        if (g->u)
+            memcpy(z->u, g->u, sizeof(double) * (size_t)(N * nu));
+        if (g->x)
+            memcpy(z->x + nx, g->x + nx, sizeof(double) * (size_t)(N * nx));
+        if (g->s && (ws->flags & CSQP_QP_ELASTIC))
+            memcpy(z->s, g->s, sizeof(double) * (size_t)ngt);
+        if (g->pi)
+            memcpy(z->pi, g->pi, sizeof(double) * (size_t)(N * nx));
+        lam_in[SEG_LG] = g->lam_lg;
+        lam_in[SEG_UG] = g->lam_ug;
+        lam_in[SEG_S] = g->lam_s;
+        lam_in[SEG_LBU] = g->lam_lbu;
+        lam_in[SEG_UBU] = g->lam_ubu;
+        lam_in[SEG_LBX] = g->lam_lbx ? g->lam_lbx + nx : NULL;
+        lam_in[SEG_UBX] = g->lam_ubx ? g->lam_ubx + nx : NULL;
+        /* a non-finite guess is ignored rather than propagated */
+        if (!all_finite(z->u, N * nu) || !all_finite(z->x, (N + 1) * nx) || !all_finite(z->s, ngt) ||
+            !all_finite(z->pi, N * nx)) {
+            memset(z->u, 0, sizeof(double) * (size_t)(N * nu));
+            memset(z->x, 0, sizeof(double) * (size_t)((N + 1) * nx));
+            memset(z->s, 0, sizeof(double) * (size_t)ngt);
+            memset(z->pi, 0, sizeof(double) * (size_t)(N * nx));
+        }
+    }
+    ineq_eval(ws, dt, z->u, z->x, z->s, ws->val);
+    for (k = 0; k < SEG_COUNT; ++k)
+        for (i = seg[k]; i < seg[k + 1]; ++i) {
+            const double r = ws->val[i] - ws->d[i];
+            const double *li = lam_in[k];
+            if (ws->mask[i] == 0.0) {
+                z->t[i] = 1.0;
+                z->lam[i] = 0.0;
+                continue;
+            }
+            z->t[i] = r > thr ? r : thr;
+            if (li && isfinite(li[i - seg[k]]))
+                z->lam[i] = li[i - seg[k]] > thr ? li[i - seg[k]] : thr;
+            else
+                z->lam[i] = (g ? thr : set->mu0) / z->t[i];
+        }
+}
+
+static double objective(const struct csqp_qp_ws *ws, const csqp_qp_data *dt)
+{
+    const int N = ws->N, nx = ws->nx, nu = ws->nu;
+    const qp_point *z = &ws->it;
+    double f = 0.0, *h = ws->tmp;
+    int t, i;
+    for (t = 0; t < N; ++t) {
+        const double *ut = z->u + t * nu;
+        memset(h, 0, sizeof(double) * (size_t)nu);
+        csqp_symv_l(nu, dt->R + (size_t)t * nu * nu, nu, ut, h);
+        for (i = 0; i < nu; ++i)
+            h[i] = 0.5 * h[i] + dt->r[t * nu + i];
+        if (t > 0)
+            csqp_gemv_n(nu, nx, 1.0, dt->S + (size_t)t * nu * nx, nu, z->x + t * nx, h);
+        for (i = 0; i < nu; ++i)
+            f += ut[i] * h[i];
+    }
+    for (t = 1; t <= N; ++t) {
+        const double *xt = z->x + t * nx;
+        memset(h, 0, sizeof(double) * (size_t)nx);
+        csqp_symv_l(nx, dt->Q + (size_t)t * nx * nx, nx, xt, h);
+        for (i = 0; i < nx; ++i)
+            f += xt[i] * (0.5 * h[i] + dt->q[t * nx + i]);
+    }
+    if (ws->flags & CSQP_QP_ELASTIC)
+        for (i = 0; i < ws->ngt; ++i)
+            f += dt->w[i] * z->s[i];
+    return f;
+}
+
+static void copy_out(double *dst, const double *src, int n)
+{
+    if (dst)
+        memcpy(dst, src, sizeof(double) * (size_t)n);
+}
+
+static void write_solution(const struct csqp_qp_ws *ws, csqp_qp_sol *sol)
+{
+    const int N = ws->N, nx = ws->nx, nu = ws->nu, ngt = ws->ngt, f = ws->flags;
+    const int *seg = ws->seg;
+    const qp_point *z = &ws->it;
+    if (!sol)
+        return;
+    copy_out(sol->u, z->u, N * nu);
+    copy_out(sol->x, z->x, (N + 1) * nx);
+    copy_out(sol->pi, z->pi, N * nx);
+    copy_out(sol->lam_lg, z->lam + seg[SEG_LG], ngt);
+    if (f & CSQP_QP_UG)
+        copy_out(sol->lam_ug, z->lam + seg[SEG_UG], ngt);
+    if (f & CSQP_QP_ELASTIC) {
+        copy_out(sol->s, z->s, ngt);
+        copy_out(sol->lam_s, z->lam + seg[SEG_S], ngt);
+    }
+    if (f & CSQP_QP_BOXU) {
+        copy_out(sol->lam_lbu, z->lam + seg[SEG_LBU], N * nu);
+        copy_out(sol->lam_ubu, z->lam + seg[SEG_UBU], N * nu);
+    }
+    if (f & CSQP_QP_BOXX) {
+        if (sol->lam_lbx) {
+            memset(sol->lam_lbx, 0, sizeof(double) * (size_t)nx);
+            copy_out(sol->lam_lbx + nx, z->lam + seg[SEG_LBX], N * nx);
+        }
+        if (sol->lam_ubx) {
+            memset(sol->lam_ubx, 0, sizeof(double) * (size_t)nx);
+            copy_out(sol->lam_ubx + nx, z->lam + seg[SEG_UBX], N * nx);
+        }
+    }
+}
+
+/* ----------------------------------------------------------------- solve */
+
+int csqp_qp_solve(csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_settings *settings,
+                  const csqp_qp_sol *guess, csqp_qp_sol *sol, csqp_qp_stats *stats)
+{
+    csqp_qp_settings set;
+    qp_point *z, *st;
+    int N, nx, nu, m, m_act = 0, iter = 0, status, i;
+    double res_stat = 0.0, res_eq = 0.0, res_comp = 0.0;
+
+    if (!ws || !data)
+        return CSQP_QP_ERR_DIMS;
+    if (settings)
+        set = *settings;
+    else
+        csqp_qp_default_settings(&set);
+    N = ws->N, nx = ws->nx, nu = ws->nu, m = ws->m;
+    z = &ws->it;
+    st = &ws->st;
+
+    status = load_data(ws, data);
+    if (status == CSQP_QP_ERR_INPUT) {
+        if (stats)
+            stats->status = status;
+        return status;
+    }
+    initialize(ws, data, &set, guess);
+    /* the refinement step has no dynamics, inequality or complementarity residual */
+    memset(ws->cres.rdyn, 0, sizeof(double) * (size_t)(N * nx));
+    memset(ws->cres.rp, 0, sizeof(double) * (size_t)m);
+    memset(ws->cres.rc, 0, sizeof(double) * (size_t)m);
+    for (i = 0; i < m; ++i)
+        m_act += ws->mask[i] != 0.0;
+
+    for (iter = 0; status != CSQP_QP_INFEASIBLE; ++iter) {
+        double farkas, dual_norm, mu = 0.0, alpha, sigma = 0.0;
+        const qp_rhs *r = &ws->res;
+        status = CSQP_QP_MAX_ITER;
+        dual_norm = residuals(ws, data, &farkas);
+        res_stat = norm_inf(r->ru, N * nu);
+        if (norm_inf(r->rx + nx, N * nx) > res_stat)
+            res_stat = norm_inf(r->rx + nx, N * nx);
+        if ((ws->flags & CSQP_QP_ELASTIC) && norm_inf(r->rs, ws->ngt) > res_stat)
+            res_stat = norm_inf(r->rs, ws->ngt);
+        res_eq = norm_inf(r->rdyn, N * nx);
+        if (norm_inf(r->rp, m) > res_eq)
+            res_eq = norm_inf(r->rp, m);
+        res_comp = 0.0;
+        for (i = 0; i < m; ++i) {
+            const double c = z->t[i] * z->lam[i];
+            mu += c;
+            if (c > res_comp)
+                res_comp = c;
+        }
+        mu = m_act ? mu / m_act : 0.0;
+
+        if (res_stat <= set.tol_stat && res_eq <= set.tol_eq && res_comp <= set.tol_comp) {
+            status = CSQP_QP_SOLVED;
+            break;
+        }
+        if (res_eq > set.tol_eq && farkas > 0.0 && dual_norm <= EPS_INFEAS * farkas) {
+            status = CSQP_QP_INFEASIBLE;
+            break;
+        }
+        if (iter >= set.max_iter)
+            break;
+
+        newton_weights(ws);
+        if (factorize(ws, data) != 0) {
+            status = CSQP_QP_NUMERICAL;
+            break;
+        }
+        /* predictor: pure Newton (affine scaling) direction */
+        for (i = 0; i < m; ++i)
+            r->rc[i] = z->t[i] * z->lam[i];
+        newton_step(ws, data, r, st, 0);
+        if (m_act > 0) {
+            double mu_aff = 0.0;
+            alpha = max_step(ws);
+            for (i = 0; i < m; ++i)
+                mu_aff += (z->t[i] + alpha * st->t[i]) * (z->lam[i] + alpha * st->lam[i]);
+            mu_aff /= m_act;
+            sigma = mu > 0.0 ? mu_aff / mu : 0.0;
+            sigma = sigma > 1.0 ? 1.0 : sigma * sigma * sigma;
+            /* corrector: centring + second-order term */
+            for (i = 0; i < m; ++i)
+                r->rc[i] = ws->mask[i] * (z->t[i] * z->lam[i] + st->t[i] * st->lam[i] - sigma * mu);
+        }
+        newton_step(ws, data, r, st, 1);
+        refine_step(ws, data, 0.1 * set.tol_stat);
+        if (!point_finite(ws, st)) {
+            status = CSQP_QP_NUMERICAL;
+            break;
+        }
+        alpha = max_step(ws);
+        if (alpha < 1.0)
+            alpha *= STEP_FRACTION;
+        if (stats && stats->hist && iter < stats->hist_cap) {
+            double *h = stats->hist + (size_t)iter * CSQP_QP_HIST_COLS;
+            h[0] = res_stat;
+            h[1] = res_eq;
+            h[2] = res_comp;
+            h[3] = alpha;
+            h[4] = sigma;
+        }
+        if (alpha < ALPHA_STALL) {
+            status = CSQP_QP_NUMERICAL;
+            break;
+        }
+        axpy(N * nu, alpha, st->u, z->u);
+        axpy(N * nx, alpha, st->x + nx, z->x + nx);
+        axpy(ws->ngt, alpha, st->s, z->s);
+        axpy(N * nx, alpha, st->pi, z->pi);
+        axpy(m, alpha, st->t, z->t);
+        axpy(m, alpha, st->lam, z->lam);
+    }
+
+    write_solution(ws, sol);
+    if (stats) {
+        stats->status = status;
+        stats->iter = iter;
+        stats->res_stat = res_stat;
+        stats->res_eq = res_eq;
+        stats->res_comp = res_comp;
+        stats->obj = objective(ws, data);
+    }
+    return status;
+}

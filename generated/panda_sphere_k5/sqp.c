@@ -1,0 +1,726 @@
+/* The SQP loop of csqp/solver/sqp.py in C99; see sqp.h. Same iteration, same
+ * KKT test and filter; the QP is solved by the stage-wise interior point of
+ * ocp_qp.h instead of OSQP, so iterates agree to the QP accuracy. */
+#define _POSIX_C_SOURCE 199309L /* clock_gettime under -std=c99 */
+
+#include "sqp.h"
+
+#include "ocp_qp.h"
+
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+
+struct csqp_sqp {
+    const csqp_model *m;
+    csqp_sqp_options opt;
+    int have_x0, have_guess, status, n_duals;
+    csqp_sqp_stats stats;
+
+    double *p, *x0;
+    double *X, *U, *duals; /* iterate ((N+1) x nx, N x nu) and its multipliers */
+    double *Xt, *Ut, *duals_qp; /* line-search trial, multipliers of the last QP */
+
+    /* QP data at the current iterate (layout of ocp_qp.h) */
+    double *A, *B, *b, *Q, *S, *R, *q, *r, *C, *lg, *w;
+    double *lbu, *ubu, *lbx, *ubx;
+    double *g;               /* N x ng: g at nodes 1..N */
+    double *scratch;         /* one node's f / g / C where the QP has no slot */
+    int *ng;                 /* N+1 */
+    csqp_qp_dims dims, dims_elastic;
+    csqp_qp_ws *qp, *qp_elastic;
+    csqp_qp_sol sol;
+
+    /* CasADi work memory, sized for the largest function */
+    const double **arg;
+    double **res;
+    int *iw;
+    double *wk;
+
+    double *filter_cost, *filter_h;
+    int n_filter;
+};
+
+/* ------------------------------------------------------------------ helpers */
+
+static double now(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+static int finite_vec(const double *v, int n)
+{
+    int i;
+    for (i = 0; i < n; ++i)
+        if (!isfinite(v[i]))
+            return 0;
+    return 1;
+}
+
+static double *dalloc(size_t n, int *fail)
+{
+    double *v = calloc(n ? n : 1, sizeof(double));
+    if (!v)
+        *fail = 1;
+    return v;
+}
+
+static int call(csqp_sqp *s, const csqp_fn *f)
+{
+    return f->eval(s->arg, s->res, s->iw, s->wk, 0) ? CSQP_ERR_EVAL : 0;
+}
+
+/* Offsets of the blocks of the duals vector: pi | lam | nu_u | nu_x. */
+static int off_lam(const csqp_model *m) { return m->N * m->nx; }
+static int off_nu_u(const csqp_model *m) { return off_lam(m) + m->N * m->ng; }
+static int off_nu_x(const csqp_model *m) { return off_nu_u(m) + (m->u_lb ? m->N * m->nu : 0); }
+
+/* ------------------------------------------------------------------ create / free */
+
+csqp_sqp *csqp_sqp_create(const csqp_model *m)
+{
+    csqp_sqp *s;
+    const csqp_fn *fns[5];
+    int sz_arg = 0, sz_res = 0, sz_iw = 0, sz_w = 0, i, t, fail = 0;
+    int N, nx, nu, ng, ngt, flags = 0;
+    if (!m || m->N < 1 || m->nx < 1 || m->nu < 1 || m->ng < 0)
+        return NULL;
+    s = calloc(1, sizeof *s);
+    if (!s)
+        return NULL;
+    s->m = m;
+    N = m->N, nx = m->nx, nu = m->nu, ng = m->ng, ngt = N * ng;
+    s->opt.tolerance = 1e-6;
+    s->opt.elastic_weight = 1e4;
+    s->opt.filter_margin = 1e-5;
+    s->opt.min_step = 1.0 / 1024.0;
+    s->status = CSQP_MAX_ITER;
+    s->n_duals = off_nu_x(m) + (m->x_lb ? N * nx : 0);
+
+    fns[0] = &m->run_qp, fns[1] = &m->term_qp, fns[2] = &m->run_merit;
+    fns[3] = &m->term_merit, fns[4] = &m->gravity;
+    for (i = 0; i < 5; ++i) {
+        int a, r, iw, w;
+        fns[i]->work(&a, &r, &iw, &w);
+        sz_arg = a > sz_arg ? a : sz_arg, sz_res = r > sz_res ? r : sz_res;
+        sz_iw = iw > sz_iw ? iw : sz_iw, sz_w = w > sz_w ? w : sz_w;
+    }
+    s->arg = calloc((size_t)sz_arg + 1, sizeof(double *));
+    s->res = calloc((size_t)sz_res + 1, sizeof(double *));
+    s->iw = calloc((size_t)sz_iw + 1, sizeof(int));
+    s->wk = dalloc((size_t)sz_w, &fail);
+    s->ng = calloc((size_t)N + 1, sizeof(int));
+    fail |= !s->arg || !s->res || !s->iw || !s->ng;
+
+    s->p = dalloc(m->np, &fail);
+    s->x0 = dalloc(nx, &fail);
+    s->X = dalloc((size_t)(N + 1) * nx, &fail);
+    s->U = dalloc((size_t)N * nu, &fail);
+    s->Xt = dalloc((size_t)(N + 1) * nx, &fail);
+    s->Ut = dalloc((size_t)N * nu, &fail);
+    s->duals = dalloc(s->n_duals, &fail);
+    s->duals_qp = dalloc(s->n_duals, &fail);
+    s->A = dalloc((size_t)N * nx * nx, &fail);
+    s->B = dalloc((size_t)N * nx * nu, &fail);
+    s->b = dalloc((size_t)N * nx, &fail);
+    s->Q = dalloc((size_t)(N + 1) * nx * nx, &fail);
+    s->S = dalloc((size_t)N * nu * nx, &fail);
+    s->R = dalloc((size_t)N * nu * nu, &fail);
+    s->q = dalloc((size_t)(N + 1) * nx, &fail);
+    s->r = dalloc((size_t)N * nu, &fail);
+    s->C = dalloc((size_t)ngt * nx, &fail);
+    s->lg = dalloc(ngt, &fail);
+    s->w = dalloc(ngt, &fail);
+    s->g = dalloc(ngt, &fail);
+    s->scratch = dalloc((size_t)nx + ng + (size_t)ng * nx, &fail);
+    s->filter_cost = dalloc(CSQP_MAX_ITER_CAP + 2, &fail);
+    s->filter_h = dalloc(CSQP_MAX_ITER_CAP + 2, &fail);
+    s->sol.u = dalloc((size_t)N * nu, &fail);
+    s->sol.x = dalloc((size_t)(N + 1) * nx, &fail);
+    s->sol.pi = dalloc((size_t)N * nx, &fail);
+    s->sol.s = dalloc(ngt, &fail);
+    s->sol.lam_lg = dalloc(ngt, &fail);
+    s->sol.lam_s = dalloc(ngt, &fail);
+    if (m->u_lb) {
+        flags |= CSQP_QP_BOXU;
+        s->lbu = dalloc((size_t)N * nu, &fail);
+        s->ubu = dalloc((size_t)N * nu, &fail);
+        s->sol.lam_lbu = dalloc((size_t)N * nu, &fail);
+        s->sol.lam_ubu = dalloc((size_t)N * nu, &fail);
+    }
+    if (m->x_lb) {
+        flags |= CSQP_QP_BOXX;
+        s->lbx = dalloc((size_t)(N + 1) * nx, &fail);
+        s->ubx = dalloc((size_t)(N + 1) * nx, &fail);
+        s->sol.lam_lbx = dalloc((size_t)(N + 1) * nx, &fail);
+        s->sol.lam_ubx = dalloc((size_t)(N + 1) * nx, &fail);
+    }
+    if (fail) {
+        csqp_sqp_free(s);
+        return NULL;
+    }
+    for (t = 1; t <= N; ++t)
+        s->ng[t] = ng;
+    s->dims.N = N, s->dims.nx = nx, s->dims.nu = nu, s->dims.ng = s->ng, s->dims.flags = flags;
+    s->dims_elastic = s->dims;
+    s->dims_elastic.flags |= CSQP_QP_ELASTIC;
+    s->qp = csqp_qp_create(&s->dims);
+    s->qp_elastic = ng ? csqp_qp_create(&s->dims_elastic) : NULL;
+    if (!s->qp || (ng && !s->qp_elastic)) {
+        csqp_sqp_free(s);
+        return NULL;
+    }
+    memcpy(s->p, m->p_default, sizeof(double) * (size_t)m->np);
+    for (i = 0; i < ngt; ++i)
+        s->w[i] = s->opt.elastic_weight;
+    return s;
+}
+
+void csqp_sqp_free(csqp_sqp *s)
+{
+    if (!s)
+        return;
+    free(s->arg), free(s->res), free(s->iw), free(s->wk), free(s->ng);
+    free(s->p), free(s->x0), free(s->X), free(s->U), free(s->Xt), free(s->Ut);
+    free(s->duals), free(s->duals_qp);
+    free(s->A), free(s->B), free(s->b), free(s->Q), free(s->S), free(s->R), free(s->q), free(s->r);
+    free(s->C), free(s->lg), free(s->w), free(s->g), free(s->scratch);
+    free(s->lbu), free(s->ubu), free(s->lbx), free(s->ubx);
+    free(s->filter_cost), free(s->filter_h);
+    free(s->sol.u), free(s->sol.x), free(s->sol.pi), free(s->sol.s);
+    free(s->sol.lam_lg), free(s->sol.lam_s), free(s->sol.lam_lbu), free(s->sol.lam_ubu);
+    free(s->sol.lam_lbx), free(s->sol.lam_ubx);
+    csqp_qp_free(s->qp);
+    csqp_qp_free(s->qp_elastic);
+    free(s);
+}
+
+int csqp_sqp_get_options(const csqp_sqp *s, csqp_sqp_options *options)
+{
+    if (!s || !options)
+        return CSQP_ERR_NULL;
+    *options = s->opt;
+    return 0;
+}
+
+int csqp_sqp_set_options(csqp_sqp *s, const csqp_sqp_options *o)
+{
+    int i;
+    if (!s || !o)
+        return CSQP_ERR_NULL;
+    if (!isfinite(o->tolerance) || !isfinite(o->elastic_weight) || !isfinite(o->filter_margin) ||
+        !isfinite(o->min_step))
+        return CSQP_ERR_NONFINITE;
+    if (o->tolerance <= 0 || o->elastic_weight <= 0 || o->filter_margin < 0 || o->filter_margin >= 1 ||
+        o->min_step <= 0 || o->min_step > 1)
+        return CSQP_ERR_ARGUMENT;
+    s->opt = *o;
+    for (i = 0; i < s->m->N * s->m->ng; ++i)
+        s->w[i] = o->elastic_weight;
+    return 0;
+}
+
+/* ------------------------------------------------------------------ inputs */
+
+int csqp_sqp_set_x0(csqp_sqp *s, const double *x0)
+{
+    if (!s || !x0)
+        return CSQP_ERR_NULL;
+    if (!finite_vec(x0, s->m->nx))
+        return CSQP_ERR_NONFINITE;
+    memcpy(s->x0, x0, sizeof(double) * (size_t)s->m->nx);
+    s->have_x0 = 1;
+    return 0;
+}
+
+static int set_block(csqp_sqp *s, int offset, const double *v, int n)
+{
+    if (!s || !v)
+        return CSQP_ERR_NULL;
+    if (!finite_vec(v, n))
+        return CSQP_ERR_NONFINITE;
+    memcpy(s->p + offset, v, sizeof(double) * (size_t)n);
+    return 0;
+}
+
+int csqp_sqp_set_params(csqp_sqp *s, const double *p) { return set_block(s, 0, p, s ? s->m->np : 0); }
+int csqp_sqp_set_goal(csqp_sqp *s, const double *pose) { return set_block(s, s ? s->m->p_goal : 0, pose, 12); }
+int csqp_sqp_set_eps(csqp_sqp *s, double eps) { return set_block(s, s ? s->m->p_eps : 0, &eps, 1); }
+
+int csqp_sqp_set_x_ref(csqp_sqp *s, const double *x_ref)
+{
+    return set_block(s, s ? s->m->p_x_ref : 0, x_ref, s ? s->m->nx : 0);
+}
+
+int csqp_sqp_set_obstacle_pose(csqp_sqp *s, int index, const double *pose)
+{
+    if (s && (index < 0 || index >= s->m->n_obstacles))
+        return CSQP_ERR_ARGUMENT;
+    return set_block(s, s ? s->m->p_obstacles + 12 * index : 0, pose, 12);
+}
+
+int csqp_sqp_get_params(const csqp_sqp *s, double *p)
+{
+    if (!s || !p)
+        return CSQP_ERR_NULL;
+    memcpy(p, s->p, sizeof(double) * (size_t)s->m->np);
+    return 0;
+}
+
+int csqp_sqp_set_warm_start(csqp_sqp *s, const double *xs, const double *us, const double *duals)
+{
+    const csqp_model *m;
+    if (!s || !xs || !us)
+        return CSQP_ERR_NULL;
+    m = s->m;
+    if (!finite_vec(xs, (m->N + 1) * m->nx) || !finite_vec(us, m->N * m->nu) ||
+        (duals && !finite_vec(duals, s->n_duals)))
+        return CSQP_ERR_NONFINITE;
+    memcpy(s->X, xs, sizeof(double) * (size_t)((m->N + 1) * m->nx));
+    memcpy(s->U, us, sizeof(double) * (size_t)(m->N * m->nu));
+    if (duals)
+        memcpy(s->duals, duals, sizeof(double) * (size_t)s->n_duals);
+    else
+        memset(s->duals, 0, sizeof(double) * (size_t)s->n_duals);
+    s->have_guess = 1;
+    return 0;
+}
+
+/* Drops the first of `count` blocks of n, repeating the last one. */
+static void shift(double *v, int count, int n)
+{
+    if (count > 1)
+        memmove(v, v + n, sizeof(double) * (size_t)((count - 1) * n));
+}
+
+int csqp_sqp_shift_warm_start(csqp_sqp *s)
+{
+    const csqp_model *m;
+    if (!s)
+        return CSQP_ERR_NULL;
+    m = s->m;
+    if (!s->have_guess)
+        return 0;
+    shift(s->X, m->N + 1, m->nx);
+    shift(s->U, m->N, m->nu);
+    shift(s->duals, m->N, m->nx);
+    shift(s->duals + off_lam(m), m->N, m->ng);
+    if (m->u_lb)
+        shift(s->duals + off_nu_u(m), m->N, m->nu);
+    if (m->x_lb)
+        shift(s->duals + off_nu_x(m), m->N, m->nx);
+    return 0;
+}
+
+int csqp_sqp_reset_warm_start(csqp_sqp *s)
+{
+    if (!s)
+        return CSQP_ERR_NULL;
+    s->have_guess = 0;
+    return 0;
+}
+
+/* x0 repeated and u = g(q0): crocoddyl's quasi-static start, as SQPSolver.initial_guess. */
+static int initial_guess(csqp_sqp *s)
+{
+    const csqp_model *m = s->m;
+    int t;
+    for (t = 0; t <= m->N; ++t)
+        memcpy(s->X + t * m->nx, s->x0, sizeof(double) * (size_t)m->nx);
+    s->arg[0] = s->x0;
+    s->res[0] = s->U;
+    if (call(s, &m->gravity))
+        return CSQP_ERR_EVAL;
+    for (t = 1; t < m->N; ++t)
+        memcpy(s->U + t * m->nu, s->U, sizeof(double) * (size_t)m->nu);
+    memset(s->duals, 0, sizeof(double) * (size_t)s->n_duals);
+    return 0;
+}
+
+/* ------------------------------------------------------------------ evaluation */
+
+/* The QP blocks at (X, U); returns the cost, or NAN when a function fails. */
+static double eval_qp(csqp_sqp *s)
+{
+    const csqp_model *m = s->m;
+    const int N = m->N, nx = m->nx, nu = m->nu, ng = m->ng;
+    double cost = 0, node_cost;
+    double *f = s->scratch, *g0 = s->scratch + nx, *C0 = g0 + ng;
+    int t, i;
+    for (t = 0; t < N; ++t) {
+        s->arg[0] = s->X + t * nx, s->arg[1] = s->U + t * nu, s->arg[2] = s->p;
+        s->res[0] = f;
+        s->res[1] = s->A + t * nx * nx, s->res[2] = s->B + t * nx * nu;
+        s->res[3] = s->Q + t * nx * nx, s->res[4] = s->S + t * nu * nx, s->res[5] = s->R + t * nu * nu;
+        s->res[6] = s->q + t * nx, s->res[7] = s->r + t * nu;
+        s->res[8] = t ? s->g + (t - 1) * ng : g0;
+        s->res[9] = t ? s->C + (t - 1) * ng * nx : C0;
+        s->res[10] = &node_cost;
+        if (call(s, &m->run_qp))
+            return NAN;
+        for (i = 0; i < nx; ++i)
+            s->b[t * nx + i] = f[i] - s->X[(t + 1) * nx + i];
+        cost += node_cost;
+    }
+    s->arg[0] = s->X + N * nx, s->arg[1] = s->p;
+    s->res[0] = s->Q + N * nx * nx, s->res[1] = s->q + N * nx;
+    s->res[2] = s->g + (N - 1) * ng, s->res[3] = s->C + (N - 1) * ng * nx, s->res[4] = &node_cost;
+    if (call(s, &m->term_qp))
+        return NAN;
+    cost += node_cost;
+    for (i = 0; i < N * ng; ++i)
+        s->lg[i] = -s->g[i];
+    if (m->u_lb)
+        for (t = 0; t < N; ++t)
+            for (i = 0; i < nu; ++i) {
+                s->lbu[t * nu + i] = m->u_lb[i] - s->U[t * nu + i];
+                s->ubu[t * nu + i] = m->u_ub[i] - s->U[t * nu + i];
+            }
+    if (m->x_lb)
+        for (t = 1; t <= N; ++t)
+            for (i = 0; i < nx; ++i) {
+                s->lbx[t * nx + i] = m->x_lb[i] - s->X[t * nx + i];
+                s->ubx[t * nx + i] = m->x_ub[i] - s->X[t * nx + i];
+            }
+    return cost;
+}
+
+/* L1 infeasibility (filter) and its inf-norm (reporting) of gaps and collision rows. */
+typedef struct {
+    double l1, inf;
+} violation;
+
+static void add_gap(violation *v, double gap)
+{
+    v->l1 += fabs(gap);
+    v->inf = fabs(gap) > v->inf ? fabs(gap) : v->inf;
+}
+
+static void add_g(violation *v, double g)
+{
+    if (g < 0)
+        add_gap(v, g);
+}
+
+static violation current_violation(const csqp_sqp *s)
+{
+    violation v = {0, 0};
+    int i;
+    for (i = 0; i < s->m->N * s->m->nx; ++i)
+        add_gap(&v, s->b[i]);
+    for (i = 0; i < s->m->N * s->m->ng; ++i)
+        add_g(&v, s->g[i]);
+    return v;
+}
+
+/* Cost and violation at the trial point (Xt, Ut), without derivatives. */
+static int eval_merit(csqp_sqp *s, double *cost, violation *v)
+{
+    const csqp_model *m = s->m;
+    const int N = m->N, nx = m->nx, nu = m->nu, ng = m->ng;
+    double *f = s->scratch, *g = s->scratch + nx, node_cost;
+    int t, i;
+    *cost = 0, v->l1 = 0, v->inf = 0;
+    for (t = 0; t < N; ++t) {
+        s->arg[0] = s->Xt + t * nx, s->arg[1] = s->Ut + t * nu, s->arg[2] = s->p;
+        s->res[0] = f, s->res[1] = &node_cost, s->res[2] = g;
+        if (call(s, &m->run_merit))
+            return CSQP_ERR_EVAL;
+        *cost += node_cost;
+        for (i = 0; i < nx; ++i)
+            add_gap(v, f[i] - s->Xt[(t + 1) * nx + i]);
+        if (t)
+            for (i = 0; i < ng; ++i)
+                add_g(v, g[i]);
+    }
+    s->arg[0] = s->Xt + N * nx, s->arg[1] = s->p;
+    s->res[0] = &node_cost, s->res[1] = g;
+    if (call(s, &m->term_merit))
+        return CSQP_ERR_EVAL;
+    *cost += node_cost;
+    for (i = 0; i < ng; ++i)
+        add_g(v, g[i]);
+    return 0;
+}
+
+/* max(stationarity, violation, complementarity) at the current point with s->duals. */
+static double kkt(const csqp_sqp *s, double violation_inf)
+{
+    const csqp_model *m = s->m;
+    const int N = m->N, nx = m->nx, nu = m->nu, ng = m->ng;
+    const double *pi = s->duals, *lam = s->duals + off_lam(m);
+    const double *nu_u = m->u_lb ? s->duals + off_nu_u(m) : NULL;
+    const double *nu_x = m->x_lb ? s->duals + off_nu_x(m) : NULL;
+    double worst = violation_inf, v;
+    int t, i, k;
+    for (t = 0; t < N; ++t) {
+        const double *B = s->B + t * nx * nu, *A = s->A + t * nx * nx, *pn = pi + t * nx;
+        for (i = 0; i < nu; ++i) { /* d/du_t: r_t + B_t' pi_{t+1} */
+            v = s->r[t * nu + i] + (nu_u ? nu_u[t * nu + i] : 0);
+            for (k = 0; k < nx; ++k)
+                v += B[k + i * nx] * pn[k];
+            worst = fabs(v) > worst ? fabs(v) : worst;
+        }
+        if (t == 0)
+            continue;
+        for (i = 0; i < nx; ++i) { /* d/dx_t: q_t + A_t' pi_{t+1} - pi_t - C_t' lam_t */
+            const double *Ct = s->C + (t - 1) * ng * nx;
+            v = s->q[t * nx + i] - pi[(t - 1) * nx + i] + (nu_x ? nu_x[(t - 1) * nx + i] : 0);
+            for (k = 0; k < nx; ++k)
+                v += A[k + i * nx] * pn[k];
+            for (k = 0; k < ng; ++k)
+                v -= Ct[k + i * ng] * lam[(t - 1) * ng + k];
+            worst = fabs(v) > worst ? fabs(v) : worst;
+        }
+    }
+    for (i = 0; i < nx; ++i) { /* d/dx_N: q_N - pi_N - C_N' lam_N */
+        const double *Ct = s->C + (N - 1) * ng * nx;
+        v = s->q[N * nx + i] - pi[(N - 1) * nx + i] + (nu_x ? nu_x[(N - 1) * nx + i] : 0);
+        for (k = 0; k < ng; ++k)
+            v -= Ct[k + i * ng] * lam[(N - 1) * ng + k];
+        worst = fabs(v) > worst ? fabs(v) : worst;
+    }
+    for (i = 0; i < N * ng; ++i) {
+        v = fabs(lam[i] * s->g[i]);
+        worst = v > worst ? v : worst;
+    }
+    return worst;
+}
+
+/* ------------------------------------------------------------------ filter */
+
+static int filter_acceptable(const csqp_sqp *s, double cost, double h)
+{
+    int i;
+    for (i = 0; i < s->n_filter; ++i) {
+        const double c = s->filter_cost[i], hf = s->filter_h[i];
+        if (!(cost < c - s->opt.filter_margin * hf || h < (1 - s->opt.filter_margin) * hf))
+            return 0;
+    }
+    return 1;
+}
+
+/* Adds (cost, h), dropping the entries it dominates. */
+static void filter_add(csqp_sqp *s, double cost, double h)
+{
+    int i, kept = 0;
+    for (i = 0; i < s->n_filter; ++i)
+        if (s->filter_cost[i] < cost || s->filter_h[i] < h) {
+            s->filter_cost[kept] = s->filter_cost[i];
+            s->filter_h[kept++] = s->filter_h[i];
+        }
+    s->filter_cost[kept] = cost, s->filter_h[kept] = h;
+    s->n_filter = kept + 1;
+}
+
+/* ------------------------------------------------------------------ QP */
+
+/* Multipliers of the last QP in the duals layout (box duals as upper - lower). */
+static void collect_qp_duals(csqp_sqp *s)
+{
+    const csqp_model *m = s->m;
+    const int N = m->N, nx = m->nx, nu = m->nu;
+    int i;
+    memcpy(s->duals_qp, s->sol.pi, sizeof(double) * (size_t)(N * nx));
+    memcpy(s->duals_qp + off_lam(m), s->sol.lam_lg, sizeof(double) * (size_t)(N * m->ng));
+    if (m->u_lb)
+        for (i = 0; i < N * nu; ++i)
+            s->duals_qp[off_nu_u(m) + i] = s->sol.lam_ubu[i] - s->sol.lam_lbu[i];
+    if (m->x_lb)
+        for (i = 0; i < N * nx; ++i)
+            s->duals_qp[off_nu_x(m) + i] = s->sol.lam_ubx[nx + i] - s->sol.lam_lbx[nx + i];
+}
+
+static int qp_solve(csqp_sqp *s, int elastic, int *iterations)
+{
+    csqp_qp_data d;
+    csqp_qp_stats st;
+    int ret;
+    memset(&d, 0, sizeof d);
+    memset(&st, 0, sizeof st); /* hist = NULL: no per-iteration history */
+    d.A = s->A, d.B = s->B, d.b = s->b, d.Q = s->Q, d.S = s->S, d.R = s->R, d.q = s->q, d.r = s->r;
+    d.C = s->C, d.lg = s->lg, d.w = elastic ? s->w : NULL;
+    d.lbu = s->lbu, d.ubu = s->ubu, d.lbx = s->lbx, d.ubx = s->ubx;
+    ret = csqp_qp_solve(elastic ? s->qp_elastic : s->qp, &d, NULL, NULL, &s->sol, &st);
+    *iterations += ret >= 0 ? st.iter : 0;
+    return ret;
+}
+
+/* ------------------------------------------------------------------ line search */
+
+/* Backtracks along the QP step until the filter accepts; the last trial is taken anyway. */
+static int line_search(csqp_sqp *s)
+{
+    const csqp_model *m = s->m;
+    const int N = m->N, nx = m->nx, nu = m->nu;
+    double alpha = 1.0, cost;
+    violation v;
+    int i, err;
+    memcpy(s->Xt, s->X, sizeof(double) * (size_t)nx);
+    for (;;) {
+        for (i = nx; i < (N + 1) * nx; ++i)
+            s->Xt[i] = s->X[i] + alpha * s->sol.x[i];
+        for (i = 0; i < N * nu; ++i)
+            s->Ut[i] = s->U[i] + alpha * s->sol.u[i];
+        if ((err = eval_merit(s, &cost, &v)))
+            return err;
+        if (filter_acceptable(s, cost, v.l1) || alpha <= s->opt.min_step) {
+            filter_add(s, cost, v.l1);
+            break;
+        }
+        alpha *= 0.5;
+    }
+    memcpy(s->X, s->Xt, sizeof(double) * (size_t)((N + 1) * nx));
+    memcpy(s->U, s->Ut, sizeof(double) * (size_t)(N * nu));
+    for (i = 0; i < s->n_duals; ++i)
+        s->duals[i] = (1 - alpha) * s->duals[i] + alpha * s->duals_qp[i];
+    return 0;
+}
+
+/* ------------------------------------------------------------------ solve */
+
+int csqp_sqp_solve(csqp_sqp *s, int max_iter, double budget)
+{
+    const csqp_model *m;
+    const double start = now();
+    double tic, cost;
+    violation v;
+    int status, elastic = 0, iterations = 0, qp_iterations = 0, ret, err, i;
+    double kkt_value = INFINITY, max_slack = 0;
+    csqp_sqp_stats *st;
+    if (!s)
+        return CSQP_ERR_NULL;
+    m = s->m, st = &s->stats;
+    if (isnan(budget))
+        return CSQP_ERR_NONFINITE;
+    if (max_iter < 0 || max_iter > CSQP_MAX_ITER_CAP || budget <= 0)
+        return CSQP_ERR_ARGUMENT;
+    if (!s->have_x0)
+        return CSQP_ERR_NO_X0;
+    if (!s->have_guess && (err = initial_guess(s)))
+        return err;
+    memcpy(s->X, s->x0, sizeof(double) * (size_t)m->nx);
+    s->have_guess = 1;
+    s->n_filter = 0;
+    memset(st, 0, sizeof *st);
+    for (;;) {
+        tic = now();
+        cost = eval_qp(s);
+        if (isnan(cost))
+            return CSQP_ERR_EVAL;
+        v = current_violation(s);
+        kkt_value = kkt(s, v.inf);
+        st->t_derivatives += now() - tic;
+        if (!s->n_filter)
+            filter_add(s, cost, v.l1);
+        if (kkt_value <= s->opt.tolerance) {
+            status = CSQP_CONVERGED;
+            break;
+        }
+        if (iterations >= max_iter) {
+            status = CSQP_MAX_ITER;
+            break;
+        }
+        if (now() - start >= budget) {
+            status = CSQP_TIME_BUDGET;
+            break;
+        }
+        ++iterations;
+        tic = now();
+        ret = qp_solve(s, 0, &qp_iterations);
+        elastic = 0;
+        if (ret != CSQP_QP_SOLVED && m->ng) {
+            /* OSQP certifies infeasibility reliably, an interior point less so:
+             * any failed hard QP gets the elastic retry. */
+            int ret_el = qp_solve(s, 1, &qp_iterations);
+            elastic = ret_el == CSQP_QP_SOLVED;
+            if (elastic)
+                ret = ret_el;
+        }
+        st->t_qp += now() - tic;
+        if (ret != CSQP_QP_SOLVED) {
+            status = ret == CSQP_QP_INFEASIBLE ? CSQP_INFEASIBLE : CSQP_QP_FAILED;
+            break;
+        }
+        max_slack = 0;
+        if (elastic)
+            for (i = 0; i < m->N * m->ng; ++i)
+                max_slack = s->sol.s[i] > max_slack ? s->sol.s[i] : max_slack;
+        collect_qp_duals(s);
+        tic = now();
+        err = line_search(s);
+        st->t_line_search += now() - tic;
+        if (err)
+            return err;
+    }
+    if (status != CSQP_CONVERGED && elastic && max_slack > s->opt.tolerance)
+        status = CSQP_INFEASIBLE;
+    st->iterations = iterations, st->qp_iterations = qp_iterations, st->elastic = elastic;
+    st->kkt = kkt_value, st->cost = cost, st->max_violation = v.inf, st->max_slack = max_slack;
+    st->t_total = now() - start;
+    s->status = status;
+    return status;
+}
+
+/* ------------------------------------------------------------------ outputs */
+
+static int copy_out(const csqp_sqp *s, double *dst, const double *src, int n)
+{
+    if (!s || !dst)
+        return CSQP_ERR_NULL;
+    memcpy(dst, src, sizeof(double) * (size_t)n);
+    return 0;
+}
+
+int csqp_sqp_n_duals(const csqp_sqp *s) { return s ? s->n_duals : CSQP_ERR_NULL; }
+int csqp_sqp_get_u0(const csqp_sqp *s, double *u0) { return copy_out(s, u0, s ? s->U : NULL, s ? s->m->nu : 0); }
+
+int csqp_sqp_get_xs(const csqp_sqp *s, double *xs)
+{
+    return copy_out(s, xs, s ? s->X : NULL, s ? (s->m->N + 1) * s->m->nx : 0);
+}
+
+int csqp_sqp_get_us(const csqp_sqp *s, double *us)
+{
+    return copy_out(s, us, s ? s->U : NULL, s ? s->m->N * s->m->nu : 0);
+}
+
+int csqp_sqp_get_duals(const csqp_sqp *s, double *duals)
+{
+    return copy_out(s, duals, s ? s->duals : NULL, s ? s->n_duals : 0);
+}
+
+int csqp_sqp_get_constraints(const csqp_sqp *s, double *g)
+{
+    return copy_out(s, g, s ? s->g : NULL, s ? s->m->N * s->m->ng : 0);
+}
+
+int csqp_sqp_get_status(const csqp_sqp *s) { return s ? s->status : CSQP_ERR_NULL; }
+
+int csqp_sqp_get_stats(const csqp_sqp *s, csqp_sqp_stats *stats)
+{
+    if (!s || !stats)
+        return CSQP_ERR_NULL;
+    *stats = s->stats;
+    return 0;
+}
+
+const char *csqp_sqp_status_string(int code)
+{
+    switch (code) {
+    case CSQP_CONVERGED: return "converged";
+    case CSQP_MAX_ITER: return "max_iter";
+    case CSQP_TIME_BUDGET: return "time_budget";
+    case CSQP_QP_FAILED: return "qp_failed";
+    case CSQP_INFEASIBLE: return "infeasible";
+    case CSQP_ERR_NULL: return "NULL pointer argument";
+    case CSQP_ERR_NONFINITE: return "NaN or inf in an input";
+    case CSQP_ERR_ARGUMENT: return "argument out of range";
+    case CSQP_ERR_NO_X0: return "x0 not set";
+    case CSQP_ERR_EVAL: return "generated function failed";
+    default: return "unknown code";
+    }
+}

@@ -1,0 +1,90 @@
+/* csqp_sqp: the SQP loop of csqp/solver/sqp.py in C99, for one generated OCP.
+ *
+ * Internal header of a generated solver: the public API is NAME.h, whose
+ * functions forward here with the model table of NAME.c. Per iteration:
+ * evaluate the stage-wise Gauss-Newton QP blocks at the current point, test
+ * KKT (stationarity with the last QP's multipliers, dynamics gaps, collision
+ * violation, complementarity), solve the QP with csqp_qp (re-solved with L1
+ * slacks when the hard QP fails), then a backtracking filter line search on
+ * (cost, L1 infeasibility). Memory is allocated by csqp_sqp_create only. */
+#ifndef CSQP_SQP_H
+#define CSQP_SQP_H
+
+/* Signatures of CasADi-generated functions (casadi_int = int, casadi_real = double). */
+typedef int (*csqp_eval_fn)(const double **arg, double **res, int *iw, double *w, int mem);
+typedef int (*csqp_work_fn)(int *sz_arg, int *sz_res, int *sz_iw, int *sz_w);
+
+typedef struct {
+    csqp_eval_fn eval;
+    csqp_work_fn work;
+} csqp_fn;
+
+/* What a generated OCP provides; see codegen/functions.py for the functions. */
+typedef struct {
+    int N, nx, nu, ng, np, n_obstacles;
+    int p_goal, p_x_ref, p_eps, p_obstacles; /* offsets inside p */
+    const double *x_lb, *x_ub;               /* nx each, NULL: no state bounds */
+    const double *u_lb, *u_ub;               /* nu each, NULL: no control bounds */
+    const double *p_default;                 /* np */
+    csqp_fn run_qp, term_qp, run_merit, term_merit, gravity;
+} csqp_model;
+
+/* Status (>= 0) and error codes (< 0); NAME.h repeats them under its prefix. */
+#define CSQP_CONVERGED 0
+#define CSQP_MAX_ITER 1
+#define CSQP_TIME_BUDGET 2
+#define CSQP_QP_FAILED 3
+#define CSQP_INFEASIBLE 4
+#define CSQP_ERR_NULL -1      /* a NULL pointer argument */
+#define CSQP_ERR_NONFINITE -2 /* NaN or inf in an input */
+#define CSQP_ERR_ARGUMENT -3  /* out-of-range value (iterations, budget, index) */
+#define CSQP_ERR_NO_X0 -4     /* solve before set_x0 */
+#define CSQP_ERR_EVAL -5      /* a generated function reported an error */
+
+#define CSQP_MAX_ITER_CAP 1000 /* bounds the filter's memory */
+
+typedef struct {
+    int iterations, qp_iterations, elastic;
+    double kkt, cost, max_violation, max_slack;
+    double t_total, t_derivatives, t_qp, t_line_search; /* seconds */
+} csqp_sqp_stats;
+
+typedef struct {
+    double tolerance;      /* KKT, default 1e-6 */
+    double elastic_weight; /* L1 price of the slacks, default 1e4 */
+    double filter_margin;  /* default 1e-5 */
+    double min_step;       /* smallest line-search step, default 2^-10 */
+} csqp_sqp_options;
+
+typedef struct csqp_sqp csqp_sqp;
+
+csqp_sqp *csqp_sqp_create(const csqp_model *model);
+void csqp_sqp_free(csqp_sqp *s);
+int csqp_sqp_get_options(const csqp_sqp *s, csqp_sqp_options *options);
+int csqp_sqp_set_options(csqp_sqp *s, const csqp_sqp_options *options);
+
+int csqp_sqp_set_x0(csqp_sqp *s, const double *x0);
+int csqp_sqp_set_params(csqp_sqp *s, const double *p);
+int csqp_sqp_get_params(const csqp_sqp *s, double *p);
+int csqp_sqp_set_goal(csqp_sqp *s, const double *pose);
+int csqp_sqp_set_obstacle_pose(csqp_sqp *s, int index, const double *pose);
+int csqp_sqp_set_eps(csqp_sqp *s, double eps);
+int csqp_sqp_set_x_ref(csqp_sqp *s, const double *x_ref);
+
+int csqp_sqp_set_warm_start(csqp_sqp *s, const double *xs, const double *us, const double *duals);
+int csqp_sqp_shift_warm_start(csqp_sqp *s);
+int csqp_sqp_reset_warm_start(csqp_sqp *s);
+
+int csqp_sqp_solve(csqp_sqp *s, int max_iter, double time_budget);
+
+int csqp_sqp_n_duals(const csqp_sqp *s);
+int csqp_sqp_get_u0(const csqp_sqp *s, double *u0);
+int csqp_sqp_get_xs(const csqp_sqp *s, double *xs);
+int csqp_sqp_get_us(const csqp_sqp *s, double *us);
+int csqp_sqp_get_duals(const csqp_sqp *s, double *duals);
+int csqp_sqp_get_constraints(const csqp_sqp *s, double *g);
+int csqp_sqp_get_status(const csqp_sqp *s);
+int csqp_sqp_get_stats(const csqp_sqp *s, csqp_sqp_stats *stats);
+const char *csqp_sqp_status_string(int code);
+
+#endif
