@@ -106,12 +106,12 @@ def build_problem(scenario: Scenario, robot: Robot, K: int, penalty_weight: floa
         if penalty_weight is not None:
             barrier = crocoddyl.ActivationModelQuadraticBarrier(crocoddyl.ActivationBounds(np.array([eps]), np.array([np.inf])))
             for k, residual in enumerate(_collision_residuals(state, geom)):
-                costs.addCost(f"collision_{k}", crocoddyl.CostModelResidual(state, barrier, residual), penalty_weight)
+                costs.addCost(f"collision_{k:02d}", crocoddyl.CostModelResidual(state, barrier, residual), penalty_weight)
         elif kind != "first":
             constraints = crocoddyl.ConstraintModelManager(state, state.nv)
             for k, residual in enumerate(_collision_residuals(state, geom)):
                 bounds = (np.array([eps]), np.array([np.inf]))
-                constraints.addConstraint(f"collision_{k}", crocoddyl.ConstraintModelResidual(state, residual, *bounds))
+                constraints.addConstraint(f"collision_{k:02d}", crocoddyl.ConstraintModelResidual(state, residual, *bounds))
         if constraints is None:
             dam = crocoddyl.DifferentialActionModelFreeFwdDynamics(state, actuation, costs)
         else:
@@ -149,7 +149,7 @@ def check_against_pinocchio(built: CrocoddylOcp, robot: Robot, samples: int = 20
             result = coal.DistanceResult()
             d = coal.distance(a.geometry, geom_data.oMg[pair.first], b.geometry, geom_data.oMg[pair.second],
                               coal.DistanceRequest(), result)  # fmt: skip
-            worst_dist = max(worst_dist, abs(float(data.g[k]) - d))
+            worst_dist = max(worst_dist, abs(float(data.g[k]) - d))  # g is ordered by name: zero-padded
     report = {"dynamics_max_abs_error": worst_acc, "distance_max_abs_error": worst_dist, "samples": samples}
     if not (worst_acc < 1e-8 and worst_dist < 1e-8):
         raise AnchorCheckError(f"anchor stack disagrees with pinocchio/coal: {report}")
