@@ -1,0 +1,84 @@
+/* C-API checks of the generated panda_sphere_k5 solver, built by tests/test_generated.py:
+ * error codes on bad input, and no heap allocation inside solve (malloc, calloc and realloc
+ * are wrapped with -Wl,--wrap and counted). Prints one "ok"/"FAIL" line per check and exits 1
+ * on any failure. */
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+
+#include "panda_sphere_k5.h"
+
+void *__real_malloc(size_t size);
+void *__real_calloc(size_t n, size_t size);
+void *__real_realloc(void *p, size_t size);
+static long allocations;
+void *__wrap_malloc(size_t size) { ++allocations; return __real_malloc(size); }
+void *__wrap_calloc(size_t n, size_t size) { ++allocations; return __real_calloc(n, size); }
+void *__wrap_realloc(void *p, size_t size) { ++allocations; return __real_realloc(p, size); }
+
+static int failures;
+
+static void check(int ok, const char *what)
+{
+    printf("%s %s\n", ok ? "ok" : "FAIL", what);
+    failures += !ok;
+}
+
+int main(void)
+{
+    panda_sphere_k5_solver *s = panda_sphere_k5_create();
+    double x0[PANDA_SPHERE_K5_NX] = {0}, bad[PANDA_SPHERE_K5_NX] = {0}, p[PANDA_SPHERE_K5_NP];
+    double xs[(PANDA_SPHERE_K5_N + 1) * PANDA_SPHERE_K5_NX], us[PANDA_SPHERE_K5_N * PANDA_SPHERE_K5_NU];
+    panda_sphere_k5_stats stats;
+    long before;
+    int status, i;
+    if (!s)
+        return 1;
+    check(panda_sphere_k5_solve(s, 10, INFINITY) == PANDA_SPHERE_K5_ERR_NO_X0, "solve before set_x0");
+    check(panda_sphere_k5_set_x0(NULL, x0) == PANDA_SPHERE_K5_ERR_NULL, "NULL solver");
+    check(panda_sphere_k5_set_x0(s, NULL) == PANDA_SPHERE_K5_ERR_NULL, "NULL x0");
+    bad[3] = NAN;
+    check(panda_sphere_k5_set_x0(s, bad) == PANDA_SPHERE_K5_ERR_NONFINITE, "NaN x0");
+    bad[3] = INFINITY;
+    check(panda_sphere_k5_set_x0(s, bad) == PANDA_SPHERE_K5_ERR_NONFINITE, "inf x0");
+    check(panda_sphere_k5_set_eps(s, NAN) == PANDA_SPHERE_K5_ERR_NONFINITE, "NaN eps");
+    check(panda_sphere_k5_set_obstacle_pose(s, PANDA_SPHERE_K5_N_OBSTACLES, p) == PANDA_SPHERE_K5_ERR_ARGUMENT,
+          "obstacle index out of range");
+    check(panda_sphere_k5_get_stats(s, NULL) == PANDA_SPHERE_K5_ERR_NULL, "NULL stats");
+    check(panda_sphere_k5_solve(NULL, 10, 1.0) == PANDA_SPHERE_K5_ERR_NULL, "solve NULL");
+
+    panda_sphere_k5_get_params(s, p);
+    for (i = 0; i < 7; ++i) /* a bent, reachable configuration at rest */
+        x0[i] = (double[]){0.0, -0.4, 0.0, -2.0, 0.0, 1.6, 0.8}[i];
+    check(panda_sphere_k5_set_x0(s, x0) == 0, "set_x0");
+    check(panda_sphere_k5_solve(s, 10, 0.0) == PANDA_SPHERE_K5_ERR_ARGUMENT, "zero time budget");
+    check(panda_sphere_k5_solve(s, 10, -1.0) == PANDA_SPHERE_K5_ERR_ARGUMENT, "negative time budget");
+    check(panda_sphere_k5_solve(s, 10, NAN) == PANDA_SPHERE_K5_ERR_NONFINITE, "NaN time budget");
+    check(panda_sphere_k5_solve(s, -1, 1.0) == PANDA_SPHERE_K5_ERR_ARGUMENT, "negative max_iter");
+    check(panda_sphere_k5_solve(s, PANDA_SPHERE_K5_MAX_ITER_CAP + 1, 1.0) == PANDA_SPHERE_K5_ERR_ARGUMENT,
+          "max_iter above the cap");
+
+    status = panda_sphere_k5_solve(s, 50, INFINITY); /* first solve: may touch lazily set-up state */
+    check(status >= 0, "first solve");
+    before = allocations;
+    x0[0] += 0.05;
+    panda_sphere_k5_set_x0(s, x0);
+    panda_sphere_k5_shift_warm_start(s);
+    status = panda_sphere_k5_solve(s, 50, INFINITY);
+    panda_sphere_k5_reset_warm_start(s);
+    status = status < 0 ? status : panda_sphere_k5_solve(s, 50, INFINITY);
+    panda_sphere_k5_get_xs(s, xs);
+    panda_sphere_k5_get_us(s, us);
+    panda_sphere_k5_get_stats(s, &stats);
+    check(allocations == before, "no heap allocation in shift/solve/reset/get");
+    check(status == PANDA_SPHERE_K5_CONVERGED, "converged");
+    printf("allocations during solves: %ld; last solve %d iterations, kkt %.2e\n", allocations - before,
+           stats.iterations, stats.kkt);
+    check(panda_sphere_k5_set_warm_start(s, xs, us, NULL) == 0, "set_warm_start");
+    check(panda_sphere_k5_solve(s, 50, INFINITY) == PANDA_SPHERE_K5_CONVERGED, "warm solve converges");
+    us[4] = NAN;
+    check(panda_sphere_k5_set_warm_start(s, xs, us, NULL) == PANDA_SPHERE_K5_ERR_NONFINITE, "NaN warm start");
+    panda_sphere_k5_free(s);
+    panda_sphere_k5_free(NULL);
+    return failures ? 1 : 0;
+}

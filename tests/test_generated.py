@@ -1,0 +1,116 @@
+"""The committed generated solver: up to date with the generator, builds outside the repository
+with make and cmake (installable, find_package-able), example runs, sanitizer-clean, no heap
+allocation inside solve, error codes on bad input through the C API."""
+
+from __future__ import annotations
+
+import filecmp
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from native_harness import GENERATED, NAME, REPO, RUNTIME_SOURCES, built_copy, generated_objects, run
+
+HAVE_CMAKE = shutil.which("cmake") is not None
+
+
+@pytest.fixture(scope="session")
+def built(tmp_path_factory) -> Path:
+    return built_copy(tmp_path_factory.mktemp("native"))
+
+
+def test_committed_copy_is_what_the_generator_writes(tmp_path):
+    from codegen.generate import generate
+
+    generated = generate("panda_sphere", 5, tmp_path / NAME)
+    committed = sorted(p.name for p in GENERATED.iterdir() if p.is_file())
+    assert committed == generated.files, "file set differs: regenerate with `csqp generate panda_sphere --pairs 5`"
+    stale = [f for f in generated.files if not filecmp.cmp(GENERATED / f, tmp_path / NAME / f, shallow=False)]
+    assert not stale, f"generated/{NAME} is out of date ({stale}): run `csqp generate panda_sphere --pairs 5`"
+
+
+def test_generation_is_deterministic(tmp_path):
+    from codegen.generate import generate
+
+    first = generate("panda_sphere", 1, tmp_path / "a", name="s")
+    generate("panda_sphere", 1, tmp_path / "b", name="s")
+    assert all(filecmp.cmp(tmp_path / "a" / f, tmp_path / "b" / f, shallow=False) for f in first.files)
+    text = "".join((tmp_path / "a" / f).read_text() for f in first.files)
+    assert str(tmp_path) not in text and str(REPO) not in text
+
+
+def _example_numbers(output: str) -> dict[str, float]:
+    return {
+        "iterations": int(re.search(r"iterations (\d+)", output).group(1)),
+        "kkt": float(re.search(r"kkt (\S+)", output).group(1)),
+        "cost": float(re.search(r"cost (\S+)", output).group(1)),
+        "error": float(re.search(r"terminal position error (\S+)", output).group(1)),
+        "distance": float(re.search(r"min distance (\S+)", output).group(1)),
+    }
+
+
+def test_make_build_outside_the_repo_runs_the_example(built):
+    assert REPO not in built.parents
+    numbers = _example_numbers(run(["./example"], built).stdout)
+    assert numbers["kkt"] <= 1e-6
+    assert numbers["cost"] == pytest.approx(1.1115995331, abs=1e-9)
+    assert numbers["error"] == pytest.approx(0.0148, abs=5e-4)
+    assert numbers["distance"] >= 0.05 - 1e-6
+    assert (built / f"lib{NAME}.so").is_file() and (built / f"lib{NAME}.a").is_file()
+
+
+@pytest.mark.skipif(not HAVE_CMAKE, reason="cmake not installed")
+def test_cmake_build_install_and_find_package(tmp_path):
+    source = tmp_path / "src"
+    shutil.copytree(GENERATED, source)
+    flags = ["-DCMAKE_BUILD_TYPE=None", "-DCMAKE_C_FLAGS=-O0"]  # the Makefile test covers -O2; keep this fast
+    run(["cmake", "-S", str(source), "-B", str(tmp_path / "build"), *flags], tmp_path)
+    run(["cmake", "--build", str(tmp_path / "build"), "-j2"], tmp_path)
+    assert "status converged" in run([str(tmp_path / "build" / "example")], tmp_path).stdout
+    run(["cmake", "--install", str(tmp_path / "build"), "--prefix", str(tmp_path / "prefix")], tmp_path)
+    consumer = tmp_path / "consumer"
+    consumer.mkdir()
+    (consumer / "CMakeLists.txt").write_text(
+        f"cmake_minimum_required(VERSION 3.13)\nproject(consumer C)\nfind_package({NAME} REQUIRED)\n"
+        f"add_executable(app app.c)\ntarget_link_libraries(app {NAME}::{NAME}_static)\n"
+    )
+    (consumer / "app.c").write_text(
+        f'#include "{NAME}.h"\nint main(void) {{ {NAME}_solver *s = {NAME}_create(); int ok = s != 0; {NAME}_free(s); return !ok; }}\n'
+    )
+    run(["cmake", "-S", str(consumer), "-B", str(consumer / "build"), f"-DCMAKE_PREFIX_PATH={tmp_path / 'prefix'}"], tmp_path)
+    run(["cmake", "--build", str(consumer / "build")], tmp_path)
+    run([str(consumer / "build" / "app")], tmp_path)
+
+
+def _link(built: Path, output: str, sources: list[str], flags: list[str]) -> Path:
+    """A program from instrumented runtime sources plus the -O2 generated objects of the make build."""
+    command = ["gcc", "-std=c99", "-g", "-I", str(built), *flags, "-o", str(built / output), *sources,
+               *[str(built / s) for s in RUNTIME_SOURCES], *generated_objects(built), "-lm"]  # fmt: skip
+    run(command, built)
+    return built / output
+
+
+def test_example_is_clean_under_asan_and_ubsan(built):
+    flags = ["-O1", "-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-Wall", "-Wextra", "-Werror"]
+    program = _link(built, "example_asan", [str(built / "example.c")], flags)
+    result = run([str(program)], built)
+    assert "status converged" in result.stdout and "runtime error" not in result.stderr
+
+
+def test_c_api_error_codes_and_no_allocation_in_solve(built):
+    wraps = ["-Wl,--wrap=malloc,--wrap=calloc,--wrap=realloc", "-O2", "-Wall", "-Wextra"]
+    program = _link(built, "api_checks", [str(REPO / "tests" / "c" / "api_checks.c")], wraps)
+    result = subprocess.run([str(program)], capture_output=True, text=True, timeout=120, check=False)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "FAIL" not in result.stdout and "allocations during solves: 0" in result.stdout
+
+
+@pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind not installed")
+def test_example_is_clean_under_valgrind(built):
+    result = subprocess.run(["valgrind", "--error-exitcode=9", "--leak-check=full", "./example"], cwd=built,
+                            capture_output=True, text=True, timeout=300, check=False)  # fmt: skip
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "All heap blocks were freed" in result.stderr

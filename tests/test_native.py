@@ -1,0 +1,152 @@
+"""csqp.native: the generated C solver behind the Solver interface agrees with the Python reference.
+
+Tolerances: both solvers stop at KKT <= 1e-6 and reach the same iterations, cost and active set.
+Primal agreement is limited by conditioning, not by the method: the Gauss-Newton Hessian's
+smallest eigenvalue in u is the control regularisation (0.001 * dt = 5e-5), so a stationarity
+residual of 1e-8 leaves torques free at the 1e-4 level (observed: 1.5e-4 Nm, 1.3e-5 in x, cost 1e-11,
+unchanged when both are tightened to 1e-8, where their iterations match step for step)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from csqp.native import NativeError, NativeLibrary, NativeSolver
+from csqp.ocp import OCP, OcpOptions
+from csqp.solver import Status, WarmStart
+from csqp.solver.sqp import SQPSolver, SqpOptions
+from native_harness import NAME, built_copy
+
+X_TOL, U_TOL = 5e-5, 5e-4
+
+
+@pytest.fixture(scope="session")
+def ocp(scenario, robot) -> OCP:
+    return OCP(scenario, robot, OcpOptions(K=5))
+
+
+@pytest.fixture(scope="session")
+def library(tmp_path_factory) -> NativeLibrary:
+    directory = built_copy(tmp_path_factory.mktemp("native"))
+    return NativeLibrary(directory / f"lib{NAME}.so", NAME)
+
+
+@pytest.fixture(scope="session")
+def native(library, ocp) -> NativeSolver:
+    return NativeSolver(library, ocp, max_iter=200)
+
+
+@pytest.fixture(scope="session")
+def reference(ocp) -> SQPSolver:
+    return SQPSolver(ocp, SqpOptions(max_iter=200))
+
+
+@pytest.fixture(scope="session")
+def x0(scenario) -> np.ndarray:
+    return np.concatenate([scenario.goal("A").q_ik, np.zeros(7)])
+
+
+def _active(ocp: OCP, params, result) -> set[tuple[int, int]]:
+    """(node, pair) with d - eps <= 1e-6 at nodes 1..N."""
+    p = params.vector(ocp.layout)
+    g = np.array([np.array(ocp.distances(x[: ocp.nq], p[ocp.layout.obstacles])).ravel() - p[ocp.layout.eps] for x in result.xs[1:]])
+    return {(int(t) + 1, int(k)) for t, k in np.argwhere(g <= 1e-6)}
+
+
+def _assert_same(ocp, params, ours, theirs, same_iterations: bool = True):
+    assert ours.status == theirs.status == Status.CONVERGED
+    assert ours.kkt <= 1e-6
+    if same_iterations:
+        assert ours.iterations == theirs.iterations
+    assert ours.cost == pytest.approx(theirs.cost, rel=1e-8)
+    assert np.abs(ours.xs - theirs.xs).max() < X_TOL
+    assert np.abs(ours.us - theirs.us).max() < U_TOL
+    assert _active(ocp, params, ours) == _active(ocp, params, theirs)
+
+
+def test_open_loop_parity(native, reference, ocp, x0):
+    params = ocp.params("B")
+    ours, theirs = native.solve(x0, params), reference.solve(x0, params)
+    _assert_same(ocp, params, ours, theirs)
+    assert ours.iterations == 19 and len(_active(ocp, params, ours)) >= 3
+    assert ours.max_violation < 1e-6 and not ours.elastic
+    assert set(ours.timings) == {"derivatives", "qp", "line_search", "total"} and ours.timings["total"] > 0
+
+
+def test_iterates_match_step_by_step(native, reference, ocp, x0):
+    """After k iterations both hold the same iterate, up to the QP accuracy propagated."""
+    params = ocp.params("B")
+    for k in (1, 5):
+        ours, theirs = native.solve(x0, params, max_iter=k), reference.solve(x0, params, max_iter=k)
+        assert ours.status == theirs.status == Status.MAX_ITER and ours.iterations == k
+        assert ours.kkt == pytest.approx(theirs.kkt, rel=1e-4)
+        assert np.abs(ours.xs - theirs.xs).max() < 1e-4
+
+
+def test_mpc_like_problems(native, reference, ocp, x0, rng):
+    """A recorded-style sequence: shifted warm starts, perturbed states, a moved obstacle."""
+    params = ocp.params("B")
+    previous = native.solve(x0, params)
+    poses = ocp.obstacle_poses_at(0.0)
+    for step in range(3):
+        x = previous.xs[1] + 1e-3 * rng.standard_normal(ocp.nx)
+        moved = poses.copy()
+        moved[:, :3] += 0.01 * (step + 1) * np.array([0.0, 1.0, 0.0])
+        step_params = ocp.params("B", obstacle_poses=moved)
+        guess = WarmStart(np.vstack([previous.xs[1:], previous.xs[-1:]]), np.vstack([previous.us[1:], previous.us[-1:]]))
+        ours, theirs = native.solve(x, step_params, guess), reference.solve(x, step_params, guess)
+        _assert_same(ocp, step_params, ours, theirs, same_iterations=False)
+        assert abs(ours.iterations - theirs.iterations) <= 1
+        previous = ours
+
+
+def test_warm_start_with_duals_is_already_converged(native, ocp, x0):
+    params = ocp.params("B")
+    first = native.solve(x0, params)
+    again = native.solve(x0, params, first.warm_start())
+    assert again.status == Status.CONVERGED and again.iterations == 0
+
+
+def test_rti_is_one_iteration(native, ocp, x0):
+    result = native.solve(x0, ocp.params("B"), max_iter=1)
+    assert result.status == Status.MAX_ITER and result.iterations == 1
+    assert np.all(np.isfinite(result.xs)) and np.all(np.isfinite(result.us))
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda x, ws: (x * np.nan, ws), "x0 contains NaN"),
+        (lambda x, ws: (x[:5], ws), "x0 must have shape"),
+        (lambda x, ws: (x, WarmStart(ws.xs[:3], ws.us)), "warm start must have"),
+        (lambda x, ws: (x, WarmStart(ws.xs, np.full_like(ws.us, np.inf))), "warm start contains NaN"),
+    ],
+)
+def test_bad_input_is_reported(native, ocp, x0, change, message):
+    guess = WarmStart(np.tile(x0, (ocp.N + 1, 1)), np.zeros((ocp.N, ocp.nu)))
+    x, warm = change(x0, guess)
+    result = native.solve(x, ocp.params("B"), warm)
+    assert result.status == Status.BAD_INPUT and message in result.message
+    assert np.all(np.isfinite(result.xs)) and np.all(np.isfinite(result.us))
+
+
+def test_bad_parameters_and_arguments(native, ocp, x0):
+    params = ocp.params("B")
+    params.eps = math.nan
+    assert native.solve(x0, params).status == Status.BAD_INPUT
+    with pytest.raises(ValueError, match="time_budget"):
+        native.solve(x0, ocp.params("B"), time_budget=0.0)
+    with pytest.raises(ValueError, match="max_iter"):
+        native.solve(x0, ocp.params("B"), max_iter=-1)
+
+
+def test_time_budget_stops_the_solve(native, ocp, x0):
+    result = native.solve(x0, ocp.params("B"), time_budget=1e-9)
+    assert result.status == Status.TIME_BUDGET and result.iterations == 0
+
+
+def test_library_for_another_ocp_is_refused(library, scenario, robot):
+    with pytest.raises(NativeError, match="generated for"):
+        NativeSolver(library, OCP(scenario, robot, OcpOptions(K=1)))
