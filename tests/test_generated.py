@@ -5,6 +5,7 @@ allocation inside solve, error codes on bad input through the C API."""
 from __future__ import annotations
 
 import filecmp
+import fnmatch
 import re
 import shutil
 import subprocess
@@ -22,11 +23,18 @@ def built(tmp_path_factory) -> Path:
     return built_copy(tmp_path_factory.mktemp("native"))
 
 
+def _is_build_artefact(name: str) -> bool:
+    """Objects and libraries an in-place `make` leaves beside the sources (the directory's .gitignore)."""
+    patterns = (GENERATED / ".gitignore").read_text().split()
+    return any(fnmatch.fnmatch(name, pattern) for pattern in patterns if not pattern.endswith("/"))
+
+
 def test_committed_copy_is_what_the_generator_writes(tmp_path):
     from codegen.generate import generate
 
     generated = generate("panda_sphere", 5, tmp_path / NAME)
-    committed = sorted(p.name for p in GENERATED.iterdir() if p.is_file())
+    built = {p.name for p in GENERATED.iterdir() if p.is_file() and _is_build_artefact(p.name)}
+    committed = sorted(p.name for p in GENERATED.iterdir() if p.is_file() and p.name not in built)
     assert committed == generated.files, "file set differs: regenerate with `csqp generate panda_sphere --pairs 5`"
     stale = [f for f in generated.files if not filecmp.cmp(GENERATED / f, tmp_path / NAME / f, shallow=False)]
     assert not stale, f"generated/{NAME} is out of date ({stale}): run `csqp generate panda_sphere --pairs 5`"
@@ -114,3 +122,12 @@ def test_example_is_clean_under_valgrind(built):
                             capture_output=True, text=True, timeout=300, check=False)  # fmt: skip
     assert result.returncode == 0, result.stderr[-3000:]
     assert "All heap blocks were freed" in result.stderr
+
+
+def test_coal_pairs_are_refused_with_their_names(scenario, robot):
+    from codegen.functions import node_functions
+    from csqp.ocp import OCP, OcpOptions
+
+    ocp = OCP(scenario, robot, OcpOptions(K=2, distance_backend="coal"))
+    with pytest.raises(NotImplementedError, match=ocp.pairs[0].name):
+        node_functions(ocp, "s")

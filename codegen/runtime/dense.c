@@ -9,9 +9,18 @@ void csqp_gemv_n(int m, int n, double alpha, const double *a, int lda, const dou
                  double *y)
 {
     int i, j;
-    for (j = 0; j < n; ++j) {
-        const double xj = alpha * x[j];
+    /* four columns per sweep: y is loaded and stored once per four columns */
+    for (j = 0; j + 3 < n; j += 4) {
+        const double *a0 = a + (size_t)j * (size_t)lda, *a1 = a0 + lda, *a2 = a1 + lda,
+                     *a3 = a2 + lda;
+        const double x0 = alpha * x[j], x1 = alpha * x[j + 1], x2 = alpha * x[j + 2],
+                     x3 = alpha * x[j + 3];
+        for (i = 0; i < m; ++i)
+            y[i] += a0[i] * x0 + a1[i] * x1 + a2[i] * x2 + a3[i] * x3;
+    }
+    for (; j < n; ++j) {
         const double *aj = a + (size_t)j * (size_t)lda;
+        const double xj = alpha * x[j];
         for (i = 0; i < m; ++i)
             y[i] += aj[i] * xj;
     }
@@ -21,17 +30,29 @@ void csqp_gemv_t(int m, int n, double alpha, const double *a, int lda, const dou
                  double *y)
 {
     int i, j;
-    for (j = 0; j < n; ++j) {
-        const double *aj = a + (size_t)j * (size_t)lda;
-        double s0 = 0.0, s1 = 0.0;
-        /* two partial sums break the add dependency chain */
-        for (i = 0; i + 1 < m; i += 2) {
-            s0 += aj[i] * x[i];
-            s1 += aj[i + 1] * x[i + 1];
+    /* four dot products per sweep share the loads of x */
+    for (j = 0; j + 3 < n; j += 4) {
+        const double *a0 = a + (size_t)j * (size_t)lda, *a1 = a0 + lda, *a2 = a1 + lda,
+                     *a3 = a2 + lda;
+        double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;
+        for (i = 0; i < m; ++i) {
+            const double xi = x[i];
+            s0 += a0[i] * xi;
+            s1 += a1[i] * xi;
+            s2 += a2[i] * xi;
+            s3 += a3[i] * xi;
         }
-        if (i < m)
+        y[j] += alpha * s0;
+        y[j + 1] += alpha * s1;
+        y[j + 2] += alpha * s2;
+        y[j + 3] += alpha * s3;
+    }
+    for (; j < n; ++j) {
+        const double *aj = a + (size_t)j * (size_t)lda;
+        double s0 = 0.0;
+        for (i = 0; i < m; ++i)
             s0 += aj[i] * x[i];
-        y[j] += alpha * (s0 + s1);
+        y[j] += alpha * s0;
     }
 }
 
@@ -99,110 +120,123 @@ void csqp_trsv_lt(int n, const double *l, int ldl, double *x)
     }
 }
 
-void csqp_trmm_lt(int n, int m, const double *l, int ldl, const double *x, int ldx,
+/* ---- padded kernels: rows in blocks of 4, register-blocked ---- */
+
+/* C(4 x 4) += sign * sum_k A(0:4, k) B(0:4, k)', where B(j, k) = b[j * incc + k * incp].
+ * Sixteen scalar accumulators, which gcc packs into vector registers. */
+static void kern4(int kk, const double *restrict a, int lda, const double *restrict b, int incc,
+                  int incp, double sign, double *restrict c, int ldc)
+{
+    double c00 = 0.0, c10 = 0.0, c20 = 0.0, c30 = 0.0, c01 = 0.0, c11 = 0.0, c21 = 0.0, c31 = 0.0;
+    double c02 = 0.0, c12 = 0.0, c22 = 0.0, c32 = 0.0, c03 = 0.0, c13 = 0.0, c23 = 0.0, c33 = 0.0;
+    int k;
+    for (k = 0; k < kk; ++k) {
+        const double *ak = a + (size_t)k * (size_t)lda, *bk = b + (size_t)k * (size_t)incp;
+        const double a0 = ak[0], a1 = ak[1], a2 = ak[2], a3 = ak[3];
+        const double b0 = bk[0], b1 = bk[incc], b2 = bk[2 * incc], b3 = bk[3 * incc];
+        c00 += a0 * b0, c10 += a1 * b0, c20 += a2 * b0, c30 += a3 * b0;
+        c01 += a0 * b1, c11 += a1 * b1, c21 += a2 * b1, c31 += a3 * b1;
+        c02 += a0 * b2, c12 += a1 * b2, c22 += a2 * b2, c32 += a3 * b2;
+        c03 += a0 * b3, c13 += a1 * b3, c23 += a2 * b3, c33 += a3 * b3;
+    }
+    c[0] += sign * c00, c[1] += sign * c10, c[2] += sign * c20, c[3] += sign * c30;
+    c += ldc;
+    c[0] += sign * c01, c[1] += sign * c11, c[2] += sign * c21, c[3] += sign * c31;
+    c += ldc;
+    c[0] += sign * c02, c[1] += sign * c12, c[2] += sign * c22, c[3] += sign * c32;
+    c += ldc;
+    c[0] += sign * c03, c[1] += sign * c13, c[2] += sign * c23, c[3] += sign * c33;
+}
+
+/* y(0:np) += s0 x0 + s1 x1 + s2 x2 + s3 x3 */
+static void axpy4(int np, const double *restrict x0, const double *restrict x1,
+                  const double *restrict x2, const double *restrict x3, double s0, double s1,
+                  double s2, double s3, double *restrict y)
+{
+    int i, r;
+    for (i = 0; i < np; i += 4)
+        for (r = 0; r < 4; ++r)
+            y[i + r] += x0[i + r] * s0 + x1[i + r] * s1 + x2[i + r] * s2 + x3[i + r] * s3;
+}
+
+void csqp_gemv_np(int np, int n, const double *a, int lda, const double *x, double *y)
+{
+    int i, k;
+    for (i = 0; i < np; ++i)
+        y[i] = 0.0;
+    for (k = 0; k + 3 < n; k += 4) {
+        const double *ak = a + (size_t)k * (size_t)lda;
+        axpy4(np, ak, ak + lda, ak + 2 * lda, ak + 3 * lda, x[k], x[k + 1], x[k + 2], x[k + 3], y);
+    }
+    for (; k < n; ++k) {
+        const double *ak = a + (size_t)k * (size_t)lda;
+        for (i = 0; i < np; ++i)
+            y[i] += ak[i] * x[k];
+    }
+}
+
+void csqp_gemm_nl(int np, int n, int nk, const double *x, int ldx, const double *l, int ldl,
                   double *y, int ldy)
 {
     int i, j, p;
-    /* Y(i, j) = sum_{p >= i} L(p, i) X(p, j); 2 x 2 output blocks share loads. */
-    for (j = 0; j + 1 < m; j += 2) {
-        const double *x0 = x + (size_t)j * (size_t)ldx, *x1 = x0 + ldx;
-        for (i = 0; i + 1 < n; i += 2) {
-            const double *l0 = l + (size_t)i * (size_t)ldl, *l1 = l0 + ldl;
-            double c00 = l0[i] * x0[i], c01 = l0[i] * x1[i], c10 = 0.0, c11 = 0.0;
-            for (p = i + 1; p < n; ++p) {
-                c00 += l0[p] * x0[p];
-                c01 += l0[p] * x1[p];
-                c10 += l1[p] * x0[p];
-                c11 += l1[p] * x1[p];
-            }
-            AT(y, ldy, i, j) = c00;
-            AT(y, ldy, i, j + 1) = c01;
-            AT(y, ldy, i + 1, j) = c10;
-            AT(y, ldy, i + 1, j + 1) = c11;
-        }
-        if (i < n) {
-            const double lii = AT(l, ldl, i, i);
-            AT(y, ldy, i, j) = lii * x0[i];
-            AT(y, ldy, i, j + 1) = lii * x1[i];
-        }
-    }
-    if (j < m)
-        csqp_trmv_lt(n, l, ldl, x + (size_t)j * (size_t)ldx, y + (size_t)j * (size_t)ldy);
+    for (j = 0; j < n; ++j)
+        for (p = 0; p < np; ++p)
+            y[p + (size_t)j * (size_t)ldy] = 0.0;
+    /* Y(:, j:j+4) = X(:, j:nk) L(j:nk, j:j+4): L is zero above its diagonal */
+    for (j = 0; j < n && j < nk; j += 4)
+        for (i = 0; i < np; i += 4)
+            kern4(nk - j, x + i + (size_t)j * (size_t)ldx, ldx, l + j + (size_t)j * (size_t)ldl, ldl,
+                  1, 1.0, y + i + (size_t)j * (size_t)ldy, ldy);
 }
 
-void csqp_gemm_tn_l(int n, int k, const double *a, int lda, const double *b, int ldb,
-                    double *c, int ldc)
+void csqp_syrk_ln(int np, int j0, int n, int k, const double *y, int ldy, double *m, int ldm)
 {
-    int i, j, p;
-    for (j = 0; j + 1 < n; j += 2) {
-        const double *b0 = b + (size_t)j * (size_t)ldb, *b1 = b0 + ldb;
-        for (i = j; i + 1 < n; i += 2) {
-            const double *a0 = a + (size_t)i * (size_t)lda, *a1 = a0 + lda;
-            double c00 = 0.0, c01 = 0.0, c10 = 0.0, c11 = 0.0;
-            for (p = 0; p < k; ++p) {
-                c00 += a0[p] * b0[p];
-                c01 += a0[p] * b1[p];
-                c10 += a1[p] * b0[p];
-                c11 += a1[p] * b1[p];
-            }
-            AT(c, ldc, i, j) += c00;
-            AT(c, ldc, i + 1, j) += c10;
-            AT(c, ldc, i + 1, j + 1) += c11;
-            if (i > j) /* (j, j + 1) is in the upper triangle */
-                AT(c, ldc, i, j + 1) += c01;
-        }
-        if (i < n) { /* last odd row */
-            const double *a0 = a + (size_t)i * (size_t)lda;
-            double c00 = 0.0, c01 = 0.0;
-            for (p = 0; p < k; ++p) {
-                c00 += a0[p] * b0[p];
-                c01 += a0[p] * b1[p];
-            }
-            AT(c, ldc, i, j) += c00;
-            AT(c, ldc, i, j + 1) += c01;
-        }
-    }
-    if (j < n) { /* last odd column: only its diagonal entry */
-        double c00 = 0.0;
-        for (p = 0; p < k; ++p)
-            c00 += AT(a, lda, p, j) * AT(b, ldb, p, j);
-        AT(c, ldc, j, j) += c00;
-    }
+    int i, j;
+    for (j = j0; j < n; j += 4)
+        for (i = j; i < np; i += 4)
+            kern4(k, y + i, ldy, y + j, 1, ldy, 1.0, m + i + (size_t)j * (size_t)ldm, ldm);
 }
 
-int csqp_potrf_l(int n, int nstrict, double *a, int lda)
+int csqp_potrf_lp(int np, int n, int nstrict, double *a, int lda)
 {
-    int i, j, k;
-    for (j = 0; j < n; ++j) {
-        double *aj = a + (size_t)j * (size_t)lda;
-        const double ajj0 = aj[j];
-        double d;
-        /* left-looking: subtract contributions of the finished columns */
-        for (k = 0; k < j; ++k) {
-            const double *ak = a + (size_t)k * (size_t)lda;
-            const double ljk = ak[j];
-            if (ljk == 0.0)
+    int i, j, c, k;
+    /* left-looking over panels of 4 columns: update the panel with all
+     * finished columns (register-blocked), then factor it column by column */
+    for (j = 0; j < n; j += 4) {
+        double *panel = a + (size_t)j * (size_t)lda, d0[4];
+        for (c = 0; c < 4; ++c)
+            d0[c] = fabs(panel[j + c + (size_t)c * (size_t)lda]);
+        for (i = j; i < np; i += 4)
+            kern4(j, a + i, lda, a + j, 1, lda, -1.0, panel + i, lda);
+        for (c = 0; c < 4; ++c) {
+            const int jc = j + c;
+            double *col = panel + (size_t)c * (size_t)lda, d;
+            for (k = 0; k < c; ++k) {
+                const double *ck = panel + (size_t)k * (size_t)lda;
+                const double l = ck[jc];
+                for (i = jc; i < np; ++i)
+                    col[i] -= ck[i] * l;
+            }
+            for (i = j; i < jc; ++i) /* strict upper part of the diagonal block */
+                col[i] = 0.0;
+            d = col[jc];
+            if (jc < nstrict) {
+                if (!(d > 0.0))
+                    return -1 - jc;
+            } else if (d < -1e-6 * d0[c] || d != d) {
+                return -1 - jc; /* clearly indefinite */
+            } else if (!(d > 1e-15 * d0[c]) || !(d > 1e-300)) {
+                /* PSD direction with (numerically) zero pivot: drop it */
+                for (i = jc; i < np; ++i)
+                    col[i] = 0.0;
                 continue;
-            for (i = j; i < n; ++i)
-                aj[i] -= ak[i] * ljk;
+            }
+            d = sqrt(d);
+            col[jc] = d;
+            d = 1.0 / d;
+            for (i = jc + 1; i < np; ++i)
+                col[i] *= d;
         }
-        d = aj[j];
-        if (j < nstrict) {
-            if (!(d > 0.0))
-                return -1 - j;
-        } else if (!(d > -1e-6 * fabs(ajj0)) || d != d) {
-            return -1 - j; /* clearly indefinite */
-        } else if (!(d > 1e-15 * fabs(ajj0)) || !(d > 1e-300)) {
-            /* PSD direction with (numerically) zero pivot: drop it */
-            for (i = j; i < n; ++i)
-                aj[i] = 0.0;
-            continue;
-        }
-        d = sqrt(d);
-        aj[j] = d;
-        d = 1.0 / d;
-        for (i = j + 1; i < n; ++i)
-            aj[i] *= d;
     }
     return 0;
 }

@@ -19,6 +19,7 @@ enum { SEG_LG, SEG_UG, SEG_S, SEG_LBU, SEG_UBU, SEG_LBX, SEG_UBX, SEG_COUNT };
 #define STEP_FRACTION 0.995 /* fraction to the boundary */
 #define ALPHA_STALL 1e-10   /* steps shorter than this mean the method is stuck */
 #define EPS_INFEAS 1e-7     /* relative accuracy of a Farkas certificate */
+#define W_REFINE 1e6        /* below this Newton weight the Riccati step is accurate enough */
 
 /* A primal-dual point (or step): u N*nu, x (N+1)*nx with x_0 = 0, s sum(ng),
  * pi N*nx, t and lam m. */
@@ -34,15 +35,16 @@ typedef struct {
 
 struct csqp_qp_ws {
     int N, nx, nu, flags;
+    int nup, np; /* factor blocks: u rows 0..nup, x rows nup..np, both padded to 4 */
     int ngt, ngmax, m; /* sum(ng), max(ng), inequality count */
     int seg[SEG_COUNT + 1]; /* segment offsets into the flat arrays */
     int *ng, *ngoff;        /* N+1 each */
     int owns_memory;
 
-    double *L;  /* N+1 blocks (nu+nx)^2: chol of [Rbar Sbar; Sbar' Qbar], P_t at (nu, nu) */
-    double *Y;  /* nx x (nu+nx) scratch */
-    double *cw; /* ngmax x nx scratch */
-    double *tmp; /* nu+nx scratch */
+    double *L;   /* N+1 blocks np x np: chol of [Rbar Sbar; Sbar' Qbar], P_t at (nup, nup) */
+    double *XT;  /* N blocks np x nx: [B_t A_t]' (zero padded), copied per solve */
+    double *Y;   /* np x (nxp + ngmax) scratch: XT L_P and sqrt(W) C' columns */
+    double *tmp; /* np scratch */
 
     qp_point it, st, cr; /* iterate, step, refinement correction */
     qp_rhs res, cres;    /* KKT residuals at the iterate, residuals of the step */
@@ -89,7 +91,8 @@ static int segment_offsets(const csqp_qp_dims *dims, int ngt, int seg[SEG_COUNT 
 /* Carves the workspace out of mem (or just measures it when ws == NULL). */
 static size_t layout(const csqp_qp_dims *dims, struct csqp_qp_ws *ws, char *mem)
 {
-    const int N = dims->N, nx = dims->nx, nu = dims->nu, nz = nx + nu;
+    const int N = dims->N, nx = dims->nx, nu = dims->nu, nup = CSQP_PAD4(nu);
+    const int nxp = CSQP_PAD4(nx), np = nup + nxp;
     int t, ngt = 0, ngmax = 0, seg[SEG_COUNT + 1], m;
     size_t off = 0;
     for (t = 0; t <= N; ++t) {
@@ -109,10 +112,10 @@ static size_t layout(const csqp_qp_dims *dims, struct csqp_qp_ws *ws, char *mem)
     off = (sizeof(struct csqp_qp_ws) + 7u) & ~(size_t)7u;
     CARVE(ng, int, N + 1);
     CARVE(ngoff, int, N + 2);
-    CARVE(L, double, (size_t)(N + 1) * nz * nz);
-    CARVE(Y, double, nx * nz);
-    CARVE(cw, double, ngmax * nx);
-    CARVE(tmp, double, nz);
+    CARVE(L, double, (size_t)(N + 1) * np * np);
+    CARVE(XT, double, (size_t)N * np * nx);
+    CARVE(Y, double, (size_t)np * (nxp + ngmax));
+    CARVE(tmp, double, np);
 #define CARVE_POINT(pt)                                                                 \
     do {                                                                                \
         CARVE(pt.u, double, N * nu);                                                    \
@@ -157,6 +160,8 @@ static size_t layout(const csqp_qp_dims *dims, struct csqp_qp_ws *ws, char *mem)
         ws->N = N;
         ws->nx = nx;
         ws->nu = nu;
+        ws->nup = nup;
+        ws->np = np;
         ws->flags = dims->flags;
         ws->ngt = ngt;
         ws->ngmax = ngmax;
@@ -314,6 +319,17 @@ static int load_data(struct csqp_qp_ws *ws, const csqp_qp_data *dt)
                 lo > hi)
                 return CSQP_QP_ERR_INPUT;
         }
+    for (t = 0; t < N; ++t) { /* XT_t = [B_t A_t]', the padding rows stay zero */
+        const double *A = dt->A + (size_t)t * nx * nx, *B = dt->B + (size_t)t * nx * nu;
+        double *X = ws->XT + (size_t)t * ws->np * nx;
+        int p;
+        for (p = 0; p < nx; ++p) {
+            for (i = 0; i < nu; ++i)
+                X[i + p * ws->np] = B[p + i * nx];
+            for (i = 0; i < nx; ++i)
+                X[ws->nup + i + p * ws->np] = A[p + i * nx];
+        }
+    }
     return (infeasible && !(f & CSQP_QP_ELASTIC)) ? CSQP_QP_INFEASIBLE : 0;
 }
 
@@ -382,9 +398,13 @@ static double stationarity(struct csqp_qp_ws *ws, const csqp_qp_data *dt, const 
     memset(rx, 0, sizeof(double) * (size_t)((N + 1) * nx));
     for (t = 0; t < N; ++t) {
         const double *pin = z->pi + t * nx;
-        csqp_gemv_t(nx, nu, 1.0, dt->B + (size_t)t * nx * nu, nx, pin, ru + t * nu);
+        double *g = ws->tmp; /* [B'pi; A'pi] */
+        csqp_gemv_np(ws->np, nx, ws->XT + (size_t)t * ws->np * nx, ws->np, pin, g);
+        for (i = 0; i < nu; ++i)
+            ru[t * nu + i] += g[i];
         if (t > 0)
-            csqp_gemv_t(nx, nx, 1.0, dt->A + (size_t)t * nx * nx, nx, pin, rx + t * nx);
+            for (i = 0; i < nx; ++i)
+                rx[t * nx + i] += g[ws->nup + i];
         for (i = 0; i < nx; ++i)
             rx[(t + 1) * nx + i] -= pin[i];
     }
@@ -463,93 +483,96 @@ static double residuals(struct csqp_qp_ws *ws, const csqp_qp_data *dt, double *f
 
 /* --------------------------------------------------------------- Riccati */
 
-#define LBLK(ws, t) ((ws)->L + (size_t)(t) * (size_t)((ws)->nu + (ws)->nx) * (size_t)((ws)->nu + (ws)->nx))
-#define PBLK(ws, t) (LBLK(ws, t) + (ws)->nu + (size_t)(ws)->nu * (size_t)((ws)->nu + (ws)->nx))
+#define LBLK(ws, t) ((ws)->L + (size_t)(t) * (size_t)(ws)->np * (size_t)(ws)->np)
+#define PBLK(ws, t) (LBLK(ws, t) + (ws)->nup + (size_t)(ws)->nup * (size_t)(ws)->np)
 
-/* Writes Q_t + C_t' diag(wg) C_t + diag(box weights) into the lower triangle
- * of the nx x nx block qb (leading dimension ld). */
-static void build_qbar(struct csqp_qp_ws *ws, const csqp_qp_data *dt, int t, double *qb, int ld)
+/* Writes the lower triangle of the node-t block [Rtil S_t'; S_t Qtil] into M
+ * (u rows 0..nu, x rows nup..nup+nx; padding rows and columns are zero except
+ * a unit diagonal for the padding u's), where Rtil and Qtil carry the box
+ * weights. For t = 0 only the R part counts (x_0 is fixed) and for t = N the
+ * R part is the identity, so that every node uses the same padded Cholesky. */
+static void build_stage(struct csqp_qp_ws *ws, const csqp_qp_data *dt, int t, double *M)
 {
-    const int nx = ws->nx, ng = ws->ng[t], o = ws->ngoff[t];
+    const int N = ws->N, nx = ws->nx, nu = ws->nu, nup = ws->nup, np = ws->np;
+    const double *R = dt->R + (size_t)(t < N ? t : 0) * nu * nu;
+    const double *S = dt->S + (size_t)(t < N ? t : 0) * nu * nx;
     const double *Q = dt->Q + (size_t)t * nx * nx;
     int i, j;
-    for (j = 0; j < nx; ++j)
-        for (i = j; i < nx; ++i)
-            qb[i + j * ld] = Q[i + j * nx];
-    if (ng > 0) {
-        const double *C = dt->C + (size_t)nx * o;
-        for (j = 0; j < nx; ++j)
-            for (i = 0; i < ng; ++i)
-                ws->cw[i + j * ng] = ws->wg[o + i] * C[i + j * ng];
-        csqp_gemm_tn_l(nx, ng, ws->cw, ng, C, ng, qb, ld);
+    for (j = 0; j < np; ++j) {
+        double *mj = M + (size_t)j * np;
+        for (i = j; i < np; ++i)
+            mj[i] = 0.0;
     }
-    if (ws->flags & CSQP_QP_BOXX) {
-        const double *wl = ws->W + ws->seg[SEG_LBX] + (t - 1) * nx;
-        const double *wu = ws->W + ws->seg[SEG_UBX] + (t - 1) * nx;
-        for (i = 0; i < nx; ++i)
-            qb[i + i * ld] += wl[i] + wu[i];
+    for (j = 0; j < nup; ++j) {
+        double *mj = M + (size_t)j * np;
+        for (i = j; i < nu && j < nu && t < N; ++i)
+            mj[i] = R[i + j * nu];
+        if (j >= nu || t == N)
+            mj[j] = 1.0;
+        for (i = 0; i < nx && j < nu && t > 0 && t < N; ++i)
+            mj[nup + i] = S[j + i * nu];
     }
-}
-
-static void build_rbar(struct csqp_qp_ws *ws, const csqp_qp_data *dt, int t, double *rb, int ld)
-{
-    const int nu = ws->nu;
-    const double *R = dt->R + (size_t)t * nu * nu;
-    int i, j;
-    for (j = 0; j < nu; ++j)
-        for (i = j; i < nu; ++i)
-            rb[i + j * ld] = R[i + j * nu];
-    if (ws->flags & CSQP_QP_BOXU) {
-        const double *wl = ws->W + ws->seg[SEG_LBU] + t * nu;
-        const double *wu = ws->W + ws->seg[SEG_UBU] + t * nu;
+    if ((ws->flags & CSQP_QP_BOXU) && t < N)
         for (i = 0; i < nu; ++i)
-            rb[i + i * ld] += wl[i] + wu[i];
+            M[i + i * np] += ws->W[ws->seg[SEG_LBU] + t * nu + i] + ws->W[ws->seg[SEG_UBU] + t * nu + i];
+    if (t == 0)
+        return;
+    for (j = 0; j < nx; ++j) {
+        double *mj = M + (size_t)(nup + j) * np + nup;
+        for (i = j; i < nx; ++i)
+            mj[i] = Q[i + j * nx];
     }
+    if (ws->flags & CSQP_QP_BOXX)
+        for (i = 0; i < nx; ++i)
+            M[nup + i + (nup + i) * np] += ws->W[ws->seg[SEG_LBX] + (t - 1) * nx + i] +
+                                           ws->W[ws->seg[SEG_UBX] + (t - 1) * nx + i];
 }
 
-/* Builds and factorises the stage-t block [Rbar Sbar; Sbar' Qbar] (only the
- * R part for t = 0) given P_{t+1}; shift * max(diag Rbar) is added to the R
- * diagonal before factorising. */
+/* Builds and factorises the node-t block. With P_{t+1} = L L':
+ *   M = [Rtil S'; S Qtil] + (XT L)(XT L)' + (sqrt(W) C)'(sqrt(W) C) on the x part,
+ * then M = chol; its (nup, nup) block is the factor of P_t. shift * max(diag
+ * Rbar) is added to the R diagonal before factorising. */
 static int factor_stage(struct csqp_qp_ws *ws, const csqp_qp_data *dt, int t, double shift)
 {
-    const int nx = ws->nx, nu = ws->nu, nz = nx + nu, n = t > 0 ? nz : nu;
-    double *M = LBLK(ws, t);
-    const double *Pn = PBLK(ws, t + 1);
-    double dmax = 0.0;
+    const int N = ws->N, nx = ws->nx, nu = ws->nu, nup = ws->nup, np = ws->np;
+    const int nxp = np - nup, ng = ws->ng[t], o = ws->ngoff[t];
+    double *M = LBLK(ws, t), *Yc = ws->Y + (size_t)np * nxp, dmax = 0.0;
     int i, j;
-    build_rbar(ws, dt, t, M, nz);
-    csqp_trmm_lt(nx, nu, Pn, nz, dt->B + (size_t)t * nx * nu, nx, ws->Y, nx);
-    if (t > 0) {
-        const double *St = dt->S + (size_t)t * nu * nx;
-        for (j = 0; j < nu; ++j) /* block (nu.., 0..nu) holds S_t' */
-            for (i = 0; i < nx; ++i)
-                M[nu + i + j * nz] = St[j + i * nu];
-        build_qbar(ws, dt, t, M + nu + nu * nz, nz);
-        csqp_trmm_lt(nx, nx, Pn, nz, dt->A + (size_t)t * nx * nx, nx, ws->Y + nx * nu, nx);
+    build_stage(ws, dt, t, M);
+    if (t < N) {
+        csqp_gemm_nl(np, nxp, nx, ws->XT + (size_t)t * np * nx, np, PBLK(ws, t + 1), np, ws->Y, np);
+        csqp_syrk_ln(np, 0, t > 0 ? np : nup, nx, ws->Y, np, M, np);
     }
-    csqp_gemm_tn_l(n, nx, ws->Y, nx, ws->Y, nx, M, nz);
+    if (t > 0 && ng > 0) {
+        const double *C = dt->C + (size_t)nx * o;
+        for (i = 0; i < ng; ++i) {
+            const double sw = sqrt(ws->wg[o + i]);
+            double *yi = Yc + (size_t)i * np;
+            for (j = 0; j < np; ++j)
+                yi[j] = 0.0;
+            for (j = 0; j < nx; ++j)
+                yi[nup + j] = sw * C[i + j * ng];
+        }
+        csqp_syrk_ln(np, nup, np, ng, Yc, np, M, np);
+    }
     if (shift > 0.0) {
         for (i = 0; i < nu; ++i)
-            dmax = fabs(M[i + i * nz]) > dmax ? fabs(M[i + i * nz]) : dmax;
+            dmax = fabs(M[i + i * np]) > dmax ? fabs(M[i + i * np]) : dmax;
         for (i = 0; i < nu; ++i)
-            M[i + i * nz] += shift * dmax;
+            M[i + i * np] += shift * dmax;
     }
-    return csqp_potrf_l(n, nu, M, nz);
+    return csqp_potrf_lp(np, t > 0 ? np : nup, nu, M, np);
 }
 
 /* Factorises the Newton matrix for the current weights W (and wg). Very large
- * weights near convergence can make Rbar numerically indefinite; the stage is
+ * weights near convergence can make Rbar numerically indefinite; the node is
  * then refactorised with a diagonal shift just above the rounding level (an
  * inexact Newton step; the residuals stay exact). Returns 0 or -1. */
 static int factorize(struct csqp_qp_ws *ws, const csqp_qp_data *dt)
 {
-    const int N = ws->N, nx = ws->nx, nz = nx + ws->nu;
     int t;
-    build_qbar(ws, dt, N, PBLK(ws, N), nz);
-    if (csqp_potrf_l(nx, 0, PBLK(ws, N), nz) != 0)
-        return -1;
-    for (t = N - 1; t >= 0; --t)
-        if (factor_stage(ws, dt, t, 0.0) != 0 && factor_stage(ws, dt, t, 1e-12) != 0)
+    for (t = ws->N; t >= 0; --t)
+        if (factor_stage(ws, dt, t, 0.0) != 0 && (t == ws->N || factor_stage(ws, dt, t, 1e-12) != 0))
             return -1;
     return 0;
 }
@@ -559,27 +582,29 @@ static int factorize(struct csqp_qp_ws *ws, const csqp_qp_data *dt)
 static void riccati_solve(struct csqp_qp_ws *ws, const csqp_qp_data *dt, const double *rdyn,
                           qp_point *out, int want_pi)
 {
-    const int N = ws->N, nx = ws->nx, nu = ws->nu, nz = nx + nu;
-    double *v = ws->tmp, *z = ws->Y; /* Y is free after the factorisation */
+    const int N = ws->N, nx = ws->nx, nu = ws->nu, nup = ws->nup, np = ws->np;
+    /* Y is free after the factorisation */
+    double *v = ws->Y, *z = ws->Y + np, *g = ws->tmp;
     int t, i;
 
     memcpy(ws->p + N * nx, ws->qt + N * nx, sizeof(double) * (size_t)nx);
     for (t = N - 1; t >= 0; --t) {
         const double *M = LBLK(ws, t), *Pn = PBLK(ws, t + 1), *pn = ws->p + (t + 1) * nx;
         double *w = ws->wv + t * nu;
-        /* v = P_{t+1} b_t + p_{t+1} */
-        csqp_trmv_lt(nx, Pn, nz, rdyn + t * nx, z);
-        csqp_trmv_ln(nx, Pn, nz, z, v);
+        /* v = P_{t+1} b_t + p_{t+1}, g = [B'v; A'v] */
+        csqp_trmv_lt(nx, Pn, np, rdyn + t * nx, z);
+        csqp_trmv_ln(nx, Pn, np, z, v);
         for (i = 0; i < nx; ++i)
             v[i] += pn[i];
-        memcpy(w, ws->rt + t * nu, sizeof(double) * (size_t)nu);
-        csqp_gemv_t(nx, nu, 1.0, dt->B + (size_t)t * nx * nu, nx, v, w);
-        csqp_trsv_ln(nu, M, nz, w);
+        csqp_gemv_np(np, nx, ws->XT + (size_t)t * np * nx, np, v, g);
+        for (i = 0; i < nu; ++i)
+            w[i] = ws->rt[t * nu + i] + g[i];
+        csqp_trsv_ln(nu, M, np, w);
         if (t > 0) {
             double *pt = ws->p + t * nx;
-            memcpy(pt, ws->qt + t * nx, sizeof(double) * (size_t)nx);
-            csqp_gemv_t(nx, nx, 1.0, dt->A + (size_t)t * nx * nx, nx, v, pt);
-            csqp_gemv_n(nx, nu, -1.0, M + nu, nz, w, pt);
+            for (i = 0; i < nx; ++i)
+                pt[i] = ws->qt[t * nx + i] + g[nup + i];
+            csqp_gemv_n(nx, nu, -1.0, M + nup, np, w, pt);
         }
     }
 
@@ -589,8 +614,8 @@ static void riccati_solve(struct csqp_qp_ws *ws, const csqp_qp_data *dt, const d
         double *ut = out->u + t * nu, *xn = out->x + (t + 1) * nx;
         memcpy(ut, ws->wv + t * nu, sizeof(double) * (size_t)nu);
         if (t > 0)
-            csqp_gemv_t(nx, nu, 1.0, M + nu, nz, xt, ut);
-        csqp_trsv_lt(nu, M, nz, ut);
+            csqp_gemv_t(nx, nu, 1.0, M + nup, np, xt, ut);
+        csqp_trsv_lt(nu, M, np, ut);
         for (i = 0; i < nu; ++i)
             ut[i] = -ut[i];
         memcpy(xn, rdyn + t * nx, sizeof(double) * (size_t)nx);
@@ -600,8 +625,8 @@ static void riccati_solve(struct csqp_qp_ws *ws, const csqp_qp_data *dt, const d
         if (want_pi) { /* pi_{t+1} = P_{t+1} x_{t+1} + p_{t+1} */
             const double *Pn = PBLK(ws, t + 1), *pn = ws->p + (t + 1) * nx;
             double *dp = out->pi + t * nx;
-            csqp_trmv_lt(nx, Pn, nz, xn, z);
-            csqp_trmv_ln(nx, Pn, nz, z, dp);
+            csqp_trmv_lt(nx, Pn, np, xn, z);
+            csqp_trmv_ln(nx, Pn, np, z, dp);
             for (i = 0; i < nx; ++i)
                 dp[i] += pn[i];
         }
@@ -610,13 +635,17 @@ static void riccati_solve(struct csqp_qp_ws *ws, const csqp_qp_data *dt, const d
 
 /* ----------------------------------------------------------- Newton step */
 
-/* Newton weights W = lam / t and the row weights wg used by the factorisation. */
-static void newton_weights(struct csqp_qp_ws *ws)
+/* Newton weights W = lam / t and the row weights wg used by the factorisation.
+ * Returns max W. */
+static double newton_weights(struct csqp_qp_ws *ws)
 {
     const int *seg = ws->seg, ngt = ws->ngt;
+    double wmax = 0.0;
     int i;
-    for (i = 0; i < ws->m; ++i)
+    for (i = 0; i < ws->m; ++i) {
         ws->W[i] = ws->mask[i] * ws->it.lam[i] / ws->it.t[i];
+        wmax = ws->W[i] > wmax ? ws->W[i] : wmax;
+    }
     for (i = 0; i < ngt; ++i) {
         double wl = ws->W[seg[SEG_LG] + i];
         if (ws->flags & CSQP_QP_ELASTIC) { /* slack eliminated: series weight */
@@ -626,6 +655,7 @@ static void newton_weights(struct csqp_qp_ws *ws)
         }
         ws->wg[i] = wl + ((ws->flags & CSQP_QP_UG) ? ws->W[seg[SEG_UG] + i] : 0.0);
     }
+    return wmax;
 }
 
 /* Solves the Newton system with right-hand side r (linearised at ws->it) for
@@ -692,9 +722,9 @@ static void newton_step(struct csqp_qp_ws *ws, const csqp_qp_data *dt, const qp_
 }
 
 /* One step of iterative refinement: with huge weights W the Riccati solve
- * loses accuracy in proportion to W, which shows up in the stationarity of
- * the step. Its residual (free of W) is re-solved with the same factors.
- * Returns the inf-norm of the residual before the correction. */
+ * loses accuracy in proportion to W (about 1e-16 W |dz|), which shows up in the
+ * stationarity of the step. Its residual (free of W) is re-solved with the
+ * same factors when above tol. Returns the residual before the correction. */
 static double refine_step(struct csqp_qp_ws *ws, const csqp_qp_data *dt, double tol)
 {
     const int N = ws->N, nx = ws->nx, nu = ws->nu, ngt = ws->ngt, m = ws->m;
@@ -815,6 +845,8 @@ static void initialize(struct csqp_qp_ws *ws, const csqp_qp_data *dt, const csqp
             z->t[i] = r > thr ? r : thr;
             if (li && isfinite(li[i - seg[k]]))
                 z->lam[i] = li[i - seg[k]] > thr ? li[i - seg[k]] : thr;
+            else if ((k == SEG_S || k == SEG_LG) && (ws->flags & CSQP_QP_ELASTIC))
+                z->lam[i] = 0.5 * dt->w[i - seg[k]]; /* slack stationarity holds */
             else
                 z->lam[i] = (g ? thr : set->mu0) / z->t[i];
         }
@@ -924,7 +956,7 @@ int csqp_qp_solve(csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_settin
         m_act += ws->mask[i] != 0.0;
 
     for (iter = 0; status != CSQP_QP_INFEASIBLE; ++iter) {
-        double farkas, dual_norm, mu = 0.0, alpha, sigma = 0.0;
+        double farkas, dual_norm, mu = 0.0, alpha, sigma = 0.0, wmax;
         const qp_rhs *r = &ws->res;
         status = CSQP_QP_MAX_ITER;
         dual_norm = residuals(ws, data, &farkas);
@@ -956,7 +988,7 @@ int csqp_qp_solve(csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_settin
         if (iter >= set.max_iter)
             break;
 
-        newton_weights(ws);
+        wmax = newton_weights(ws);
         if (factorize(ws, data) != 0) {
             status = CSQP_QP_NUMERICAL;
             break;
@@ -978,7 +1010,8 @@ int csqp_qp_solve(csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_settin
                 r->rc[i] = ws->mask[i] * (z->t[i] * z->lam[i] + st->t[i] * st->lam[i] - sigma * mu);
         }
         newton_step(ws, data, r, st, 1);
-        refine_step(ws, data, 0.1 * set.tol_stat);
+        if (wmax > W_REFINE)
+            refine_step(ws, data, 0.1 * set.tol_stat);
         if (!point_finite(ws, st)) {
             status = CSQP_QP_NUMERICAL;
             break;

@@ -2,10 +2,7 @@
  *
  * All matrices are column-major: element (i, j) of a matrix with leading
  * dimension ld is a[i + j * ld]. Sizes are small (tens), so the kernels are
- * plain loops; no BLAS dependency. The "padded" kernels work on columns
- * whose row count np is a multiple of 4 (zero-filled past the logical size):
- * their inner loops then have a fixed length of 4, which gcc vectorises even
- * at -O2. */
+ * plain loops; no BLAS dependency. */
 #ifndef CSQP_DENSE_H
 #define CSQP_DENSE_H
 
@@ -26,23 +23,27 @@ void csqp_trmv_lt(int n, const double *l, int ldl, const double *x, double *y);
 void csqp_trsv_ln(int n, const double *l, int ldl, double *x);
 void csqp_trsv_lt(int n, const double *l, int ldl, double *x);
 
-/* Padded: y = X x, X is np x n (np % 4 == 0); y must not alias X or x. */
+/* Padded kernels: every row count np and every column count n passed to them
+ * is a multiple of 4 (blocks are zero-padded); inner loops are 4 x 4 register
+ * blocks, which gcc vectorises even at -O2. */
+/* y = X x, X is np x n; y must not alias X or x. */
 void csqp_gemv_np(int np, int n, const double *a, int lda, const double *x, double *y);
-/* Padded: Y = X L, X is np x n, L lower triangular n x n; Y distinct from X, L. */
-void csqp_gemm_nl(int np, int n, const double *x, int ldx, const double *l, int ldl, double *y,
-                  int ldy);
-/* Padded: lower part of M += Y Y' for the columns j0 <= j < n, Y is np x k.
- * Rows from j rounded down to a multiple of 4 are written, so a few upper
- * entries of M change too (never read by the padded Cholesky). */
+/* Y(:, 0:n) = X(:, 0:nk) L(0:nk, 0:n), L lower triangular with zeros stored
+ * above the diagonal (n may exceed nk: those columns are zero). */
+void csqp_gemm_nl(int np, int n, int nk, const double *x, int ldx, const double *l, int ldl,
+                  double *y, int ldy);
+/* M += Y Y' on the lower 4 x 4 blocks of the block columns j0..n (Y is
+ * np x k, any k); the diagonal blocks are updated in full. */
 void csqp_syrk_ln(int np, int j0, int n, int k, const double *y, int ldy, double *m, int ldm);
-/* Padded in-place lower Cholesky factor of the first n columns of the np-row
- * symmetric matrix whose lower triangle is stored in a (rows past the matrix
- * size must be zero; the strict upper triangle is overwritten with zeros).
- * The first nstrict pivots must be positive (returns -1 - j for the first
- * failing pivot j). Later pivots may be (numerically) zero: the matrix is then
- * treated as positive semidefinite and the column is zeroed, which keeps
- * L L' = A exact for PSD input; a clearly negative pivot (below -1e-6 times
- * the diagonal entry) is a failure. Returns 0 on success. */
+/* In-place lower Cholesky factor of the first n columns of the np-row
+ * symmetric matrix whose lower triangle is stored in a; entries above the
+ * diagonal blocks must be zero (rows past the matrix size too), the strict
+ * upper part of the diagonal blocks is set to zero. The first nstrict pivots
+ * must be positive (returns -1 - j for the first failing pivot j). Later
+ * pivots may be (numerically) zero: the matrix is then treated as positive
+ * semidefinite and the column is zeroed, which keeps L L' = A exact for PSD
+ * input; a clearly negative pivot (below -1e-6 times the diagonal entry) is a
+ * failure. Returns 0 on success. */
 int csqp_potrf_lp(int np, int n, int nstrict, double *a, int lda);
 
 #endif

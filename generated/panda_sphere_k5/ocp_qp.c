@@ -19,6 +19,7 @@ enum { SEG_LG, SEG_UG, SEG_S, SEG_LBU, SEG_UBU, SEG_LBX, SEG_UBX, SEG_COUNT };
 #define STEP_FRACTION 0.995 /* fraction to the boundary */
 #define ALPHA_STALL 1e-10   /* steps shorter than this mean the method is stuck */
 #define EPS_INFEAS 1e-7     /* relative accuracy of a Farkas certificate */
+#define W_REFINE 1e6        /* below this Newton weight the Riccati step is accurate enough */
 
 /* A primal-dual point (or step): u N*nu, x (N+1)*nx with x_0 = 0, s sum(ng),
  * pi N*nx, t and lam m. */
@@ -34,15 +35,15 @@ typedef struct {
 
 struct csqp_qp_ws {
     int N, nx, nu, flags;
-    int np;            /* nu + nx padded to a multiple of 4: rows of the factor blocks */
+    int nup, np; /* factor blocks: u rows 0..nup, x rows nup..np, both padded to 4 */
     int ngt, ngmax, m; /* sum(ng), max(ng), inequality count */
     int seg[SEG_COUNT + 1]; /* segment offsets into the flat arrays */
     int *ng, *ngoff;        /* N+1 each */
     int owns_memory;
 
-    double *L;   /* N+1 blocks np x np: chol of [Rbar Sbar; Sbar' Qbar], P_t at (nu, nu) */
+    double *L;   /* N+1 blocks np x np: chol of [Rbar Sbar; Sbar' Qbar], P_t at (nup, nup) */
     double *XT;  /* N blocks np x nx: [B_t A_t]' (zero padded), copied per solve */
-    double *Y;   /* np x (nx + ngmax) scratch: XT L_P and sqrt(W) C' columns */
+    double *Y;   /* np x (nxp + ngmax) scratch: XT L_P and sqrt(W) C' columns */
     double *tmp; /* np scratch */
 
     qp_point it, st, cr; /* iterate, step, refinement correction */
@@ -90,7 +91,8 @@ static int segment_offsets(const csqp_qp_dims *dims, int ngt, int seg[SEG_COUNT 
 /* Carves the workspace out of mem (or just measures it when ws == NULL). */
 static size_t layout(const csqp_qp_dims *dims, struct csqp_qp_ws *ws, char *mem)
 {
-    const int N = dims->N, nx = dims->nx, nu = dims->nu, np = CSQP_PAD4(nx + nu);
+    const int N = dims->N, nx = dims->nx, nu = dims->nu, nup = CSQP_PAD4(nu);
+    const int nxp = CSQP_PAD4(nx), np = nup + nxp;
     int t, ngt = 0, ngmax = 0, seg[SEG_COUNT + 1], m;
     size_t off = 0;
     for (t = 0; t <= N; ++t) {
@@ -112,7 +114,7 @@ static size_t layout(const csqp_qp_dims *dims, struct csqp_qp_ws *ws, char *mem)
     CARVE(ngoff, int, N + 2);
     CARVE(L, double, (size_t)(N + 1) * np * np);
     CARVE(XT, double, (size_t)N * np * nx);
-    CARVE(Y, double, (size_t)np * (nx + ngmax));
+    CARVE(Y, double, (size_t)np * (nxp + ngmax));
     CARVE(tmp, double, np);
 #define CARVE_POINT(pt)                                                                 \
     do {                                                                                \
@@ -158,6 +160,7 @@ static size_t layout(const csqp_qp_dims *dims, struct csqp_qp_ws *ws, char *mem)
         ws->N = N;
         ws->nx = nx;
         ws->nu = nu;
+        ws->nup = nup;
         ws->np = np;
         ws->flags = dims->flags;
         ws->ngt = ngt;
@@ -324,7 +327,7 @@ static int load_data(struct csqp_qp_ws *ws, const csqp_qp_data *dt)
             for (i = 0; i < nu; ++i)
                 X[i + p * ws->np] = B[p + i * nx];
             for (i = 0; i < nx; ++i)
-                X[nu + i + p * ws->np] = A[p + i * nx];
+                X[ws->nup + i + p * ws->np] = A[p + i * nx];
         }
     }
     return (infeasible && !(f & CSQP_QP_ELASTIC)) ? CSQP_QP_INFEASIBLE : 0;
@@ -401,7 +404,7 @@ static double stationarity(struct csqp_qp_ws *ws, const csqp_qp_data *dt, const 
             ru[t * nu + i] += g[i];
         if (t > 0)
             for (i = 0; i < nx; ++i)
-                rx[t * nx + i] += g[nu + i];
+                rx[t * nx + i] += g[ws->nup + i];
         for (i = 0; i < nx; ++i)
             rx[(t + 1) * nx + i] -= pin[i];
     }
@@ -481,27 +484,33 @@ static double residuals(struct csqp_qp_ws *ws, const csqp_qp_data *dt, double *f
 /* --------------------------------------------------------------- Riccati */
 
 #define LBLK(ws, t) ((ws)->L + (size_t)(t) * (size_t)(ws)->np * (size_t)(ws)->np)
-#define PBLK(ws, t) (LBLK(ws, t) + (ws)->nu + (size_t)(ws)->nu * (size_t)(ws)->np)
+#define PBLK(ws, t) (LBLK(ws, t) + (ws)->nup + (size_t)(ws)->nup * (size_t)(ws)->np)
 
-/* Writes the lower triangle of the stage-t block [Rtil S_t'; S_t Qtil] into M
- * (ld np, zero padding rows), where Rtil and Qtil carry the box weights; for
- * t = 0 only the R part counts (x_0 is fixed) and for t = N the R part is the
- * identity, so that every node uses the same padded Cholesky. */
+/* Writes the lower triangle of the node-t block [Rtil S_t'; S_t Qtil] into M
+ * (u rows 0..nu, x rows nup..nup+nx; padding rows and columns are zero except
+ * a unit diagonal for the padding u's), where Rtil and Qtil carry the box
+ * weights. For t = 0 only the R part counts (x_0 is fixed) and for t = N the
+ * R part is the identity, so that every node uses the same padded Cholesky. */
 static void build_stage(struct csqp_qp_ws *ws, const csqp_qp_data *dt, int t, double *M)
 {
-    const int N = ws->N, nx = ws->nx, nu = ws->nu, np = ws->np;
+    const int N = ws->N, nx = ws->nx, nu = ws->nu, nup = ws->nup, np = ws->np;
     const double *R = dt->R + (size_t)(t < N ? t : 0) * nu * nu;
     const double *S = dt->S + (size_t)(t < N ? t : 0) * nu * nx;
     const double *Q = dt->Q + (size_t)t * nx * nx;
     int i, j;
-    for (j = 0; j < nu; ++j) {
+    for (j = 0; j < np; ++j) {
         double *mj = M + (size_t)j * np;
-        for (i = j; i < nu; ++i)
-            mj[i] = t < N ? R[i + j * nu] : (double)(i == j);
-        for (i = 0; i < nx; ++i)
-            mj[nu + i] = (t > 0 && t < N) ? S[j + i * nu] : 0.0;
-        for (i = nu + nx; i < np; ++i)
+        for (i = j; i < np; ++i)
             mj[i] = 0.0;
+    }
+    for (j = 0; j < nup; ++j) {
+        double *mj = M + (size_t)j * np;
+        for (i = j; i < nu && j < nu && t < N; ++i)
+            mj[i] = R[i + j * nu];
+        if (j >= nu || t == N)
+            mj[j] = 1.0;
+        for (i = 0; i < nx && j < nu && t > 0 && t < N; ++i)
+            mj[nup + i] = S[j + i * nu];
     }
     if ((ws->flags & CSQP_QP_BOXU) && t < N)
         for (i = 0; i < nu; ++i)
@@ -509,32 +518,30 @@ static void build_stage(struct csqp_qp_ws *ws, const csqp_qp_data *dt, int t, do
     if (t == 0)
         return;
     for (j = 0; j < nx; ++j) {
-        double *mj = M + (size_t)(nu + j) * np + nu;
+        double *mj = M + (size_t)(nup + j) * np + nup;
         for (i = j; i < nx; ++i)
             mj[i] = Q[i + j * nx];
-        for (i = nx; i < np - nu; ++i)
-            mj[i] = 0.0;
     }
     if (ws->flags & CSQP_QP_BOXX)
         for (i = 0; i < nx; ++i)
-            M[nu + i + (nu + i) * np] += ws->W[ws->seg[SEG_LBX] + (t - 1) * nx + i] +
-                                         ws->W[ws->seg[SEG_UBX] + (t - 1) * nx + i];
+            M[nup + i + (nup + i) * np] += ws->W[ws->seg[SEG_LBX] + (t - 1) * nx + i] +
+                                           ws->W[ws->seg[SEG_UBX] + (t - 1) * nx + i];
 }
 
 /* Builds and factorises the node-t block. With P_{t+1} = L L':
  *   M = [Rtil S'; S Qtil] + (XT L)(XT L)' + (sqrt(W) C)'(sqrt(W) C) on the x part,
- * then M = chol; its (nu, nu) block is the factor of P_t. shift * max(diag
+ * then M = chol; its (nup, nup) block is the factor of P_t. shift * max(diag
  * Rbar) is added to the R diagonal before factorising. */
 static int factor_stage(struct csqp_qp_ws *ws, const csqp_qp_data *dt, int t, double shift)
 {
-    const int N = ws->N, nx = ws->nx, nu = ws->nu, np = ws->np, nz = nx + nu;
-    const int ng = ws->ng[t], o = ws->ngoff[t];
-    double *M = LBLK(ws, t), *Yc = ws->Y + (size_t)np * nx, dmax = 0.0;
+    const int N = ws->N, nx = ws->nx, nu = ws->nu, nup = ws->nup, np = ws->np;
+    const int nxp = np - nup, ng = ws->ng[t], o = ws->ngoff[t];
+    double *M = LBLK(ws, t), *Yc = ws->Y + (size_t)np * nxp, dmax = 0.0;
     int i, j;
     build_stage(ws, dt, t, M);
     if (t < N) {
-        csqp_gemm_nl(np, nx, ws->XT + (size_t)t * np * nx, np, PBLK(ws, t + 1), np, ws->Y, np);
-        csqp_syrk_ln(np, 0, t > 0 ? nz : nu, nx, ws->Y, np, M, np);
+        csqp_gemm_nl(np, nxp, nx, ws->XT + (size_t)t * np * nx, np, PBLK(ws, t + 1), np, ws->Y, np);
+        csqp_syrk_ln(np, 0, t > 0 ? np : nup, nx, ws->Y, np, M, np);
     }
     if (t > 0 && ng > 0) {
         const double *C = dt->C + (size_t)nx * o;
@@ -544,9 +551,9 @@ static int factor_stage(struct csqp_qp_ws *ws, const csqp_qp_data *dt, int t, do
             for (j = 0; j < np; ++j)
                 yi[j] = 0.0;
             for (j = 0; j < nx; ++j)
-                yi[nu + j] = sw * C[i + j * ng];
+                yi[nup + j] = sw * C[i + j * ng];
         }
-        csqp_syrk_ln(np, nu, nz, ng, Yc, np, M, np);
+        csqp_syrk_ln(np, nup, np, ng, Yc, np, M, np);
     }
     if (shift > 0.0) {
         for (i = 0; i < nu; ++i)
@@ -554,7 +561,7 @@ static int factor_stage(struct csqp_qp_ws *ws, const csqp_qp_data *dt, int t, do
         for (i = 0; i < nu; ++i)
             M[i + i * np] += shift * dmax;
     }
-    return csqp_potrf_lp(np, t > 0 ? nz : nu, nu, M, np);
+    return csqp_potrf_lp(np, t > 0 ? np : nup, nu, M, np);
 }
 
 /* Factorises the Newton matrix for the current weights W (and wg). Very large
@@ -575,7 +582,7 @@ static int factorize(struct csqp_qp_ws *ws, const csqp_qp_data *dt)
 static void riccati_solve(struct csqp_qp_ws *ws, const csqp_qp_data *dt, const double *rdyn,
                           qp_point *out, int want_pi)
 {
-    const int N = ws->N, nx = ws->nx, nu = ws->nu, np = ws->np;
+    const int N = ws->N, nx = ws->nx, nu = ws->nu, nup = ws->nup, np = ws->np;
     /* Y is free after the factorisation */
     double *v = ws->Y, *z = ws->Y + np, *g = ws->tmp;
     int t, i;
@@ -596,8 +603,8 @@ static void riccati_solve(struct csqp_qp_ws *ws, const csqp_qp_data *dt, const d
         if (t > 0) {
             double *pt = ws->p + t * nx;
             for (i = 0; i < nx; ++i)
-                pt[i] = ws->qt[t * nx + i] + g[nu + i];
-            csqp_gemv_n(nx, nu, -1.0, M + nu, np, w, pt);
+                pt[i] = ws->qt[t * nx + i] + g[nup + i];
+            csqp_gemv_n(nx, nu, -1.0, M + nup, np, w, pt);
         }
     }
 
@@ -607,7 +614,7 @@ static void riccati_solve(struct csqp_qp_ws *ws, const csqp_qp_data *dt, const d
         double *ut = out->u + t * nu, *xn = out->x + (t + 1) * nx;
         memcpy(ut, ws->wv + t * nu, sizeof(double) * (size_t)nu);
         if (t > 0)
-            csqp_gemv_t(nx, nu, 1.0, M + nu, np, xt, ut);
+            csqp_gemv_t(nx, nu, 1.0, M + nup, np, xt, ut);
         csqp_trsv_lt(nu, M, np, ut);
         for (i = 0; i < nu; ++i)
             ut[i] = -ut[i];
@@ -628,13 +635,17 @@ static void riccati_solve(struct csqp_qp_ws *ws, const csqp_qp_data *dt, const d
 
 /* ----------------------------------------------------------- Newton step */
 
-/* Newton weights W = lam / t and the row weights wg used by the factorisation. */
-static void newton_weights(struct csqp_qp_ws *ws)
+/* Newton weights W = lam / t and the row weights wg used by the factorisation.
+ * Returns max W. */
+static double newton_weights(struct csqp_qp_ws *ws)
 {
     const int *seg = ws->seg, ngt = ws->ngt;
+    double wmax = 0.0;
     int i;
-    for (i = 0; i < ws->m; ++i)
+    for (i = 0; i < ws->m; ++i) {
         ws->W[i] = ws->mask[i] * ws->it.lam[i] / ws->it.t[i];
+        wmax = ws->W[i] > wmax ? ws->W[i] : wmax;
+    }
     for (i = 0; i < ngt; ++i) {
         double wl = ws->W[seg[SEG_LG] + i];
         if (ws->flags & CSQP_QP_ELASTIC) { /* slack eliminated: series weight */
@@ -644,6 +655,7 @@ static void newton_weights(struct csqp_qp_ws *ws)
         }
         ws->wg[i] = wl + ((ws->flags & CSQP_QP_UG) ? ws->W[seg[SEG_UG] + i] : 0.0);
     }
+    return wmax;
 }
 
 /* Solves the Newton system with right-hand side r (linearised at ws->it) for
@@ -710,9 +722,9 @@ static void newton_step(struct csqp_qp_ws *ws, const csqp_qp_data *dt, const qp_
 }
 
 /* One step of iterative refinement: with huge weights W the Riccati solve
- * loses accuracy in proportion to W, which shows up in the stationarity of
- * the step. Its residual (free of W) is re-solved with the same factors.
- * Returns the inf-norm of the residual before the correction. */
+ * loses accuracy in proportion to W (about 1e-16 W |dz|), which shows up in the
+ * stationarity of the step. Its residual (free of W) is re-solved with the
+ * same factors when above tol. Returns the residual before the correction. */
 static double refine_step(struct csqp_qp_ws *ws, const csqp_qp_data *dt, double tol)
 {
     const int N = ws->N, nx = ws->nx, nu = ws->nu, ngt = ws->ngt, m = ws->m;
@@ -833,6 +845,8 @@ static void initialize(struct csqp_qp_ws *ws, const csqp_qp_data *dt, const csqp
             z->t[i] = r > thr ? r : thr;
             if (li && isfinite(li[i - seg[k]]))
                 z->lam[i] = li[i - seg[k]] > thr ? li[i - seg[k]] : thr;
+            else if ((k == SEG_S || k == SEG_LG) && (ws->flags & CSQP_QP_ELASTIC))
+                z->lam[i] = 0.5 * dt->w[i - seg[k]]; /* slack stationarity holds */
             else
                 z->lam[i] = (g ? thr : set->mu0) / z->t[i];
         }
@@ -942,7 +956,7 @@ int csqp_qp_solve(csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_settin
         m_act += ws->mask[i] != 0.0;
 
     for (iter = 0; status != CSQP_QP_INFEASIBLE; ++iter) {
-        double farkas, dual_norm, mu = 0.0, alpha, sigma = 0.0;
+        double farkas, dual_norm, mu = 0.0, alpha, sigma = 0.0, wmax;
         const qp_rhs *r = &ws->res;
         status = CSQP_QP_MAX_ITER;
         dual_norm = residuals(ws, data, &farkas);
@@ -974,7 +988,7 @@ int csqp_qp_solve(csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_settin
         if (iter >= set.max_iter)
             break;
 
-        newton_weights(ws);
+        wmax = newton_weights(ws);
         if (factorize(ws, data) != 0) {
             status = CSQP_QP_NUMERICAL;
             break;
@@ -996,7 +1010,8 @@ int csqp_qp_solve(csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_settin
                 r->rc[i] = ws->mask[i] * (z->t[i] * z->lam[i] + st->t[i] * st->lam[i] - sigma * mu);
         }
         newton_step(ws, data, r, st, 1);
-        refine_step(ws, data, 0.1 * set.tol_stat);
+        if (wmax > W_REFINE)
+            refine_step(ws, data, 0.1 * set.tol_stat);
         if (!point_finite(ws, st)) {
             status = CSQP_QP_NUMERICAL;
             break;
