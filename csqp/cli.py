@@ -92,7 +92,8 @@ def _generate(args: argparse.Namespace) -> int:
 def _add_simulate_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO)
     parser.add_argument("--variant", default="static", help="static, moving_obstacle or ee_push (scenario variants)")
-    parser.add_argument("--solver", default="python", choices=("native", "python"))
+    parser.add_argument("--solver", default="native", choices=("native", "python"),
+                        help="generated C (default, built and cached on first use) or the Python reference")
     parser.add_argument("--pairs", type=int, default=None, help="number of collision pairs K (scenario default)")
     parser.add_argument("--eps", type=float, default=None, help="safety margin in m (scenario default)")
     parser.add_argument("--profile", default=None, help="converge (up to 10 SQP iterations) or rti (1)")

@@ -21,7 +21,7 @@ SOLVERS = ("native", "python")
 class SimulationRequest:
     scenario: str
     variant: str = "static"
-    solver: str = "python"
+    solver: str = "native"
     K: int | None = None
     eps: float | None = None
     profile: str | None = None

@@ -88,7 +88,9 @@ def test_failed_solves_fall_back_to_previous_plan_then_gravity(scenario, robot, 
 
 
 def test_simulate_writes_log_summary_plots_and_animation(tmp_path):
-    request = SimulationRequest(scenario="panda_sphere", K=1, duration=0.2, out=tmp_path)
+    """The main job's path: the generated C solver (default), built on demand, in the closed loop."""
+    request = SimulationRequest(scenario="panda_sphere", K=5, duration=0.2, out=tmp_path)
+    assert request.solver == "native"
     summary = simulate(request, progress=None)
     for name in ("log.npz", "summary.json", "distances.png", "solve_time.png", "goal_distance.png", "ee_path.png", "animation.html"):
         assert (tmp_path / name).stat().st_size > 0, name
@@ -96,6 +98,7 @@ def test_simulate_writes_log_summary_plots_and_animation(tmp_path):
     log = load_log(tmp_path / "log.npz")
     assert log["q"].shape == (200, 7) and log["true_distances"].shape == (200, 12, 4)
     assert not summary["collided"]
+    assert set(summary["status_counts"]) <= {"converged", "max_iter"}, summary["status_counts"]
 
 
 def test_simulate_rejects_unknown_variant_and_profile(tmp_path):
