@@ -150,3 +150,20 @@ def test_time_budget_stops_the_solve(native, ocp, x0):
 def test_library_for_another_ocp_is_refused(library, scenario, robot):
     with pytest.raises(NativeError, match="generated for"):
         NativeSolver(library, OCP(scenario, robot, OcpOptions(K=1)))
+
+
+def test_torque_limited_start_inside_the_margin_converges(scenario, robot, x0):
+    """The case OSQP fails in the Python reference (tests/test_sqp.py, xfail): with torque limits
+    the margin cannot be regained at node 1 for free; the interior-point QP still converges."""
+    import dataclasses
+
+    from csqp.native import native_solver
+    from test_pairs import coal_pair_distances
+
+    ocp = OCP(scenario, robot, OcpOptions(K=5, torque_limits=True))
+    params = ocp.params("B")
+    d0 = coal_pair_distances(robot, scenario, x0[: ocp.nq], params.obstacle_poses, 5).min()
+    result = native_solver(ocp, progress=None).solve(x0, dataclasses.replace(params, eps=d0 + 0.01), max_iter=50)
+    assert result.status == Status.CONVERGED and result.max_violation < 1e-6
+    lower, upper = map(np.asarray, ocp.control_bounds())
+    assert np.all(result.us >= lower - 1e-6) and np.all(result.us <= upper + 1e-6)
