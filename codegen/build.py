@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from codegen.generate import generate_ocp, solver_name
-from csqp.cbuild import _compiler_identity, default_cache_dir, find_compiler, run_with_progress
+from csqp.cbuild import CompilerNotFoundError, _compiler_identity, default_cache_dir, find_compiler, run_with_progress
 from csqp.ocp import OCP
 
 
@@ -36,6 +36,8 @@ def _digest(directory: Path, extra: str) -> str:
 def make(directory: Path, target: str, cflags: str = "-O2", progress: Callable[[str], None] | None = None) -> float:
     """Run the generated Makefile; return the wall time."""
     cc = find_compiler()
+    if shutil.which("make") is None:
+        raise CompilerNotFoundError("`make` was not found on PATH: install it (Debian: apt install make) to build the generated solver")
     jobs = str(os.cpu_count() or 1)
     command = ["make", "-C", str(directory), f"-j{jobs}", f"CC={cc}", f"CFLAGS={cflags}", target]
     return run_with_progress(command, f"make {target}", progress)

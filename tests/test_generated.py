@@ -131,3 +131,11 @@ def test_coal_pairs_are_refused_with_their_names(scenario, robot):
     ocp = OCP(scenario, robot, OcpOptions(K=2, distance_backend="coal"))
     with pytest.raises(NotImplementedError, match=ocp.pairs[0].name):
         node_functions(ocp, "s")
+
+
+def test_missing_make_is_a_clear_error(tmp_path, monkeypatch):
+    from codegen import build
+
+    monkeypatch.setattr(build.shutil, "which", lambda name: None if name == "make" else "/usr/bin/" + name)
+    with pytest.raises(build.CompilerNotFoundError, match="`make` was not found"):
+        build.make(tmp_path, "all", progress=None)
