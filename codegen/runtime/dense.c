@@ -161,18 +161,83 @@ static void axpy4(int np, const double *restrict x0, const double *restrict x1,
 
 void csqp_gemv_np(int np, int n, const double *a, int lda, const double *x, double *y)
 {
-    int i, k;
+    int i;
     for (i = 0; i < np; ++i)
         y[i] = 0.0;
+    csqp_gemv_na(np, n, 1.0, a, lda, x, y);
+}
+
+void csqp_gemv_na(int np, int n, double alpha, const double *a, int lda, const double *x,
+                  double *restrict y)
+{
+    int i, k;
     for (k = 0; k + 3 < n; k += 4) {
         const double *ak = a + (size_t)k * (size_t)lda;
-        axpy4(np, ak, ak + lda, ak + 2 * lda, ak + 3 * lda, x[k], x[k + 1], x[k + 2], x[k + 3], y);
+        axpy4(np, ak, ak + lda, ak + 2 * lda, ak + 3 * lda, alpha * x[k], alpha * x[k + 1],
+              alpha * x[k + 2], alpha * x[k + 3], y);
     }
     for (; k < n; ++k) {
-        const double *ak = a + (size_t)k * (size_t)lda;
-        for (i = 0; i < np; ++i)
-            y[i] += ak[i] * x[k];
+        const double *restrict ak = a + (size_t)k * (size_t)lda;
+        const double xk = alpha * x[k];
+        int r;
+        for (i = 0; i < np; i += 4)
+            for (r = 0; r < 4; ++r)
+                y[i + r] += ak[i + r] * xk;
     }
+}
+
+void csqp_gemv_tp(int np, int n, double alpha, const double *a, int lda, const double *x,
+                  double *restrict y)
+{
+    int i, j;
+    /* four columns per sweep, one partial sum per column and row residue:
+     * sixteen scalar accumulators, which gcc packs into vector registers */
+    for (j = 0; j + 3 < n; j += 4) {
+        const double *restrict a0 = a + (size_t)j * (size_t)lda, *restrict a1 = a0 + lda,
+                     *restrict a2 = a1 + lda, *restrict a3 = a2 + lda;
+        double s00 = 0.0, s01 = 0.0, s02 = 0.0, s03 = 0.0, s10 = 0.0, s11 = 0.0, s12 = 0.0,
+               s13 = 0.0;
+        double s20 = 0.0, s21 = 0.0, s22 = 0.0, s23 = 0.0, s30 = 0.0, s31 = 0.0, s32 = 0.0,
+               s33 = 0.0;
+        for (i = 0; i < np; i += 4) {
+            const double x0 = x[i], x1 = x[i + 1], x2 = x[i + 2], x3 = x[i + 3];
+            s00 += a0[i] * x0, s01 += a0[i + 1] * x1, s02 += a0[i + 2] * x2, s03 += a0[i + 3] * x3;
+            s10 += a1[i] * x0, s11 += a1[i + 1] * x1, s12 += a1[i + 2] * x2, s13 += a1[i + 3] * x3;
+            s20 += a2[i] * x0, s21 += a2[i + 1] * x1, s22 += a2[i + 2] * x2, s23 += a2[i + 3] * x3;
+            s30 += a3[i] * x0, s31 += a3[i + 1] * x1, s32 += a3[i + 2] * x2, s33 += a3[i + 3] * x3;
+        }
+        y[j] += alpha * ((s00 + s02) + (s01 + s03));
+        y[j + 1] += alpha * ((s10 + s12) + (s11 + s13));
+        y[j + 2] += alpha * ((s20 + s22) + (s21 + s23));
+        y[j + 3] += alpha * ((s30 + s32) + (s31 + s33));
+    }
+    for (; j < n; ++j) {
+        const double *restrict a0 = a + (size_t)j * (size_t)lda;
+        double s00 = 0.0, s01 = 0.0, s02 = 0.0, s03 = 0.0;
+        for (i = 0; i < np; i += 4) {
+            s00 += a0[i] * x[i], s01 += a0[i + 1] * x[i + 1];
+            s02 += a0[i + 2] * x[i + 2], s03 += a0[i + 3] * x[i + 3];
+        }
+        y[j] += alpha * ((s00 + s02) + (s01 + s03));
+    }
+}
+
+void csqp_trmv_lnp(int np, const double *l, int ldl, const double *x, double *restrict y)
+{
+    int i, j;
+    for (i = 0; i < np; ++i)
+        y[i] = 0.0;
+    for (j = 0; j < np; j += 4)
+        csqp_gemv_na(np - j, 4, 1.0, l + j + (size_t)j * (size_t)ldl, ldl, x + j, y + j);
+}
+
+void csqp_trmv_unp(int np, const double *u, int ldu, const double *x, double *restrict y)
+{
+    int i, j;
+    for (i = 0; i < np; ++i)
+        y[i] = 0.0;
+    for (j = 0; j < np; j += 4)
+        csqp_gemv_na(j + 4, 4, 1.0, u + (size_t)j * (size_t)ldu, ldu, x + j, y);
 }
 
 void csqp_gemm_nl(int np, int n, int nk, const double *x, int ldx, const double *l, int ldl,
@@ -199,27 +264,29 @@ void csqp_syrk_ln(int np, int j0, int n, int k, const double *y, int ldy, double
 
 int csqp_potrf_lp(int np, int n, int nstrict, double *a, int lda)
 {
-    int i, j, c, k;
+    int i, j, c, k, r;
     /* left-looking over panels of 4 columns: update the panel with all
-     * finished columns (register-blocked), then factor it column by column */
+     * finished columns (register-blocked), factor its 4 x 4 diagonal block,
+     * then solve the blocks below with fixed-size 4-row loops */
     for (j = 0; j < n; j += 4) {
-        double *panel = a + (size_t)j * (size_t)lda, d0[4];
+        double *panel = a + (size_t)j * (size_t)lda, *dg = panel + j, d0[4], inv[4];
         for (c = 0; c < 4; ++c)
-            d0[c] = fabs(panel[j + c + (size_t)c * (size_t)lda]);
+            d0[c] = fabs(dg[c + (size_t)c * (size_t)lda]);
         for (i = j; i < np; i += 4)
             kern4(j, a + i, lda, a + j, 1, lda, -1.0, panel + i, lda);
         for (c = 0; c < 4; ++c) {
             const int jc = j + c;
-            double *col = panel + (size_t)c * (size_t)lda, d;
+            double *col = dg + (size_t)c * (size_t)lda, d;
             for (k = 0; k < c; ++k) {
-                const double *ck = panel + (size_t)k * (size_t)lda;
-                const double l = ck[jc];
-                for (i = jc; i < np; ++i)
-                    col[i] -= ck[i] * l;
+                const double *ck = dg + (size_t)k * (size_t)lda;
+                const double l = ck[c];
+                for (r = c; r < 4; ++r)
+                    col[r] -= ck[r] * l;
             }
-            for (i = j; i < jc; ++i) /* strict upper part of the diagonal block */
-                col[i] = 0.0;
-            d = col[jc];
+            for (r = 0; r < c; ++r) /* strict upper part of the diagonal block */
+                col[r] = 0.0;
+            d = col[c];
+            inv[c] = 0.0;
             if (jc < nstrict) {
                 if (!(d > 0.0))
                     return -1 - jc;
@@ -227,15 +294,36 @@ int csqp_potrf_lp(int np, int n, int nstrict, double *a, int lda)
                 return -1 - jc; /* clearly indefinite */
             } else if (!(d > 1e-15 * d0[c]) || !(d > 1e-300)) {
                 /* PSD direction with (numerically) zero pivot: drop it */
-                for (i = jc; i < np; ++i)
-                    col[i] = 0.0;
+                for (r = c; r < 4; ++r)
+                    col[r] = 0.0;
                 continue;
             }
             d = sqrt(d);
-            col[jc] = d;
-            d = 1.0 / d;
-            for (i = jc + 1; i < np; ++i)
-                col[i] *= d;
+            col[c] = d;
+            inv[c] = 1.0 / d;
+            for (r = c + 1; r < 4; ++r)
+                col[r] *= inv[c];
+        }
+        {
+            const double l10 = dg[1], l20 = dg[2], l30 = dg[3], l21 = dg[2 + lda],
+                         l31 = dg[3 + lda], l32 = dg[3 + 2 * (size_t)lda];
+            for (i = j + 4; i < np; i += 4) { /* X L_D' = B for the 4 x 4 block rows below */
+                double *restrict b0 = panel + i, *restrict b1 = b0 + lda,
+                                 *restrict b2 = b1 + lda, *restrict b3 = b2 + lda;
+                double x0[4], x1[4], x2[4];
+                for (r = 0; r < 4; ++r)
+                    x0[r] = b0[r] * inv[0];
+                for (r = 0; r < 4; ++r)
+                    x1[r] = (b1[r] - x0[r] * l10) * inv[1];
+                for (r = 0; r < 4; ++r)
+                    x2[r] = (b2[r] - x0[r] * l20 - x1[r] * l21) * inv[2];
+                for (r = 0; r < 4; ++r) {
+                    b3[r] = (b3[r] - x0[r] * l30 - x1[r] * l31 - x2[r] * l32) * inv[3];
+                    b0[r] = x0[r];
+                    b1[r] = x1[r];
+                    b2[r] = x2[r];
+                }
+            }
         }
     }
     return 0;

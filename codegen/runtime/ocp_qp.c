@@ -42,7 +42,16 @@ struct csqp_qp_ws {
     int owns_memory;
 
     double *L;   /* N+1 blocks np x np: chol of [Rbar Sbar; Sbar' Qbar], P_t at (nup, nup) */
+    double *H;   /* N+1 blocks np x np: full symmetric [R_t S_t; S_t' Q_t], zero padded */
     double *XT;  /* N blocks np x nx: [B_t A_t]' (zero padded), copied per solve */
+    double *CT;  /* sum(ng) columns of nxp: rows of C_t, zero padded, copied per solve */
+    double *CP;  /* C_t with rows padded to 4 (ld PAD4(ng_t)), at nx * cpoff[t] */
+    double *XP;  /* N blocks nxp x np: [B_t A_t] zero padded, copied per solve */
+    double *LPT; /* N+1 blocks nxp x nxp: transposed factors of P_t */
+    int *cpoff;  /* N+2 offsets of the padded C_t blocks */
+    double *pp;  /* N+1 vectors nxp: Riccati p_t, zero padded */
+    double *vb;  /* 5 np scratch for padded stage vectors */
+    double *hc;  /* PAD4(ngmax) scratch for C_t x_t */
     double *Y;   /* np x (nxp + ngmax) scratch: XT L_P and sqrt(W) C' columns */
     double *tmp; /* np scratch */
 
@@ -113,7 +122,16 @@ static size_t layout(const csqp_qp_dims *dims, struct csqp_qp_ws *ws, char *mem)
     CARVE(ng, int, N + 1);
     CARVE(ngoff, int, N + 2);
     CARVE(L, double, (size_t)(N + 1) * np * np);
+    CARVE(H, double, (size_t)(N + 1) * np * np);
     CARVE(XT, double, (size_t)N * np * nx);
+    CARVE(CT, double, (size_t)ngt * nxp);
+    CARVE(CP, double, (size_t)(ngt + 3 * N) * nx);
+    CARVE(XP, double, (size_t)N * nxp * np);
+    CARVE(LPT, double, (size_t)(N + 1) * nxp * nxp);
+    CARVE(cpoff, int, N + 2);
+    CARVE(pp, double, (size_t)(N + 1) * nxp);
+    CARVE(vb, double, (size_t)5 * np);
+    CARVE(hc, double, CSQP_PAD4(ngmax));
     CARVE(Y, double, (size_t)np * (nxp + ngmax));
     CARVE(tmp, double, np);
 #define CARVE_POINT(pt)                                                                 \
@@ -168,9 +186,11 @@ static size_t layout(const csqp_qp_dims *dims, struct csqp_qp_ws *ws, char *mem)
         ws->m = m;
         memcpy(ws->seg, seg, sizeof(seg));
         ws->ngoff[0] = 0;
+        ws->cpoff[0] = 0;
         for (t = 0; t <= N; ++t) {
             ws->ng[t] = dims->ng[t];
             ws->ngoff[t + 1] = ws->ngoff[t] + dims->ng[t];
+            ws->cpoff[t + 1] = ws->cpoff[t] + CSQP_PAD4(dims->ng[t]);
         }
         ws->owns_memory = 0;
     }
@@ -319,13 +339,43 @@ static int load_data(struct csqp_qp_ws *ws, const csqp_qp_data *dt)
                 lo > hi)
                 return CSQP_QP_ERR_INPUT;
         }
+    for (t = 0; t <= N; ++t) { /* H_t, mirrored; the R part for t = N and S_0, Q_0 stay zero */
+        const int np = ws->np, nup = ws->nup;
+        const double *R = dt->R + (size_t)t * nu * nu, *S = dt->S + (size_t)t * nu * nx;
+        const double *Q = dt->Q + (size_t)t * nx * nx;
+        double *H = ws->H + (size_t)t * np * np;
+        int j;
+        for (j = 0; j < nu && t < N; ++j)
+            for (i = j; i < nu; ++i)
+                H[i + j * np] = H[j + i * np] = R[i + j * nu];
+        for (j = 0; j < nx && t > 0; ++j) {
+            for (i = 0; i < nu && t < N; ++i)
+                H[nup + j + i * np] = H[i + (nup + j) * np] = S[i + j * nu];
+            for (i = j; i < nx; ++i)
+                H[nup + i + (nup + j) * np] = H[nup + j + (nup + i) * np] = Q[i + j * nx];
+        }
+    }
+    for (t = 1; t <= N; ++t) { /* CT: rows of C_t as padded columns */
+        const int ng = ws->ng[t], o = ws->ngoff[t], nxp = ws->np - ws->nup;
+        const double *C = dt->C + (size_t)nx * o;
+        int j;
+        const int ngp = CSQP_PAD4(ng);
+        double *CP = ws->CP + (size_t)nx * ws->cpoff[t];
+        for (i = 0; i < ng; ++i)
+            for (j = 0; j < nx; ++j)
+                ws->CT[(size_t)(o + i) * nxp + j] = CP[i + j * ngp] = C[i + j * ng];
+    }
     for (t = 0; t < N; ++t) { /* XT_t = [B_t A_t]', the padding rows stay zero */
         const double *A = dt->A + (size_t)t * nx * nx, *B = dt->B + (size_t)t * nx * nu;
         double *X = ws->XT + (size_t)t * ws->np * nx;
         int p;
+        double *XP = ws->XP + (size_t)t * (ws->np - ws->nup) * ws->np;
+        const int nxp = ws->np - ws->nup;
         for (p = 0; p < nx; ++p) {
             for (i = 0; i < nu; ++i)
-                X[i + p * ws->np] = B[p + i * nx];
+                X[i + p * ws->np] = XP[p + i * nxp] = B[p + i * nx];
+            for (i = 0; i < nx; ++i)
+                XP[p + (ws->nup + i) * nxp] = A[p + i * nx];
             for (i = 0; i < nx; ++i)
                 X[ws->nup + i + p * ws->np] = A[p + i * nx];
         }
@@ -345,26 +395,42 @@ static double norm_inf(const double *v, int n)
     return r;
 }
 
-/* out = C_t x_t stacked over t = 1..N (sum(ng) entries). */
-static void eval_c(const struct csqp_qp_ws *ws, const csqp_qp_data *dt, const double *x, double *out)
+/* Zero padded stage vector [u; x] (np entries) for the padded kernels; u or x
+ * NULL means zero. */
+static void stage_vec(const struct csqp_qp_ws *ws, const double *u, const double *x, double *zu)
 {
+    int i;
+    for (i = 0; i < ws->np; ++i)
+        zu[i] = 0.0;
+    if (u)
+        memcpy(zu, u, sizeof(double) * (size_t)ws->nu);
+    if (x)
+        memcpy(zu + ws->nup, x, sizeof(double) * (size_t)ws->nx);
+}
+
+/* out = C_t x_t stacked over t = 1..N (sum(ng) entries). */
+static void eval_c(const struct csqp_qp_ws *ws, const double *x, double *out)
+{
+    double *h = ws->hc;
     int t, i;
     for (t = 1; t <= ws->N; ++t) {
-        const int ng = ws->ng[t], o = ws->ngoff[t];
-        for (i = 0; i < ng; ++i)
-            out[o + i] = 0.0;
-        csqp_gemv_n(ng, ws->nx, 1.0, dt->C + (size_t)ws->nx * o, ng, x + t * ws->nx, out + o);
+        const int ng = ws->ng[t], ngp = CSQP_PAD4(ng);
+        for (i = 0; i < ngp; ++i)
+            h[i] = 0.0;
+        csqp_gemv_na(ngp, ws->nx, 1.0, ws->CP + (size_t)ws->nx * ws->cpoff[t], ngp,
+                     x + t * ws->nx, h);
+        memcpy(out + ws->ngoff[t], h, sizeof(double) * (size_t)ng);
     }
 }
 
 /* val = signed D z for (u, x, s); x_0 is never read. */
-static void ineq_eval(const struct csqp_qp_ws *ws, const csqp_qp_data *dt, const double *u,
+static void ineq_eval(const struct csqp_qp_ws *ws, const double *u,
                       const double *x, const double *s, double *val)
 {
     const int nx = ws->nx;
     const int *seg = ws->seg;
     int i;
-    eval_c(ws, dt, x, val + seg[SEG_LG]);
+    eval_c(ws, x, val + seg[SEG_LG]);
     for (i = 0; i < seg[SEG_UG + 1] - seg[SEG_UG]; ++i)
         val[seg[SEG_UG] + i] = -val[seg[SEG_LG] + i];
     if (ws->flags & CSQP_QP_ELASTIC)
@@ -382,72 +448,90 @@ static void ineq_eval(const struct csqp_qp_ws *ws, const csqp_qp_data *dt, const
     }
 }
 
+/* y += [B_t A_t] zu for a padded stage vector zu (axpy form over XP). */
+static void xdyn(const struct csqp_qp_ws *ws, int t, const double *zu, double *y)
+{
+    const int np = ws->np, nxp = np - ws->nup;
+    double *h = ws->vb + 4 * np;
+    int i;
+    for (i = 0; i < nxp; ++i)
+        h[i] = 0.0;
+    csqp_gemv_na(nxp, np, 1.0, ws->XP + (size_t)t * nxp * np, nxp, zu, h);
+    for (i = 0; i < ws->nx; ++i)
+        y[i] += h[i];
+}
+
 /* Gradient of the Lagrangian at z: H z + G'pi - D'lam (+ the linear cost
- * terms when affine). The dual part G'pi - D'lam is formed first; its
- * inf-norm is returned (the Farkas test needs it). */
+ * terms when affine), stage by stage with the padded blocks. The dual part
+ * G'pi - D'lam is formed first; its inf-norm is returned (the Farkas test
+ * needs it). */
 static double stationarity(struct csqp_qp_ws *ws, const csqp_qp_data *dt, const qp_point *z,
                            int affine, double *ru, double *rx, double *rs)
 {
     const int N = ws->N, nx = ws->nx, nu = ws->nu, ngt = ws->ngt;
+    const int np = ws->np, nup = ws->nup, nxp = np - nup;
     const int *seg = ws->seg;
     const int ug = ws->flags & CSQP_QP_UG, elastic = ws->flags & CSQP_QP_ELASTIC;
+    const int boxu = ws->flags & CSQP_QP_BOXU, boxx = ws->flags & CSQP_QP_BOXX;
+    double *zu = ws->vb, *h = ws->vb + np, dual_norm = 0.0;
     int t, i;
-    double dual_norm;
 
-    memset(ru, 0, sizeof(double) * (size_t)(N * nu));
-    memset(rx, 0, sizeof(double) * (size_t)((N + 1) * nx));
-    for (t = 0; t < N; ++t) {
-        const double *pin = z->pi + t * nx;
-        double *g = ws->tmp; /* [B'pi; A'pi] */
-        csqp_gemv_np(ws->np, nx, ws->XT + (size_t)t * ws->np * nx, ws->np, pin, g);
-        for (i = 0; i < nu; ++i)
-            ru[t * nu + i] += g[i];
-        if (t > 0)
-            for (i = 0; i < nx; ++i)
-                rx[t * nx + i] += g[ws->nup + i];
-        for (i = 0; i < nx; ++i)
-            rx[(t + 1) * nx + i] -= pin[i];
-    }
     for (i = 0; i < ngt; ++i) /* lam_lg - lam_ug, yg is scratch here */
         ws->yg[i] = z->lam[seg[SEG_LG] + i] - (ug ? z->lam[seg[SEG_UG] + i] : 0.0);
-    for (t = 1; t <= N; ++t) {
+    memset(rx, 0, sizeof(double) * (size_t)nx);
+    for (t = 0; t <= N; ++t) {
         const int ng = ws->ng[t], o = ws->ngoff[t];
-        csqp_gemv_t(ng, nx, -1.0, dt->C + (size_t)nx * o, ng, ws->yg + o, rx + t * nx);
-    }
-    for (i = 0; i < seg[SEG_LBU + 1] - seg[SEG_LBU]; ++i)
-        ru[i] -= z->lam[seg[SEG_LBU] + i] - z->lam[seg[SEG_UBU] + i];
-    for (i = 0; i < seg[SEG_LBX + 1] - seg[SEG_LBX]; ++i)
-        rx[nx + i] -= z->lam[seg[SEG_LBX] + i] - z->lam[seg[SEG_UBX] + i];
-    if (elastic)
-        for (i = 0; i < ngt; ++i)
-            rs[i] = -z->lam[seg[SEG_LG] + i] - z->lam[seg[SEG_S] + i];
-    dual_norm = norm_inf(ru, N * nu);
-    if (norm_inf(rx + nx, N * nx) > dual_norm)
-        dual_norm = norm_inf(rx + nx, N * nx);
-    if (elastic && norm_inf(rs, ngt) > dual_norm)
-        dual_norm = norm_inf(rs, ngt);
-
-    for (t = 0; t < N; ++t) {
-        const double *ut = z->u + t * nu;
-        csqp_symv_l(nu, dt->R + (size_t)t * nu * nu, nu, ut, ru + t * nu);
-        if (affine)
-            for (i = 0; i < nu; ++i)
-                ru[t * nu + i] += dt->r[t * nu + i];
-        if (t > 0) {
-            const double *St = dt->S + (size_t)t * nu * nx;
-            csqp_gemv_n(nu, nx, 1.0, St, nu, z->x + t * nx, ru + t * nu);
-            csqp_gemv_t(nu, nx, 1.0, St, nu, ut, rx + t * nx);
+        const int c0 = t < N ? 0 : nup, c1 = t > 0 ? np : nup;
+        /* dual part: [B'pi_t; A'pi_t - pi_{t-1} - C'(lam_lg - lam_ug)] - box multipliers */
+        if (t < N)
+            csqp_gemv_np(np, nx, ws->XT + (size_t)t * np * nx, np, z->pi + t * nx, h);
+        else
+            for (i = 0; i < np; ++i)
+                h[i] = 0.0;
+        if (t > 0 && ng > 0)
+            csqp_gemv_na(nxp, ng, -1.0, ws->CT + (size_t)o * nxp, nxp, ws->yg + o, h + nup);
+        if (t < N) {
+            double *r = ru + t * nu;
+            for (i = 0; i < nu; ++i) {
+                r[i] = h[i];
+                if (boxu)
+                    r[i] -= z->lam[seg[SEG_LBU] + t * nu + i] - z->lam[seg[SEG_UBU] + t * nu + i];
+                dual_norm = fabs(r[i]) > dual_norm ? fabs(r[i]) : dual_norm;
+            }
         }
-    }
-    for (t = 1; t <= N; ++t) {
-        csqp_symv_l(nx, dt->Q + (size_t)t * nx * nx, nx, z->x + t * nx, rx + t * nx);
-        if (affine)
+        if (t > 0) {
+            double *r = rx + t * nx;
+            const double *pp = z->pi + (t - 1) * nx;
+            for (i = 0; i < nx; ++i) {
+                r[i] = h[nup + i] - pp[i];
+                if (boxx)
+                    r[i] -= z->lam[seg[SEG_LBX] + (t - 1) * nx + i] -
+                            z->lam[seg[SEG_UBX] + (t - 1) * nx + i];
+                dual_norm = fabs(r[i]) > dual_norm ? fabs(r[i]) : dual_norm;
+            }
+        }
+        /* primal part: H_t [u_t; x_t] (+ [r_t; q_t]) */
+        stage_vec(ws, t < N ? z->u + t * nu : NULL, t > 0 ? z->x + t * nx : NULL, zu);
+        for (i = 0; i < np; ++i)
+            h[i] = 0.0;
+        csqp_gemv_na(np, c1 - c0, 1.0, ws->H + (size_t)t * np * np + (size_t)c0 * np, np, zu + c0,
+                     h);
+        if (t < N)
+            for (i = 0; i < nu; ++i)
+                ru[t * nu + i] += h[i] + (affine ? dt->r[t * nu + i] : 0.0);
+        if (t > 0)
             for (i = 0; i < nx; ++i)
-                rx[t * nx + i] += dt->q[t * nx + i];
+                rx[t * nx + i] += h[nup + i] + (affine ? dt->q[t * nx + i] : 0.0);
     }
-    if (elastic && affine)
-        for (i = 0; i < ngt; ++i)
-            rs[i] += dt->w[i];
+    if (elastic) {
+        for (i = 0; i < ngt; ++i) {
+            rs[i] = -z->lam[seg[SEG_LG] + i] - z->lam[seg[SEG_S] + i];
+            dual_norm = fabs(rs[i]) > dual_norm ? fabs(rs[i]) : dual_norm;
+        }
+        if (affine)
+            for (i = 0; i < ngt; ++i)
+                rs[i] += dt->w[i];
+    }
     return dual_norm;
 }
 
@@ -467,15 +551,14 @@ static double residuals(struct csqp_qp_ws *ws, const csqp_qp_data *dt, double *f
         fk += ws->d[i] * z->lam[i]; /* d = 0 where masked */
     *farkas = fk;
 
-    for (t = 0; t < N; ++t) { /* A x + B u + b - x_next */
+    for (t = 0; t < N; ++t) { /* A x + B u + b - x_next = XT' [u; x] + b - x_next */
         double *rd = r->rdyn + t * nx;
+        stage_vec(ws, z->u + t * nu, t > 0 ? z->x + t * nx : NULL, ws->vb);
         for (i = 0; i < nx; ++i)
             rd[i] = dt->b[t * nx + i] - z->x[(t + 1) * nx + i];
-        if (t > 0)
-            csqp_gemv_n(nx, nx, 1.0, dt->A + (size_t)t * nx * nx, nx, z->x + t * nx, rd);
-        csqp_gemv_n(nx, nu, 1.0, dt->B + (size_t)t * nx * nu, nx, z->u + t * nu, rd);
+        xdyn(ws, t, ws->vb, rd);
     }
-    ineq_eval(ws, dt, z->u, z->x, z->s, ws->val);
+    ineq_eval(ws, z->u, z->x, z->s, ws->val);
     for (i = 0; i < m; ++i)
         r->rp[i] = ws->mask[i] * (ws->val[i] - ws->d[i] - z->t[i]);
     return dual_norm;
@@ -486,43 +569,26 @@ static double residuals(struct csqp_qp_ws *ws, const csqp_qp_data *dt, double *f
 #define LBLK(ws, t) ((ws)->L + (size_t)(t) * (size_t)(ws)->np * (size_t)(ws)->np)
 #define PBLK(ws, t) (LBLK(ws, t) + (ws)->nup + (size_t)(ws)->nup * (size_t)(ws)->np)
 
-/* Writes the lower triangle of the node-t block [Rtil S_t'; S_t Qtil] into M
- * (u rows 0..nu, x rows nup..nup+nx; padding rows and columns are zero except
- * a unit diagonal for the padding u's), where Rtil and Qtil carry the box
- * weights. For t = 0 only the R part counts (x_0 is fixed) and for t = N the
- * R part is the identity, so that every node uses the same padded Cholesky. */
-static void build_stage(struct csqp_qp_ws *ws, const csqp_qp_data *dt, int t, double *M)
+/* Writes the lower block triangle of the node-t block [Rtil S_t'; S_t Qtil]
+ * into M (copied from H_t, so u rows 0..nu, x rows nup..nup+nx), where Rtil
+ * and Qtil carry the box weights. The padding u's get a unit diagonal, and so
+ * does the whole R part for t = N, so that every node uses the same padded
+ * Cholesky. Entries above the diagonal blocks are never written (zero). */
+static void build_stage(struct csqp_qp_ws *ws, int t, double *M)
 {
     const int N = ws->N, nx = ws->nx, nu = ws->nu, nup = ws->nup, np = ws->np;
-    const double *R = dt->R + (size_t)(t < N ? t : 0) * nu * nu;
-    const double *S = dt->S + (size_t)(t < N ? t : 0) * nu * nx;
-    const double *Q = dt->Q + (size_t)t * nx * nx;
+    const double *H = ws->H + (size_t)t * np * np;
     int i, j;
     for (j = 0; j < np; ++j) {
-        double *mj = M + (size_t)j * np;
-        for (i = j; i < np; ++i)
-            mj[i] = 0.0;
+        const int i0 = j & ~3;
+        memcpy(M + (size_t)j * np + i0, H + (size_t)j * np + i0, sizeof(double) * (size_t)(np - i0));
     }
-    for (j = 0; j < nup; ++j) {
-        double *mj = M + (size_t)j * np;
-        for (i = j; i < nu && j < nu && t < N; ++i)
-            mj[i] = R[i + j * nu];
-        if (j >= nu || t == N)
-            mj[j] = 1.0;
-        for (i = 0; i < nx && j < nu && t > 0 && t < N; ++i)
-            mj[nup + i] = S[j + i * nu];
-    }
+    for (j = t < N ? nu : 0; j < nup; ++j)
+        M[j + j * np] = 1.0;
     if ((ws->flags & CSQP_QP_BOXU) && t < N)
         for (i = 0; i < nu; ++i)
             M[i + i * np] += ws->W[ws->seg[SEG_LBU] + t * nu + i] + ws->W[ws->seg[SEG_UBU] + t * nu + i];
-    if (t == 0)
-        return;
-    for (j = 0; j < nx; ++j) {
-        double *mj = M + (size_t)(nup + j) * np + nup;
-        for (i = j; i < nx; ++i)
-            mj[i] = Q[i + j * nx];
-    }
-    if (ws->flags & CSQP_QP_BOXX)
+    if (t > 0 && (ws->flags & CSQP_QP_BOXX))
         for (i = 0; i < nx; ++i)
             M[nup + i + (nup + i) * np] += ws->W[ws->seg[SEG_LBX] + (t - 1) * nx + i] +
                                            ws->W[ws->seg[SEG_UBX] + (t - 1) * nx + i];
@@ -530,105 +596,118 @@ static void build_stage(struct csqp_qp_ws *ws, const csqp_qp_data *dt, int t, do
 
 /* Builds and factorises the node-t block. With P_{t+1} = L L':
  *   M = [Rtil S'; S Qtil] + (XT L)(XT L)' + (sqrt(W) C)'(sqrt(W) C) on the x part,
- * then M = chol; its (nup, nup) block is the factor of P_t. shift * max(diag
+ * then M = chol; its (nup, nup) block is the factor of P_t. The sqrt(W) C'
+ * columns are stored right after the nx columns of XT L, so the x block
+ * columns take both products in one rank-(nx + ng) update. shift * max(diag
  * Rbar) is added to the R diagonal before factorising. */
-static int factor_stage(struct csqp_qp_ws *ws, const csqp_qp_data *dt, int t, double shift)
+static int factor_stage(struct csqp_qp_ws *ws, int t, double shift)
 {
     const int N = ws->N, nx = ws->nx, nu = ws->nu, nup = ws->nup, np = ws->np;
-    const int nxp = np - nup, ng = ws->ng[t], o = ws->ngoff[t];
-    double *M = LBLK(ws, t), *Yc = ws->Y + (size_t)np * nxp, dmax = 0.0;
+    const int nxp = np - nup, ng = t > 0 ? ws->ng[t] : 0, o = ws->ngoff[t];
+    const int koff = t < N ? nx : 0;
+    double *M = LBLK(ws, t), *Yc = ws->Y + (size_t)np * koff, dmax = 0.0;
     int i, j;
-    build_stage(ws, dt, t, M);
-    if (t < N) {
-        csqp_gemm_nl(np, nxp, nx, ws->XT + (size_t)t * np * nx, np, PBLK(ws, t + 1), np, ws->Y, np);
-        csqp_syrk_ln(np, 0, t > 0 ? np : nup, nx, ws->Y, np, M, np);
+    build_stage(ws, t, M);
+    if (t < N) { /* for t = 0 only the u rows are needed */
+        const int nr = t > 0 ? np : nup;
+        csqp_gemm_nl(nr, nxp, nx, ws->XT + (size_t)t * np * nx, np, PBLK(ws, t + 1), np, ws->Y, np);
+        csqp_syrk_ln(nr, 0, nup, nx, ws->Y, np, M, np);
     }
-    if (t > 0 && ng > 0) {
-        const double *C = dt->C + (size_t)nx * o;
-        for (i = 0; i < ng; ++i) {
-            const double sw = sqrt(ws->wg[o + i]);
-            double *yi = Yc + (size_t)i * np;
-            for (j = 0; j < np; ++j)
-                yi[j] = 0.0;
-            for (j = 0; j < nx; ++j)
-                yi[nup + j] = sw * C[i + j * ng];
-        }
-        csqp_syrk_ln(np, nup, np, ng, Yc, np, M, np);
+    for (i = 0; i < ng; ++i) { /* only the x rows are read */
+        const double sw = sqrt(ws->wg[o + i]), *c = ws->CT + (size_t)(o + i) * nxp;
+        double *yi = Yc + (size_t)i * np + nup;
+        for (j = 0; j < nxp; ++j)
+            yi[j] = sw * c[j];
     }
+    if (t > 0 && koff + ng > 0)
+        csqp_syrk_ln(np, nup, np, koff + ng, ws->Y, np, M, np);
     if (shift > 0.0) {
         for (i = 0; i < nu; ++i)
             dmax = fabs(M[i + i * np]) > dmax ? fabs(M[i + i * np]) : dmax;
         for (i = 0; i < nu; ++i)
             M[i + i * np] += shift * dmax;
     }
-    return csqp_potrf_lp(np, t > 0 ? np : nup, nu, M, np);
+    if (csqp_potrf_lp(np, t > 0 ? np : nup, nu, M, np) != 0)
+        return -1;
+    if (t > 0) { /* L_P' for the axpy-form products L_P' v of the solves */
+        double *U = ws->LPT + (size_t)t * nxp * nxp;
+        const double *P = PBLK(ws, t);
+        for (j = 0; j < nxp; ++j)
+            for (i = 0; i < nxp; ++i)
+                U[j + i * nxp] = P[i + (size_t)j * np];
+    }
+    return 0;
 }
 
 /* Factorises the Newton matrix for the current weights W (and wg). Very large
  * weights near convergence can make Rbar numerically indefinite; the node is
  * then refactorised with a diagonal shift just above the rounding level (an
  * inexact Newton step; the residuals stay exact). Returns 0 or -1. */
-static int factorize(struct csqp_qp_ws *ws, const csqp_qp_data *dt)
+static int factorize(struct csqp_qp_ws *ws)
 {
     int t;
     for (t = ws->N; t >= 0; --t)
-        if (factor_stage(ws, dt, t, 0.0) != 0 && (t == ws->N || factor_stage(ws, dt, t, 1e-12) != 0))
+        if (factor_stage(ws, t, 0.0) != 0 && (t == ws->N || factor_stage(ws, t, 1e-12) != 0))
             return -1;
     return 0;
 }
 
 /* Solves the factorised LQ system for the right-hand sides ws->qt, ws->rt and
- * the dynamics offsets rdyn; writes out->u, out->x (and out->pi). */
-static void riccati_solve(struct csqp_qp_ws *ws, const csqp_qp_data *dt, const double *rdyn,
-                          qp_point *out, int want_pi)
+ * the dynamics offsets rdyn; writes out->u, out->x (and out->pi). Stage
+ * vectors are kept zero padded (ws->vb, ws->pp) for the padded kernels. */
+static void riccati_solve(struct csqp_qp_ws *ws, const double *rdyn, qp_point *out, int want_pi)
 {
-    const int N = ws->N, nx = ws->nx, nu = ws->nu, nup = ws->nup, np = ws->np;
-    /* Y is free after the factorisation */
-    double *v = ws->Y, *z = ws->Y + np, *g = ws->tmp;
+    const int N = ws->N, nx = ws->nx, nu = ws->nu, nup = ws->nup, np = ws->np, nxp = np - nup;
+    double *zu = ws->vb, *v = ws->vb + np, *z = ws->vb + 2 * np, *rb = ws->vb + 3 * np;
+    double *g = ws->tmp;
     int t, i;
 
-    memcpy(ws->p + N * nx, ws->qt + N * nx, sizeof(double) * (size_t)nx);
+    for (i = nx; i < nxp; ++i)
+        rb[i] = 0.0;
+    memcpy(ws->pp + (size_t)N * nxp, ws->qt + N * nx, sizeof(double) * (size_t)nx);
     for (t = N - 1; t >= 0; --t) {
-        const double *M = LBLK(ws, t), *Pn = PBLK(ws, t + 1), *pn = ws->p + (t + 1) * nx;
+        const double *M = LBLK(ws, t), *Pn = PBLK(ws, t + 1), *pn = ws->pp + (size_t)(t + 1) * nxp;
         double *w = ws->wv + t * nu;
         /* v = P_{t+1} b_t + p_{t+1}, g = [B'v; A'v] */
-        csqp_trmv_lt(nx, Pn, np, rdyn + t * nx, z);
-        csqp_trmv_ln(nx, Pn, np, z, v);
-        for (i = 0; i < nx; ++i)
+        memcpy(rb, rdyn + t * nx, sizeof(double) * (size_t)nx);
+        csqp_trmv_unp(nxp, ws->LPT + (size_t)(t + 1) * nxp * nxp, nxp, rb, z);
+        csqp_trmv_lnp(nxp, Pn, np, z, v);
+        for (i = 0; i < nxp; ++i)
             v[i] += pn[i];
         csqp_gemv_np(np, nx, ws->XT + (size_t)t * np * nx, np, v, g);
         for (i = 0; i < nu; ++i)
             w[i] = ws->rt[t * nu + i] + g[i];
         csqp_trsv_ln(nu, M, np, w);
-        if (t > 0) {
-            double *pt = ws->p + t * nx;
+        if (t > 0) { /* the padding of p stays zero: those rows of M are zero */
+            double *pt = ws->pp + (size_t)t * nxp;
             for (i = 0; i < nx; ++i)
                 pt[i] = ws->qt[t * nx + i] + g[nup + i];
-            csqp_gemv_n(nx, nu, -1.0, M + nup, np, w, pt);
+            csqp_gemv_na(nxp, nu, -1.0, M + nup, np, w, pt);
         }
     }
 
     memset(out->x, 0, sizeof(double) * (size_t)nx);
+    for (i = 0; i < np; ++i) /* [u_t; x_t], x_0 = 0 */
+        zu[i] = 0.0;
     for (t = 0; t < N; ++t) {
-        const double *M = LBLK(ws, t), *xt = out->x + t * nx;
+        const double *M = LBLK(ws, t);
         double *ut = out->u + t * nu, *xn = out->x + (t + 1) * nx;
         memcpy(ut, ws->wv + t * nu, sizeof(double) * (size_t)nu);
         if (t > 0)
-            csqp_gemv_t(nx, nu, 1.0, M + nup, np, xt, ut);
+            csqp_gemv_tp(nxp, nu, 1.0, M + nup, np, zu + nup, ut);
         csqp_trsv_lt(nu, M, np, ut);
         for (i = 0; i < nu; ++i)
-            ut[i] = -ut[i];
+            zu[i] = ut[i] = -ut[i];
         memcpy(xn, rdyn + t * nx, sizeof(double) * (size_t)nx);
-        if (t > 0)
-            csqp_gemv_n(nx, nx, 1.0, dt->A + (size_t)t * nx * nx, nx, xt, xn);
-        csqp_gemv_n(nx, nu, 1.0, dt->B + (size_t)t * nx * nu, nx, ut, xn);
+        xdyn(ws, t, zu, xn);
+        memcpy(zu + nup, xn, sizeof(double) * (size_t)nx);
         if (want_pi) { /* pi_{t+1} = P_{t+1} x_{t+1} + p_{t+1} */
-            const double *Pn = PBLK(ws, t + 1), *pn = ws->p + (t + 1) * nx;
+            const double *Pn = PBLK(ws, t + 1), *pn = ws->pp + (size_t)(t + 1) * nxp;
             double *dp = out->pi + t * nx;
-            csqp_trmv_lt(nx, Pn, np, xn, z);
-            csqp_trmv_ln(nx, Pn, np, z, dp);
+            csqp_trmv_unp(nxp, ws->LPT + (size_t)(t + 1) * nxp * nxp, nxp, zu + nup, z);
+            csqp_trmv_lnp(nxp, Pn, np, z, v);
             for (i = 0; i < nx; ++i)
-                dp[i] += pn[i];
+                dp[i] = v[i] + pn[i];
         }
     }
 }
@@ -662,7 +741,7 @@ static double newton_weights(struct csqp_qp_ws *ws)
  * the step out. Inequalities are eliminated through
  *   dlam = -(rc + lam dt) / t,  dt = D dz + rp,
  * the elastic slacks row by row, and the rest is an LQ problem for Riccati. */
-static void newton_step(struct csqp_qp_ws *ws, const csqp_qp_data *dt, const qp_rhs *r,
+static void newton_step(struct csqp_qp_ws *ws, const qp_rhs *r,
                         qp_point *out, int want_pi)
 {
     const int N = ws->N, nx = ws->nx, nu = ws->nu, ngt = ws->ngt, m = ws->m;
@@ -690,25 +769,32 @@ static void newton_step(struct csqp_qp_ws *ws, const csqp_qp_data *dt, const qp_
     /* LQ right-hand sides: stationarity residual + D'y */
     memcpy(ws->rt, r->ru, sizeof(double) * (size_t)(N * nu));
     memcpy(ws->qt, r->rx, sizeof(double) * (size_t)((N + 1) * nx));
-    for (t = 1; t <= N; ++t) {
-        const int ng = ws->ng[t], o = ws->ngoff[t];
-        csqp_gemv_t(ng, nx, 1.0, dt->C + (size_t)nx * o, ng, ws->yg + o, ws->qt + t * nx);
+    for (t = 1; t <= N; ++t) { /* qt_t += C_t' yg_t */
+        const int ng = ws->ng[t], o = ws->ngoff[t], nxp = ws->np - ws->nup;
+        double *h = ws->tmp;
+        if (ng == 0)
+            continue;
+        for (i = 0; i < nxp; ++i)
+            h[i] = 0.0;
+        csqp_gemv_na(nxp, ng, 1.0, ws->CT + (size_t)o * nxp, nxp, ws->yg + o, h);
+        for (i = 0; i < nx; ++i)
+            ws->qt[t * nx + i] += h[i];
     }
     for (i = 0; i < seg[SEG_LBU + 1] - seg[SEG_LBU]; ++i)
         ws->rt[i] += ws->yk[seg[SEG_LBU] + i] - ws->yk[seg[SEG_UBU] + i];
     for (i = 0; i < seg[SEG_LBX + 1] - seg[SEG_LBX]; ++i)
         ws->qt[nx + i] += ws->yk[seg[SEG_LBX] + i] - ws->yk[seg[SEG_UBX] + i];
 
-    riccati_solve(ws, dt, r->rdyn, out, want_pi);
+    riccati_solve(ws, r->rdyn, out, want_pi);
 
     if (elastic) { /* recover the eliminated slack step, a = C dx + rp_lg */
-        eval_c(ws, dt, out->x, ws->val);
+        eval_c(ws, out->x, ws->val);
         for (i = 0; i < ngt; ++i) {
             const double a = ws->val[i] + r->rp[seg[SEG_LG] + i];
             out->s[i] = -(ws->sg[i] + ws->W[seg[SEG_LG] + i] * a) / ws->sden[i];
         }
     }
-    ineq_eval(ws, dt, out->u, out->x, out->s, out->t);
+    ineq_eval(ws, out->u, out->x, out->s, out->t);
     for (i = 0; i < m; ++i)
         out->t[i] = ws->mask[i] * (out->t[i] + r->rp[i]);
     if (elastic) /* dt_lg = a + ds without the cancellation */
@@ -746,7 +832,7 @@ static double refine_step(struct csqp_qp_ws *ws, const csqp_qp_data *dt, double 
         err = norm_inf(e->rs, ngt);
     if (err <= tol)
         return err;
-    newton_step(ws, dt, e, c, 1); /* rdyn, rp, rc of the step are zero */
+    newton_step(ws, e, c, 1); /* rdyn, rp, rc of the step are zero */
     for (i = 0; i < N * nu; ++i)
         s->u[i] += c->u[i];
     for (i = nx; i < (N + 1) * nx; ++i)
@@ -832,7 +918,7 @@ static void initialize(struct csqp_qp_ws *ws, const csqp_qp_data *dt, const csqp
             memset(z->pi, 0, sizeof(double) * (size_t)(N * nx));
         }
     }
-    ineq_eval(ws, dt, z->u, z->x, z->s, ws->val);
+    ineq_eval(ws, z->u, z->x, z->s, ws->val);
     for (k = 0; k < SEG_COUNT; ++k)
         for (i = seg[k]; i < seg[k + 1]; ++i) {
             const double r = ws->val[i] - ws->d[i];
@@ -989,14 +1075,14 @@ int csqp_qp_solve(csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_settin
             break;
 
         wmax = newton_weights(ws);
-        if (factorize(ws, data) != 0) {
+        if (factorize(ws) != 0) {
             status = CSQP_QP_NUMERICAL;
             break;
         }
         /* predictor: pure Newton (affine scaling) direction */
         for (i = 0; i < m; ++i)
             r->rc[i] = z->t[i] * z->lam[i];
-        newton_step(ws, data, r, st, 0);
+        newton_step(ws, r, st, 0);
         if (m_act > 0) {
             double mu_aff = 0.0;
             alpha = max_step(ws);
@@ -1009,7 +1095,7 @@ int csqp_qp_solve(csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_settin
             for (i = 0; i < m; ++i)
                 r->rc[i] = ws->mask[i] * (z->t[i] * z->lam[i] + st->t[i] * st->lam[i] - sigma * mu);
         }
-        newton_step(ws, data, r, st, 1);
+        newton_step(ws, r, st, 1);
         if (wmax > W_REFINE)
             refine_step(ws, data, 0.1 * set.tol_stat);
         if (!point_finite(ws, st)) {

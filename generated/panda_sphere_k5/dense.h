@@ -26,8 +26,20 @@ void csqp_trsv_lt(int n, const double *l, int ldl, double *x);
 /* Padded kernels: every row count np and every column count n passed to them
  * is a multiple of 4 (blocks are zero-padded); inner loops are 4 x 4 register
  * blocks, which gcc vectorises even at -O2. */
-/* y = X x, X is np x n; y must not alias X or x. */
+/* y = X x and y += alpha X x, X is np x n (any n); y must not alias X or x. */
 void csqp_gemv_np(int np, int n, const double *a, int lda, const double *x, double *y);
+void csqp_gemv_na(int np, int n, double alpha, const double *a, int lda, const double *x,
+                  double *y);
+/* y += alpha X' x, X is np x n (any n). */
+void csqp_gemv_tp(int np, int n, double alpha, const double *a, int lda, const double *x,
+                  double *y);
+/* y = L x for an np x np lower triangular L stored with zeros in the strict
+ * upper part of its 4 x 4 diagonal blocks (as left by potrf_lp). */
+void csqp_trmv_lnp(int np, const double *l, int ldl, const double *x, double *y);
+/* y = U x, U upper triangular np x np with zeros in the strict lower part of
+ * its 4 x 4 diagonal blocks (a transposed potrf_lp factor). L' x is computed
+ * this way: axpy form vectorises at -O2, dot products do not. */
+void csqp_trmv_unp(int np, const double *u, int ldu, const double *x, double *y);
 /* Y(:, 0:n) = X(:, 0:nk) L(0:nk, 0:n), L lower triangular with zeros stored
  * above the diagonal (n may exceed nk: those columns are zero). */
 void csqp_gemm_nl(int np, int n, int nk, const double *x, int ldx, const double *l, int ldl,
