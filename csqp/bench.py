@@ -5,8 +5,10 @@ simulator, goal schedule, warm-start shift and fallbacks), so only the solver di
 interleaved (pass -> variant -> K -> method) so that machine noise hits every method alike, and
 the per-step minimum over passes is reported next to the first pass: the closed loops are
 deterministic, so step k is the same problem in every pass and its minimum is its least-disturbed
-timing. Only the solve call is timed: a baseline's own `timings["solve"]` (the library call, not
-the Python parameter updates around it), otherwise the whole `Solver.solve` call.
+timing. Only the solve call is timed: the library call, as each solver measures it around its
+own solve (crocoddyl/mim-solvers: `timings["solve"]`, the Python call of `solver.solve`; csqp:
+`timings["total"]`, measured inside the C / Python SQP), not the Python parameter and warm-start
+copies around it. The wall time of the whole `Solver.solve` call is recorded too ("call").
 """
 
 from __future__ import annotations
@@ -44,9 +46,9 @@ class Method:
 
 
 def _python(ocp: OCP, scenario: Scenario, robot: Robot, K: int) -> Solver:
-    from csqp.solver.sqp import SQPSolver, SqpOptions
+    from csqp.closed_loop import make_solver  # the same entry point as `csqp simulate --solver python`
 
-    return SQPSolver(ocp, SqpOptions(tolerance=scenario.solver.sqp_termination_tolerance, compiled=True))
+    return make_solver(ocp, "python", scenario.solver.sqp_termination_tolerance)
 
 
 def _native(ocp: OCP, scenario: Scenario, robot: Robot, K: int) -> Solver:
@@ -106,16 +108,22 @@ def unavailable(method: Method) -> str:
 
 
 class _Timed:
-    """Records the solve time of every call (the first is the initial solve, not an MPC step)."""
+    """Records the solve time of every call (the first is the initial solve, not an MPC step).
+
+    `times`: the library's own measurement of its solve (see the module docstring), falling back
+    to the wall time of the call; `call_times`: the wall time of the whole `Solver.solve` call.
+    """
 
     def __init__(self, solver: Solver):
-        self.solver, self.times = solver, []
+        self.solver, self.times, self.call_times = solver, [], []
 
     def solve(self, x0: np.ndarray, params: Params, warm_start: WarmStart | None = None,
               max_iter: int | None = None, time_budget: float | None = None) -> Result:  # fmt: skip
         tic = time.perf_counter()
         result = self.solver.solve(x0, params, warm_start, max_iter, time_budget)
-        self.times.append(result.timings.get("solve", time.perf_counter() - tic))
+        call = time.perf_counter() - tic
+        self.times.append(result.timings.get("solve", result.timings.get("total", call)))
+        self.call_times.append(call)
         return result
 
 
@@ -130,6 +138,7 @@ class _Run:
     """One method at one (variant, K): per-pass step times, first-pass outcome."""
 
     times: list[np.ndarray] = field(default_factory=list)
+    call_times: list[np.ndarray] = field(default_factory=list)
     iterations: list[np.ndarray] = field(default_factory=list)
     summary: dict | None = None
     extra: dict = field(default_factory=dict)
@@ -143,7 +152,7 @@ def _run_once(method: Method, ocp: OCP, scenario: Scenario, robot: Robot, varian
     summary = report.summarize(log, scenario.with_variant(variant), robot, pairs, scenario.ocp.eps)
     summary["fallbacks"] = dict(controller.fallbacks)
     check = getattr(timed.solver, "check", None)
-    return np.asarray(timed.times[1:]), log, summary, check
+    return np.asarray(timed.times[1:]), np.asarray(timed.call_times[1:]), log, summary, check
 
 
 def _entry(run: _Run) -> dict:
@@ -155,6 +164,7 @@ def _entry(run: _Run) -> dict:
         "first_pass_ms": _stats_ms(run.times[0]),
         "min_over_passes_ms": _stats_ms(step_min),
         "step_min_s": step_min.tolist(),
+        "call_min_over_passes_ms": _stats_ms(np.min(np.stack(run.call_times), axis=0)),
         "deterministic": all(np.array_equal(run.iterations[0], it) for it in run.iterations),
         "sqp_iterations_mean": s["sqp_iterations_mean"],
         "qp_iterations_mean": s["qp_iterations_mean"],
@@ -223,13 +233,14 @@ def run(config: BenchConfig, log: Callable[[str], None] = lambda text: print(tex
                     length = min(duration, config.python_duration) if method.reference_duration else duration
                     tic = time.perf_counter()
                     try:
-                        times, mpc_log, summary, check = _run_once(method, ocps[K], scenario, robot, variant, length)
+                        times, call_times, mpc_log, summary, check = _run_once(method, ocps[K], scenario, robot, variant, length)
                     except AnchorCheckError as error:
                         refused[method.name] = str(error)
                         log(f"REFUSED {method.name}: {error}")
                         continue
                     entry = runs.setdefault(key, _Run())
                     entry.times.append(times)
+                    entry.call_times.append(call_times)
                     entry.iterations.append(np.asarray(mpc_log["sqp_iterations"]))
                     if entry.summary is None:
                         entry.summary = summary
@@ -280,11 +291,12 @@ def markdown(output: dict) -> str:
         "first pass (mean / p99). Ratio: mean time over the common steps / mim-csqp's. SQP it: mean",
         "SQP iterations per step; QP it: mean QP iterations per step (mim-csqp reports only the last",
         "QP's ADMM iterations of a step; csqp sums over its SQP iterations). Min d: minimum true",
-        "distance over all capsule-obstacle pairs (simulator, coal).",
+        "distance over all capsule-obstacle pairs (simulator, coal). Times are the library's solve call;",
+        "call mean: the whole Python `Solver.solve` call (parameter and warm-start copies included).",
         "",
-        "| variant | K | method | sim s | steps | mean | p50 | p99 | max | 1st mean | 1st p99 | ratio | SQP it | QP it "
+        "| variant | K | method | sim s | steps | mean | p50 | p99 | max | 1st mean | 1st p99 | call mean | ratio | SQP it | QP it "
         "| min d cm | below eps ms | collided | success |",
-        "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---|",
+        "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---|",
     ]
     for variant, per_K in output["results"].items():
         for K, entries in per_K.items():
@@ -292,7 +304,8 @@ def markdown(output: dict) -> str:
                 m, f = e["min_over_passes_ms"], e["first_pass_ms"]
                 lines.append(
                     f"| {variant} | {K} | {name} | {e['duration_s']:g} | {e['steps']} | {m['mean']:.2f} | {m['p50']:.2f} "
-                    f"| {m['p99']:.2f} | {m['max']:.2f} | {f['mean']:.2f} | {f['p99']:.2f} | {_fmt(e.get('ratio_to_mim_csqp'))} "
+                    f"| {m['p99']:.2f} | {m['max']:.2f} | {f['mean']:.2f} | {f['p99']:.2f} | {e['call_min_over_passes_ms']['mean']:.2f} "
+                    f"| {_fmt(e.get('ratio_to_mim_csqp'))} "
                     f"| {_fmt(e['sqp_iterations_mean'], '.1f')} | {_fmt(e['qp_iterations_mean'], '.1f')} "
                     f"| {100 * e['min_true_distance_m']:.2f} | {e['time_below_eps_ms']:.0f} | {e['collided']} | {e['success']} |"
                 )
@@ -315,6 +328,9 @@ def plot(output: dict, path: Path) -> None:
             for ax, stat in zip(axes, ("mean", "p99")):
                 values = [per_K[str(K)][name]["min_over_passes_ms"][stat] for K in Ks]
                 label = name if len(output["results"]) == 1 else f"{name} ({variant})"
+                durations = {per_K[str(K)][name]["duration_s"] for K in Ks}
+                if METHODS.get(name) and METHODS[name].reference_duration and len(durations) == 1:
+                    label += f" (first {durations.pop():g} s only)"
                 ax.plot(Ks, values, marker="o", label=label)
     for ax, stat in zip(axes, ("mean", "p99")):
         ax.set_yscale("log")

@@ -1,13 +1,16 @@
-"""The benchmark machinery on a tiny configuration (0.2 s simulated, K = 1).
+"""The benchmark machinery on a tiny configuration (0.2 s simulated, K = 1), and the anchors' OCP.
 
 Runs every method whose packages are present here; the anchors (crocoddyl, mim-solvers, colmpc)
 only exist in .venv-anchor, so in csqp's own .venv they must be skipped with a reason, not fail.
+Where they are present: crocoddyl's OCP equals csqp's (cost, dynamics, constraints), mim-solvers
+gets the scenario's CSQP settings, and a failed pre-timing check refuses the numbers.
 """
 
 from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from csqp import bench
@@ -52,3 +55,112 @@ def test_tiny_benchmark(tmp_path):
     table = (tmp_path / "bench.md").read_text()
     assert all(f"| {name} |" in table for name in entries)
     assert (tmp_path / "bench.png").stat().st_size > 0
+
+
+# -- the anchors themselves (only where crocoddyl, mim-solvers and colmpc are installed) ---------------
+
+anchors = pytest.mark.skipif(bool(missing_anchor_packages()), reason="anchors only in .venv-anchor (scripts/setup_anchor_env.sh)")
+
+
+@pytest.fixture(scope="module")
+def panda():
+    from csqp.robot import load_panda
+    from csqp.scenario import DEFAULT_SCENARIO, load
+
+    scenario = load(DEFAULT_SCENARIO)
+    return scenario, load_panda(scenario)
+
+
+def _crossing(scenario, N, rng):
+    """A trajectory from goal A's IK to goal B's, straight through the sphere in joint space."""
+    qa, qb = (np.asarray(scenario.goal(name).q_ik, dtype=float) for name in ("A", "B"))
+    xs = [np.concatenate([qa + s * (qb - qa), rng.normal(size=qa.size)]) for s in np.linspace(0, 1, N + 1)]
+    return xs, [rng.normal(scale=5.0, size=qa.size) for _ in range(N)]
+
+
+@anchors
+@pytest.mark.parametrize("penalty", [None, 10.0, 100.0])
+def test_crocoddyl_ocp_equals_csqp_ocp(panda, penalty):
+    """Same cost, dynamics and constraints as csqp's OCP, node by node, barrier active."""
+    from csqp.baselines.crocoddyl_ocp import CrocoddylSolver
+    from csqp.ocp import OCP, OcpOptions
+
+    scenario, robot = panda
+    K, N = 5, scenario.ocp.N
+    ocp = OCP(scenario, robot, OcpOptions(K=K, penalty_weight=penalty))
+    solver = CrocoddylSolver(scenario, robot, K, penalty_weight=penalty)
+    rng = np.random.default_rng(3)
+    xs, us = _crossing(scenario, N, rng)
+    params = ocp.params("B")
+    params.x_ref = params.x_ref + 0.1 * rng.normal(size=params.x_ref.size)  # the reference is a parameter
+    solver._update(xs[0], params)
+    problem = solver.built.problem
+    croc_cost = problem.calc(xs, us)
+    p = params.vector(ocp.layout)
+    running, terminal = ocp.cost_residuals
+    residual_sq = [float(np.sum(running(xs[k], us[k], p).full() ** 2)) for k in range(N)]
+    csqp_cost = 0.5 * (sum(residual_sq) + float(np.sum(terminal(xs[N], p).full() ** 2)))
+    assert croc_cost == pytest.approx(csqp_cost, rel=1e-12)
+    for k, data in enumerate(problem.runningDatas):
+        assert np.allclose(data.xnext, ocp.step(xs[k], us[k]).full().ravel(), atol=1e-12)
+    if penalty is None:
+        assert problem.runningDatas[0].g.size == 0  # node 0 is the measured state: unconstrained
+        for k in range(1, N):
+            g = ocp.running_node(xs[k], us[k], p)[6].full().ravel() + params.eps
+            assert np.allclose(problem.runningDatas[k].g, g, atol=1e-12)
+        g = ocp.terminal_node(xs[N], p)[2].full().ravel() + params.eps
+        assert np.allclose(problem.terminalData.g, g, atol=1e-12)
+        assert min(float(np.min(d.g)) for d in problem.runningDatas[1:]) < params.eps  # constraints active
+    else:
+        hard = OCP(scenario, robot, OcpOptions(K=K))
+        assert min(float(hard.running_node(x, us[0], p)[6].full().min()) for x in xs[1:]) < 0  # barrier active
+
+
+@anchors
+def test_mim_csqp_settings_follow_the_scenario(panda):
+    from csqp.baselines.crocoddyl_ocp import CrocoddylSolver
+
+    scenario, robot = panda
+    solver = CrocoddylSolver(scenario, robot, 5).solver
+    wanted = scenario.solver.csqp
+    assert solver.termination_tolerance == wanted.termination_tolerance == 1e-4
+    assert solver.max_qp_iters == wanted.max_qp_iters == 100
+    assert solver.eps_abs == solver.eps_rel == wanted.eps_abs == wanted.eps_rel == 1e-5
+    assert solver.use_filter_line_search is wanted.use_filter_line_search is True
+
+
+@anchors
+def test_obstacle_poses_reach_colmpc(panda):
+    """colmpc reads the obstacle placements through the shared GeometryModel: a moved obstacle is seen."""
+    from csqp.baselines.crocoddyl_ocp import CrocoddylSolver
+    from csqp.ocp import OCP, OcpOptions
+
+    scenario, robot = panda
+    ocp, solver = OCP(scenario, robot, OcpOptions(K=5)), CrocoddylSolver(scenario, robot, 5)
+    N = scenario.ocp.N
+    x = np.concatenate([scenario.q0, np.zeros(robot.nv)])
+    params = ocp.params("A")
+    solver._update(x, params)
+    solver.built.problem.calc([x] * (N + 1), [np.zeros(robot.nv)] * N)
+    before = np.array(solver.built.problem.terminalData.g)
+    params.obstacle_poses = params.obstacle_poses.copy()
+    params.obstacle_poses[0, 2] += 0.1  # sphere 10 cm up, towards the hand
+    solver._update(x, params)
+    solver.built.problem.calc([x] * (N + 1), [np.zeros(robot.nv)] * N)
+    g = ocp.terminal_node(x, params.vector(ocp.layout))[2].full().ravel() + params.eps
+    assert np.all(np.array(solver.built.problem.terminalData.g) < before - 0.05)
+    assert np.allclose(solver.built.problem.terminalData.g, g, atol=1e-12)
+
+
+@anchors
+def test_wrong_dynamics_are_refused(tmp_path, monkeypatch):
+    """If crocoddyl disagreed with pin.aba (e.g. the wheels against pin 4.1), no numbers are reported."""
+    import pinocchio as pin
+
+    aba = pin.aba
+    monkeypatch.setattr(pin, "aba", lambda *args: aba(*args) + 1e-3)
+    config = bench.BenchConfig(pairs=(1,), methods=("fddp-w10", "mim-csqp"), duration=0.05, passes=1, out=tmp_path)
+    output = bench.run(config, log=lambda text: None)
+    assert set(output["refused"]) == {"fddp-w10", "mim-csqp"} and "dynamics" in output["refused"]["mim-csqp"]
+    assert output["results"] == {}
+    assert "Refused" in (tmp_path / "bench.md").read_text()

@@ -41,6 +41,7 @@ class CrocoddylOcp:
 
     problem: crocoddyl.ShootingProblem
     goal_residuals: list  # ResidualModelFramePlacement of each distinct model
+    state_residuals: list  # ResidualModelState of each distinct model (reference = Params.x_ref)
     geom_model: pin.GeometryModel
     obstacle_geom_ids: dict[int, int]  # scenario obstacle index -> geometry object id
     constrained_model: crocoddyl.DifferentialActionModelFreeFwdDynamics  # for the checks
@@ -76,13 +77,14 @@ def _costs(state, robot: Robot, scenario: Scenario, terms: CostTerms, terminal: 
     costs.addCost("goal", crocoddyl.CostModelResidual(state, goal_residual), terms.goal_weight)
     x_ref = np.concatenate([scenario.q0, np.zeros(robot.nv)])
     state_activation = crocoddyl.ActivationModelWeightedQuad(np.concatenate([terms.state_diag_q, terms.state_diag_v]))
-    state_cost = crocoddyl.CostModelResidual(state, state_activation, crocoddyl.ResidualModelState(state, x_ref, nu))
+    state_residual = crocoddyl.ResidualModelState(state, x_ref, nu)
+    state_cost = crocoddyl.CostModelResidual(state, state_activation, state_residual)
     costs.addCost("state_reg", state_cost, terms.state_weight)
     if not terminal:
         control_activation = crocoddyl.ActivationModelWeightedQuad(np.asarray(terms.control_diag, dtype=float))
         control_cost = crocoddyl.CostModelResidual(state, control_activation, crocoddyl.ResidualModelControlGrav(state, nu))
         costs.addCost("control_reg", control_cost, terms.control_weight)
-    return costs, goal_residual
+    return costs, goal_residual, state_residual
 
 
 def _collision_residuals(state, geom: pin.GeometryModel):
@@ -96,12 +98,13 @@ def build_problem(scenario: Scenario, robot: Robot, K: int, penalty_weight: floa
     state = crocoddyl.StateMultibody(robot.model)  # robot.model carries the armature; pin.aba uses it
     actuation = crocoddyl.ActuationModelFull(state)
     geom, obstacle_ids = build_geometry(robot, scenario, K)
-    models, goals = {}, []
+    models, goals, state_refs = {}, [], []
     for kind in ("first", "running", "terminal"):
         terminal = kind == "terminal"
         terms = scenario.ocp.terminal if terminal else scenario.ocp.running
-        costs, goal_residual = _costs(state, robot, scenario, terms, terminal)
+        costs, goal_residual, state_residual = _costs(state, robot, scenario, terms, terminal)
         goals.append(goal_residual)
+        state_refs.append(state_residual)
         constraints = None
         if penalty_weight is not None:
             barrier = crocoddyl.ActivationModelQuadraticBarrier(crocoddyl.ActivationBounds(np.array([eps]), np.array([np.inf])))
@@ -123,7 +126,7 @@ def build_problem(scenario: Scenario, robot: Robot, K: int, penalty_weight: floa
     problem = crocoddyl.ShootingProblem(x0, running, models["terminal"][1])
     problem.nthreads = 1  # csqp is single-threaded, and OpenMP threads contend on a shared machine
     checked = models["running"][0] if penalty_weight is None else build_problem(scenario, robot, K, None, eps).constrained_model
-    return CrocoddylOcp(problem, goals, geom, obstacle_ids, checked, eps, K)
+    return CrocoddylOcp(problem, goals, state_refs, geom, obstacle_ids, checked, eps, K)
 
 
 def check_against_pinocchio(built: CrocoddylOcp, robot: Robot, samples: int = 20, seed: int = 0) -> dict[str, float]:
@@ -186,6 +189,9 @@ class CrocoddylSolver:
         goal = pin.SE3(np.asarray(params.goal_rotation, dtype=float), np.asarray(params.goal_position, dtype=float))
         for residual in self.built.goal_residuals:
             residual.reference = goal
+        x_ref = np.asarray(params.x_ref, dtype=float)
+        for residual in self.built.state_residuals:
+            residual.reference = x_ref
         objects = self.built.geom_model.geometryObjects
         for index, geom_id in self.built.obstacle_geom_ids.items():
             pose = params.obstacle_poses[index]
