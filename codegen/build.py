@@ -1,5 +1,8 @@
 """Generate and compile a solver into a cache directory keyed by the content of the generated
-files, the flags and the compiler (as csqp.cbuild does for CasADi libraries), then load it."""
+files, the flags and the compiler (as csqp.cbuild does for CasADi libraries), then load it.
+
+A solver with coal pairs is built with COAL_PREFIX = the cmeel prefix of the installed coal wheel
+(codegen.coal_external.cmeel_prefix) and a C++ compiler; both are part of the cache key."""
 
 from __future__ import annotations
 
@@ -33,13 +36,46 @@ def _digest(directory: Path, extra: str) -> str:
     return digest.hexdigest()[:16]
 
 
+def find_cxx_compiler() -> str:
+    """The C++ compiler for the coal external: $CXX, then g++, c++, clang++."""
+    for candidate in (os.environ.get("CXX"), "g++", "c++", "clang++"):
+        if candidate and (path := shutil.which(candidate)):
+            return path
+    raise CompilerNotFoundError("no C++ compiler found (tried $CXX, g++, c++, clang++); coal pairs need one (Debian: apt install g++)")
+
+
+def needs_coal(directory: Path) -> bool:
+    """True for a generated directory whose build compiles the coal external (needs COAL_PREFIX)."""
+    return (directory / "coal_shapes.h").is_file()
+
+
+def coal_make_variables(directory: Path) -> list[str]:
+    """CXX= and COAL_PREFIX= for a directory with coal pairs (the running coal's cmeel prefix), else []."""
+    if not needs_coal(directory):
+        return []
+    from codegen.coal_external import cmeel_prefix
+
+    return [f"CXX={find_cxx_compiler()}", f"COAL_PREFIX={cmeel_prefix()}"]
+
+
+def _coal_identity() -> str:
+    """The installed coal's version and its library's size/mtime: a coal upgrade rebuilds the solver."""
+    import coal
+
+    from codegen.coal_external import cmeel_prefix
+
+    library = (cmeel_prefix() / "lib" / "libcoal.so").resolve()
+    stat = library.stat()
+    return f"coal {getattr(coal, '__version__', '?')} {library} {stat.st_size} {stat.st_mtime_ns}"
+
+
 def make(directory: Path, target: str, cflags: str = "-O2", progress: Callable[[str], None] | None = None) -> float:
-    """Run the generated Makefile; return the wall time."""
+    """Run the generated Makefile (with COAL_PREFIX when it has coal pairs); return the wall time."""
     cc = find_compiler()
     if shutil.which("make") is None:
         raise CompilerNotFoundError("`make` was not found on PATH: install it (Debian: apt install make) to build the generated solver")
     jobs = str(os.cpu_count() or 1)
-    command = ["make", "-C", str(directory), f"-j{jobs}", f"CC={cc}", f"CFLAGS={cflags}", target]
+    command = ["make", "-C", str(directory), f"-j{jobs}", f"CC={cc}", f"CFLAGS={cflags}", *coal_make_variables(directory), target]
     return run_with_progress(command, f"make {target}", progress)
 
 
@@ -56,7 +92,11 @@ def build(
     staging = cache / "staging" / f"gen-{os.getpid()}"
     shutil.rmtree(staging, ignore_errors=True)
     generated = generate_ocp(ocp, staging, name or solver_name(ocp), progress)
-    key = _digest(staging, cflags + _compiler_identity(find_compiler()))
+    extra = cflags + _compiler_identity(find_compiler())
+    if generated.coal:  # the coal prefix (and its libcoal) and the C++ compiler go into the library
+        variables = coal_make_variables(staging)
+        extra += "".join(variables) + _compiler_identity(find_cxx_compiler()) + _coal_identity()
+    key = _digest(staging, extra)
     directory = cache / f"{generated.name}-{key}"
     library = directory / f"lib{generated.name}.so"
     cached = library.is_file()

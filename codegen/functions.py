@@ -5,12 +5,23 @@ R = Ju'Ju, q = Jx'r, r = Ju'r) and, for the line search, the same merit terms wi
 derivatives. Forming J'J here lets CasADi exploit the Jacobians' sparsity in the generated code
 instead of multiplying dense blocks in C. Every output is dense and column-major, the layout of
 codegen/runtime/ocp_qp.h.
+
+When every collision pair has a closed form, each node function is one SX graph (pure C). Pairs
+that need coal (box, ellipsoid, convex mesh, ...) cannot live in an SX graph: their distance is a
+call of the C++ external `csqp_coal_distance` (codegen/coal_external) on the two 12-number poses,
+and its gradient one call of `jac_csqp_coal_distance`. Those node functions are MX compositions of
+SX parts (dynamics, cost residuals and their Gauss-Newton blocks; capsule poses and their
+Jacobians in q; the closed-form pairs) with the external calls; the chain rule dd/dq =
+dd/dpose_capsule dpose_capsule/dq is spelled out (the obstacle pose is a parameter), so each coal
+pair costs one distance query in a merit function and two (value, gradient) in a QP function.
 """
 
 from __future__ import annotations
 
 import casadi as ca
+import numpy as np
 
+from csqp.geometry.pairs import POSE_SIZE, Pair, capsule_pose_expr, obstacle_pose_expr
 from csqp.ocp import OCP
 
 
@@ -22,7 +33,7 @@ def _dense(expression: ca.SX) -> ca.SX:
 _OPTIONS = {"cse": True}
 
 
-def node_functions(ocp: OCP, name: str) -> list[ca.Function]:
+def node_functions(ocp: OCP, name: str, coal_external: ca.Function | None = None) -> list[ca.Function]:
     """[run_qp, term_qp, run_merit, term_merit, gravity, ee], each named `<name>_<kind>`.
 
     run_qp   (x, u, p) -> f, A, B, Q, S, R, q, r, g, C, cost   (from ocp.running_node)
@@ -32,13 +43,11 @@ def node_functions(ocp: OCP, name: str) -> list[ca.Function]:
     gravity  (q)       -> u = g(q)                             (quasi-static initial guess)
     ee       (q)       -> end-effector position                (diagnostics)
     cost = 0.5 |r|^2; g = d(q) - eps for the collision pairs.
+    coal_external: the `csqp_coal_distance` External the coal pairs call (default: the signature
+    stub, enough for code generation; pass a built external to evaluate the Functions in Python).
     """
     if not ocp.symbolic_distances:
-        coal = [f"{pair.name} ({pair.backend})" for pair in ocp.pairs if pair.backend != "closed_form"]
-        raise NotImplementedError(
-            f"code generation supports closed-form pairs only; these pairs need coal: {', '.join(coal)}"
-            " (hooking codegen/coal_external into the generated solver is not done yet)"
-        )
+        return _coal_node_functions(ocp, name, coal_external)
     x = ca.SX.sym("x", ocp.nx)
     u = ca.SX.sym("u", ocp.nu)
     p = ca.SX.sym("p", ocp.layout.size)
@@ -79,4 +88,148 @@ def node_functions(ocp: OCP, name: str) -> list[ca.Function]:
     gravity = ca.Function(f"{name}_gravity", [q], [_dense(ocp.gravity(q))], ["q"], ["u"], _OPTIONS)
     ee = ocp.symbolic.frame_world_placement(q, ocp.robot.ee_frame_id).p
     ee_position = ca.Function(f"{name}_ee", [q], [_dense(ee)], ["q"], ["position"], _OPTIONS)
+    return [run_qp, term_qp, run_merit, term_merit, gravity, ee_position]
+
+
+# -- pairs through the coal external ----------------------------------------------------------------
+
+
+def coal_pairs(ocp: OCP) -> list[Pair]:
+    """The pairs served by the coal external, in pair order: entry i of its shape table is the i-th."""
+    return [pair for pair in ocp.pairs if pair.backend != "closed_form"]
+
+
+def _geometry(ocp: OCP, name: str) -> tuple[ca.Function, ca.Function]:
+    """SX Functions (q, obstacle poses) -> the closed-form pairs' d and capsule poses, with and without q-Jacobians.
+
+    value:    (q, po) -> d_closed (Kc), poses (12 per capsule of a coal pair)
+    jacobian: (q, po) -> d_closed, D_closed (Kc x nq), poses, P (12 per capsule x nq)
+    """
+    from csqp.geometry.closed_form import closed_form_distance
+
+    q = ca.SX.sym("q", ocp.nq)
+    po = ca.SX.sym("po", POSE_SIZE * ocp.layout.n_obstacles)
+    closed = [
+        closed_form_distance(pair.shape_a, *capsule_pose_expr(ocp.symbolic, q, pair.capsule), pair.shape_b, *obstacle_pose_expr(po, pair.obstacle))
+        for pair in ocp.pairs
+        if pair.backend == "closed_form"
+    ]
+    poses = []
+    for capsule in sorted({pair.capsule for pair in coal_pairs(ocp)}):
+        position, rotation = capsule_pose_expr(ocp.symbolic, q, capsule)
+        poses.append(ca.vertcat(position, ca.vec(rotation)))
+    d, pose = ca.vertcat(*closed) if closed else ca.SX(0, 1), ca.vertcat(*poses)
+    value = ca.Function(f"{name}_geometry", [q, po], [_dense(d), _dense(pose)], ["q", "po"], ["d", "poses"], _OPTIONS)
+    jacobian = ca.Function(
+        f"{name}_geometry_jac",
+        [q, po],
+        [_dense(e) for e in (d, ca.jacobian(d, q), pose, ca.jacobian(pose, q))],
+        ["q", "po"],
+        ["d", "D", "poses", "P"],
+        _OPTIONS,
+    )
+    return value, jacobian
+
+
+def _distances(ocp: OCP, geometry: ca.Function, external: ca.Function, q: ca.MX, po: ca.MX, with_jacobian: bool):
+    """d (K) of all pairs in pair order and, with_jacobian, dd/dq (K x nq), as MX of (q, po)."""
+    outputs = geometry(q, po)
+    d_closed, D_closed = outputs[0], outputs[1] if with_jacobian else None
+    poses, P = outputs[-2:] if with_jacobian else (outputs[1], None)
+    slot = {capsule: k for k, capsule in enumerate(sorted({pair.capsule for pair in coal_pairs(ocp)}))}
+    jacobian = external.jacobian() if with_jacobian else None  # jac_csqp_coal_distance
+    d, D, n_closed, n_coal = [], [], 0, 0
+    for pair in ocp.pairs:
+        if pair.backend == "closed_form":
+            d.append(d_closed[n_closed])
+            if with_jacobian:
+                D.append(D_closed[n_closed, :])
+            n_closed += 1
+            continue
+        rows = slice(POSE_SIZE * slot[pair.capsule], POSE_SIZE * (slot[pair.capsule] + 1))
+        pose_a, pose_b = poses[rows], po[POSE_SIZE * pair.obstacle : POSE_SIZE * (pair.obstacle + 1)]
+        d.append(external(n_coal, pose_a, pose_b))
+        if with_jacobian:
+            dd_dpose_a = jacobian(n_coal, pose_a, pose_b, ca.MX(1, 1))[1]  # 1 x 12
+            D.append(ca.mtimes(dd_dpose_a, P[rows, :]))
+        n_coal += 1
+    return ca.vertcat(*d), ca.vertcat(*D) if with_jacobian else None
+
+
+def _coal_node_functions(ocp: OCP, name: str, external: ca.Function | None) -> list[ca.Function]:
+    """node_functions for OCPs with coal pairs: MX compositions of SX parts and the coal external."""
+    from codegen.coal_external import signature_external
+
+    external = external or signature_external()
+    nq, nv = ocp.nq, ocp.nx - ocp.nq
+    x, u, p = ca.SX.sym("x", ocp.nx), ca.SX.sym("u", ocp.nu), ca.SX.sym("p", ocp.layout.size)
+    r_run_fn, r_term_fn = ocp.residuals_without_penalty
+    (f, A), B = ocp.dynamics_jacobians(x, u)
+    r = r_run_fn(x, u, p)
+    Jx, Ju = ca.jacobian(r, x), ca.jacobian(r, u)
+    run_base = ca.Function(
+        f"{name}_run_base",
+        [x, u, p],
+        [_dense(e) for e in (f, A, B, Jx.T @ Jx, Ju.T @ Jx, Ju.T @ Ju, Jx.T @ r, Ju.T @ r, 0.5 * ca.sumsqr(r))],
+        _OPTIONS,
+    )
+    r_T = r_term_fn(x, p)
+    Jx_T = ca.jacobian(r_T, x)
+    term_base = ca.Function(f"{name}_term_base", [x, p], [_dense(e) for e in (Jx_T.T @ Jx_T, Jx_T.T @ r_T, 0.5 * ca.sumsqr(r_T))], _OPTIONS)
+    run_merit_base = ca.Function(f"{name}_run_merit_base", [x, u, p], [_dense(ocp.step(x, u)), _dense(0.5 * ca.sumsqr(r))], _OPTIONS)
+    term_merit_base = ca.Function(f"{name}_term_merit_base", [x, p], [_dense(0.5 * ca.sumsqr(r_T))], _OPTIONS)
+    geometry, geometry_jac = _geometry(ocp, name)
+
+    X, U, P = ca.MX.sym("x", ocp.nx), ca.MX.sym("u", ocp.nu), ca.MX.sym("p", ocp.layout.size)
+    q, po, eps = X[:nq], P[ocp.layout.obstacles], P[ocp.layout.eps]
+
+    def constraint_terms(with_jacobian: bool, scale: float):
+        """(g, C) of the hard form, or (penalty cost, Q and q increments) of the penalty form."""
+        d, D = _distances(ocp, geometry_jac if with_jacobian else geometry, external, q, po, with_jacobian)
+        g = d - eps
+        C = ca.horzcat(D, ca.MX.zeros(ocp.K, nv)) if with_jacobian else None
+        if ocp.hard:
+            return g, C, None
+        # sqrt(W scale) min(g, 0), as OCP._penalty_residual; its x-Jacobian is C on the active rows.
+        weight = float(np.sqrt(ocp.options.penalty_weight * scale))
+        residual = weight * ca.fmin(g, 0)
+        J = ca.repmat(ca.if_else(g < 0, weight, 0), 1, ocp.nx) * C if with_jacobian else None
+        return residual, J, 0.5 * ca.sumsqr(residual)
+
+    def empty():
+        return ca.MX(0, 1), ca.MX(0, ocp.nx)
+
+    f_, A_, B_, Q, S, R, qv, rv, cost = run_base(X, U, P)
+    g, C, penalty = constraint_terms(True, ocp.dt)
+    if not ocp.hard:
+        Q, qv, cost = Q + C.T @ C, qv + C.T @ g, cost + penalty
+        g, C = empty()
+    run_qp = ca.Function(
+        f"{name}_run_qp",
+        [X, U, P],
+        [_dense(e) for e in (f_, A_, B_, Q, S, R, qv, rv, g, C, cost)],
+        ["x", "u", "p"],
+        ["f", "A", "B", "Q", "S", "R", "q", "r", "g", "C", "cost"],
+    )
+    Q, qv, cost = term_base(X, P)
+    g, C, penalty = constraint_terms(True, 1.0)
+    if not ocp.hard:
+        Q, qv, cost = Q + C.T @ C, qv + C.T @ g, cost + penalty
+        g, C = empty()
+    term_qp = ca.Function(f"{name}_term_qp", [X, P], [_dense(e) for e in (Q, qv, g, C, cost)], ["x", "p"], ["Q", "q", "g", "C", "cost"])
+    f_, cost = run_merit_base(X, U, P)
+    g, _, penalty = constraint_terms(False, ocp.dt)
+    if not ocp.hard:
+        cost, g = cost + penalty, ca.MX(0, 1)
+    run_merit = ca.Function(f"{name}_run_merit", [X, U, P], [_dense(e) for e in (f_, cost, g)], ["x", "u", "p"], ["f", "cost", "g"])
+    cost = term_merit_base(X, P)
+    g, _, penalty = constraint_terms(False, 1.0)
+    if not ocp.hard:
+        cost, g = cost + penalty, ca.MX(0, 1)
+    term_merit = ca.Function(f"{name}_term_merit", [X, P], [_dense(cost), _dense(g)], ["x", "p"], ["cost", "g"])
+
+    qs = ca.SX.sym("q", nq)
+    gravity = ca.Function(f"{name}_gravity", [qs], [_dense(ocp.gravity(qs))], ["q"], ["u"], _OPTIONS)
+    ee = ocp.symbolic.frame_world_placement(qs, ocp.robot.ee_frame_id).p
+    ee_position = ca.Function(f"{name}_ee", [qs], [_dense(ee)], ["q"], ["position"], _OPTIONS)
     return [run_qp, term_qp, run_merit, term_merit, gravity, ee_position]

@@ -3,6 +3,10 @@ runtime, the public header, build files, an example and a README.
 
 Output is deterministic (no timestamps, absolute paths or random names), so the committed
 generated/ copy can be checked against the generator byte for byte.
+
+Pairs that need coal add the C++ external (codegen/coal_external) and its shape table to the
+directory, and the build files compile and link it given COAL_PREFIX (no machine-specific default
+is written); closed-form-only solvers are unchanged and stay pure C.
 """
 
 from __future__ import annotations
@@ -18,7 +22,9 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from codegen.functions import node_functions
+from codegen.coal_external import SOURCE as COAL_SOURCE
+from codegen.coal_external import write_shape_table
+from codegen.functions import coal_pairs, node_functions
 from csqp.ocp import OCP, OcpOptions
 from csqp.robot import load_panda
 from csqp.scenario import Scenario, load, resolve
@@ -35,6 +41,7 @@ class Generated:
     name: str
     files: list[str]
     seconds: float
+    coal: bool = False  # the build needs COAL_PREFIX (coal_distance_external.cpp is in files)
 
 
 def default_name(scenario_arg: str | Path, K: int) -> str:
@@ -60,6 +67,34 @@ def _render(template: str, values: dict[str, str]) -> str:
     if left:
         raise KeyError(f"template {template} has unfilled placeholders {sorted(set(left))}")
     return text
+
+
+def _coal_values(ocp: OCP, values: dict[str, str]) -> dict[str, str]:
+    """Template values for the build files and README: coal parts, or what the templates held before."""
+    coal = coal_pairs(ocp)
+    if not coal:
+        return {
+            "PAIRS_NOTE": f"{ocp.K} closed-form collision pairs", "BUILD_SECTION": _render("README_build.md.in", values),
+            "COAL_FILES": "", "LDLIBS": "-lm", "COAL_OBJECTS": "", "COAL_MAKE_NOTE": "", "COAL_MAKE": "",
+            "CMAKE_LANGUAGES": "", "CMAKE_COAL_NOTE": "", "CMAKE_COAL": "", "CMAKE_COAL_LIBS": "", "CMAKE_COAL_TARGET": "",
+        }  # fmt: skip
+    count = f"{len(coal)} of the {ocp.K}" if len(coal) < ocp.K else f"All {ocp.K}"
+    values = {**values, "N_COAL": count, "COAL_PAIRS": ", ".join(pair.name for pair in coal)}
+    return {
+        "PAIRS_NOTE": f"{ocp.K} collision pairs ({len(coal)} through coal)",
+        "BUILD_SECTION": _render("README_build_coal.md.in", values),
+        "COAL_FILES": "- `coal_distance_external.cpp`, `coal_shapes.h`: coal signed distance and gradient of the coal pairs\n"
+        "  (a CasADi external; the shape table lists them in the order the node functions index them).\n",
+        "LDLIBS": "-L$(COAL_PREFIX)/lib -Wl,-rpath,$(COAL_PREFIX)/lib -lcoal -lstdc++ -lm",
+        "COAL_OBJECTS": " coal_distance_external.o",
+        "COAL_MAKE_NOTE": _render("Makefile_coal_vars.in", values),
+        "COAL_MAKE": _render("Makefile_coal_rules.in", values),
+        "CMAKE_LANGUAGES": " CXX",
+        "CMAKE_COAL_NOTE": "# The coal pairs need -DCOAL_PREFIX=<prefix with include/coal, include/eigen3, lib/libcoal.so>.\n",
+        "CMAKE_COAL": _render("CMakeLists_coal.in", values),
+        "CMAKE_COAL_LIBS": " ${COAL_LIBRARY} stdc++",
+        "CMAKE_COAL_TARGET": "  set_target_properties(${target} PROPERTIES INSTALL_RPATH ${COAL_PREFIX}/lib)\n",
+    }
 
 
 def _write_function(function: ca.Function, directory: Path) -> None:
@@ -130,6 +165,11 @@ def generate_ocp(ocp: OCP, out_dir: Path | str, name: str, progress: Progress | 
     for file in RUNTIME_FILES:
         shutil.copyfile(RUNTIME_DIR / file, out / file)
     files += list(RUNTIME_FILES)
+    coal = coal_pairs(ocp)
+    if coal:  # entry i of the shape table is the i-th coal pair, as the node functions index them
+        shutil.copyfile(COAL_SOURCE, out / COAL_SOURCE.name)
+        write_shape_table([(pair.shape_a, pair.shape_b) for pair in coal], out / "coal_shapes.h")
+        files += [COAL_SOURCE.name, "coal_shapes.h"]
 
     start_goal = scenario.goal(scenario.open_loop.start_goal)
     params = ocp.params(scenario.open_loop.target_goal)
@@ -149,6 +189,7 @@ def generate_ocp(ocp: OCP, out_dir: Path | str, name: str, progress: Progress | 
         "FUNCTION_INCLUDES": "".join(f'#include "{f.name()}.h"\n' for f in functions),
         **bound_entries,
     }  # fmt: skip
+    values.update(_coal_values(ocp, values))
     outputs = {
         f"{name}.h": "solver.h.in", f"{name}.c": "solver.c.in", "example.c": "example.c.in",
         "Makefile": "Makefile.in", "CMakeLists.txt": "CMakeLists.txt.in", f"{name}Config.cmake": "Config.cmake.in",
@@ -160,4 +201,4 @@ def generate_ocp(ocp: OCP, out_dir: Path | str, name: str, progress: Progress | 
     files += [*outputs, ".gitignore"]
     seconds = time.perf_counter() - start
     say(f"wrote {len(files)} files to {out} in {seconds:.1f} s")
-    return Generated(out, name, sorted(files), seconds)
+    return Generated(out, name, sorted(files), seconds, bool(coal))

@@ -194,6 +194,15 @@ class OCP:
             ca.Function("terminal_residual", [x, p], [self._residual(x, None, p, True)]),
         )
 
+    @property
+    def residuals_without_penalty(self) -> tuple[ca.Function, ca.Function]:
+        """(running (x,u,p) -> r, terminal (x,p) -> r) as SX Functions, never with the penalty term.
+
+        cost_residuals adds the penalty term, which is MX when a pair needs coal; code generation
+        builds that term itself around the coal external.
+        """
+        return self._residual_sx
+
     def dynamics_jacobians(self, x, u):
         """((x_next, A), B) on SX or MX symbols; the Jacobians use the M^-1 form of ABA derivatives."""
         x_next, A, B = self._step_sx(x, u)

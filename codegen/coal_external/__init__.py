@@ -2,14 +2,21 @@
 
 The C++ source is fixed; what varies per robot/scenario is the table of shape pairs, written as the
 generated header `coal_shapes.h`. Generated solver code refers to a pair by its index in that table.
+`signature_external` is the same external's signature without coal (signature_stub.c), which is all
+code generation needs to place calls to it.
 """
 
 from __future__ import annotations
 
+import functools
+import hashlib
+import os
 import shutil
 import subprocess
 import sysconfig
 from pathlib import Path
+
+import casadi as ca
 
 import numpy as np
 
@@ -18,6 +25,7 @@ from csqp.shapes import Box, Capsule, ConvexMesh, Cylinder, Ellipsoid, Shape, Sp
 
 FUNCTION_NAME = "csqp_coal_distance"
 SOURCE = Path(__file__).with_name("coal_distance_external.cpp")
+STUB_SOURCE = Path(__file__).with_name("signature_stub.c")
 
 
 def _shape_entry(shape: Shape, mesh_name: str, declarations: list[str]) -> str:
@@ -104,3 +112,28 @@ def build_coal_external(pairs: list[tuple[Shape, Shape]], out_dir: str | Path) -
     if done.returncode != 0:
         raise RuntimeError(f"building {library} failed:\n{' '.join(command)}\n{done.stderr}")
     return library
+
+
+@functools.cache
+def signature_external(cache_dir: Path | None = None) -> ca.Function:
+    """`csqp_coal_distance` as a CasADi External with the real signature and Jacobian, but no coal.
+
+    For code generation only: generated C then calls `csqp_coal_distance` / `jac_csqp_coal_distance`,
+    which the generated build provides by compiling coal_distance_external.cpp. Evaluating this
+    Function fails. The stub library is compiled once per content and compiler into the csqp cache.
+    """
+    from csqp.cbuild import _compiler_identity, default_cache_dir, find_compiler
+
+    compiler = find_compiler()
+    key = hashlib.sha256(STUB_SOURCE.read_bytes() + _compiler_identity(compiler).encode()).hexdigest()[:16]
+    directory = (cache_dir or default_cache_dir()) / "coal_signature"
+    library = directory / f"libcsqp_coal_signature-{key}.so"
+    if not library.is_file():
+        directory.mkdir(parents=True, exist_ok=True)
+        partial = directory / f"{library.name}.partial-{os.getpid()}"
+        command = [compiler, "-O0", "-fPIC", "-shared", str(STUB_SOURCE), "-o", str(partial)]
+        done = subprocess.run(command, capture_output=True, text=True)
+        if done.returncode != 0:
+            raise RuntimeError(f"building {library} failed:\n{' '.join(command)}\n{done.stderr}")
+        partial.rename(library)  # atomic: a concurrent build never sees a half-written library
+    return ca.external(FUNCTION_NAME, str(library))

@@ -133,7 +133,11 @@ const casadi_int kEmptyScalar[4] = {1, 1, 0, 0};     // 1x1, no nonzeros
 
 }  // namespace
 
+#ifdef CSQP_EXTERNAL_HIDDEN  // compiled into a generated solver: the entry points stay inside its library
+#define CSQP_EXPORT extern "C" __attribute__((visibility("hidden")))
+#else
 #define CSQP_EXPORT extern "C" __attribute__((visibility("default")))
+#endif
 
 CSQP_EXPORT int csqp_coal_distance(const casadi_real** arg, casadi_real** res, casadi_int*,
                                    casadi_real*, int) {
