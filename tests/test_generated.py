@@ -124,13 +124,19 @@ def test_example_is_clean_under_valgrind(built):
     assert "All heap blocks were freed" in result.stderr
 
 
-def test_coal_pairs_are_refused_with_their_names(scenario, robot):
+def test_coal_pairs_generate_calls_to_the_coal_external(scenario, robot, tmp_path):
+    """Pairs served by coal are generated (tests/test_generated_coal.py builds and solves such a solver)."""
     from codegen.functions import node_functions
+    from codegen.generate import generate_ocp
     from csqp.ocp import OCP, OcpOptions
 
     ocp = OCP(scenario, robot, OcpOptions(K=2, distance_backend="coal"))
-    with pytest.raises(NotImplementedError, match=ocp.pairs[0].name):
-        node_functions(ocp, "s")
+    assert all(f.is_a("MXFunction") for f in node_functions(ocp, "s")[:4])
+    generated = generate_ocp(ocp, tmp_path, "s")
+    assert generated.coal and {"coal_distance_external.cpp", "coal_shapes.h"} <= set(generated.files)
+    assert (tmp_path / "coal_shapes.h").read_text().count("CSQP_SPHERE") == 2
+    assert "COAL_PREFIX" in (tmp_path / "Makefile").read_text() and "COAL_PREFIX" in (tmp_path / "CMakeLists.txt").read_text()
+    assert "jac_csqp_coal_distance(" in (tmp_path / "s_run_qp.c").read_text()
 
 
 def test_missing_make_is_a_clear_error(tmp_path, monkeypatch):
