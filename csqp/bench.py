@@ -316,31 +316,40 @@ def markdown(output: dict) -> str:
 
 
 def plot(output: dict, path: Path) -> None:
-    """Mean and p99 (per-step minimum over passes) vs number of pairs, one line per method and variant."""
+    """Mean and p99 (per-step minimum over passes) vs number of pairs: one column per variant, one
+    colour per method in every panel, so methods compare within a panel and variants across."""
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(11, 4.2), layout="constrained")
-    axes = fig.subplots(1, 2)
-    for variant, per_K in output["results"].items():
-        names = sorted({name for entries in per_K.values() for name in entries})
+    variants = list(output["results"])
+    names = sorted({name for per_K in output["results"].values() for entries in per_K.values() for name in entries})
+    colours = {name: f"C{k % 10}" for k, name in enumerate(names)}
+    fig = Figure(figsize=(4.2 * len(variants) + 2.6, 7.0), layout="constrained")
+    axes = fig.subplots(2, len(variants), squeeze=False, sharey="row")
+    for column, variant in enumerate(variants):
+        per_K = output["results"][variant]
         for name in names:
-            Ks = [int(K) for K, entries in per_K.items() if name in entries]
-            for ax, stat in zip(axes, ("mean", "p99")):
+            Ks = sorted(int(K) for K, entries in per_K.items() if name in entries)
+            if not Ks:
+                continue
+            label = name
+            durations = {per_K[str(K)][name]["duration_s"] for K in Ks}
+            if METHODS.get(name) and METHODS[name].reference_duration and len(durations) == 1:
+                label += f" (first {durations.pop():g} s only)"
+            for row, stat in enumerate(("mean", "p99")):
                 values = [per_K[str(K)][name]["min_over_passes_ms"][stat] for K in Ks]
-                label = name if len(output["results"]) == 1 else f"{name} ({variant})"
-                durations = {per_K[str(K)][name]["duration_s"] for K in Ks}
-                if METHODS.get(name) and METHODS[name].reference_duration and len(durations) == 1:
-                    label += f" (first {durations.pop():g} s only)"
-                ax.plot(Ks, values, marker="o", label=label)
-    for ax, stat in zip(axes, ("mean", "p99")):
-        ax.set_yscale("log")
-        ax.set_xlabel("collision pairs K")
-        ax.set_ylabel(f"{stat} solve time per MPC step [ms]")
-        ax.axhline(10.0, color="grey", linestyle=":", linewidth=1)
-        ax.grid(True, which="both", alpha=0.3)
-    axes[1].legend(fontsize=8)
+                axes[row, column].plot(Ks, values, marker="o", color=colours[name], label=label if column == row == 0 else None)
+        for row, stat in enumerate(("mean", "p99")):
+            ax = axes[row, column]
+            ax.set_yscale("log")
+            ax.axhline(10.0, color="grey", linestyle=":", linewidth=1)
+            ax.grid(True, which="both", alpha=0.3)
+            ax.set_title(f"{variant}: {stat}", fontsize=10)
+            ax.set_xlabel("collision pairs K")
+            if column == 0:
+                ax.set_ylabel(f"{stat} solve time per MPC step [ms]")
+    fig.legend(loc="outside right center", fontsize=8)
     fig.suptitle(f"{output['scenario']}: per-step minimum over passes (dotted: 10 ms MPC period)")
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=110)
 
 
 def config_from_args(args, command: str) -> BenchConfig:
