@@ -48,7 +48,7 @@ def _simulate(args: argparse.Namespace) -> int:
     request = SimulationRequest(
         scenario=args.scenario, variant=args.variant, solver=args.solver, K=args.pairs, eps=args.eps,
         profile=args.profile, penalty=args.penalty, duration=args.duration, time_budget=args.budget, out=out,
-        animation=not args.no_animation,
+        animation=not args.no_animation, feedback=args.feedback,
     )  # fmt: skip
     _print_summary(simulate(request), out)
     return 0
@@ -102,6 +102,8 @@ def _add_simulate_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--budget", type=float, default=None, help="wall-clock budget per MPC solve in s")
     parser.add_argument("--out", default=None, help="output directory (default out/<scenario>_<variant>)")
     parser.add_argument("--no-animation", action="store_true")
+    parser.add_argument("--feedback", action="store_true",
+                        help="between MPC updates, correct the torque at 1 kHz with the solver's gain (native)")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -30,6 +30,7 @@ class SimulationRequest:
     time_budget: float | None = None
     out: Path = Path("out")
     animation: bool = True
+    feedback: bool = False  # 1 kHz feedback with the solver's gain between MPC updates (native)
 
 
 def make_solver(ocp: OCP, kind: str, tolerance: float) -> Solver:
@@ -55,7 +56,7 @@ def simulate(request: SimulationRequest, progress=stderr_progress) -> dict:
     ocp = OCP(scenario, robot, OcpOptions(K=request.K, penalty_weight=request.penalty))
     eps = scenario.ocp.eps if request.eps is None else request.eps
     solver = make_solver(ocp, request.solver, scenario.solver.sqp_termination_tolerance)
-    controller = MpcController(ocp, solver, scenario.solver.profiles[profile], request.time_budget, eps)
+    controller = MpcController(ocp, solver, scenario.solver.profiles[profile], request.time_budget, eps, request.feedback)
     log = run_closed_loop(scenario, robot, controller, request.variant, request.duration, progress)
     out = Path(request.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -65,7 +66,7 @@ def simulate(request: SimulationRequest, progress=stderr_progress) -> dict:
     summary["configuration"] = {
         "scenario": scenario.name, "variant": request.variant, "solver": request.solver, "pairs": len(pairs),
         "eps": eps, "profile": profile, "penalty": request.penalty, "time_budget": request.time_budget,
-        "fallbacks": controller.fallbacks,
+        "feedback": request.feedback, "fallbacks": controller.fallbacks,
     }  # fmt: skip
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float))
     report.plot_all(log, scenario.with_variant(request.variant), robot, pairs, eps, out)

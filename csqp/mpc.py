@@ -59,9 +59,15 @@ class MpcController:
     max_iter: int
     time_budget: float | None = None
     eps: float | None = None
+    feedback: bool = False  # apply the solver's local gain at every plant step between updates
     plan: Result | None = None
     plan_age: int = 0  # MPC periods since `plan` was computed
     fallbacks: dict[str, int] = field(default_factory=lambda: {"previous_plan": 0, "gravity_hold": 0})
+    gain: np.ndarray | None = None  # (nu, nx) feedback of the current plan, None when holding
+
+    def __post_init__(self) -> None:
+        if self.feedback and not hasattr(self.solver, "feedback_gain"):
+            raise ValueError(f"{type(self.solver).__name__} provides no feedback gains (use the native solver)")
 
     @property
     def period_fraction(self) -> float:
@@ -105,12 +111,31 @@ class MpcController:
         if result.status.usable and np.all(np.isfinite(result.us)):
             self.plan, self.plan_age = result, 0
             tau = result.us[0].copy()
+            self.gain = self._checked_gain() if self.feedback else None
         else:
             tau, fallback = self._fallback(x)
             self.fallbacks[fallback] += 1
+            self.gain = None
         record = StepRecord(t, solve_time, result.status.value, result.iterations, result.qp_iterations, result.kkt,
                             goal_index(self.ocp.scenario, t), fallback)  # fmt: skip
         return tau, record
+
+
+    def _checked_gain(self) -> np.ndarray | None:
+        gain = self.solver.feedback_gain()
+        return gain if np.all(np.isfinite(gain)) else None
+
+    def torque(self, tau: np.ndarray, x: np.ndarray, elapsed: float) -> np.ndarray:
+        """The torque at `elapsed` s after the last update: tau + K (x - x_plan(elapsed)) with the
+        gain, clipped to the effort limits; tau itself without one."""
+        if self.gain is None:
+            return tau
+        nq = self.ocp.nq
+        x0, x1 = self.plan.xs[0], self.plan.xs[1]
+        acceleration = (x1[nq:] - x0[nq:]) / self.ocp.dt  # the plan's first interval, as the plant moves
+        nominal = np.concatenate([x0[:nq] + elapsed * x0[nq:] + 0.5 * elapsed**2 * acceleration, x0[nq:] + elapsed * acceleration])
+        limit = self.ocp.robot.effort_limit
+        return np.clip(tau + self.gain @ (x - nominal), -limit, limit)
 
 
 def _progress_bar(t: float, duration: float, records: list[StepRecord]) -> str:
@@ -137,13 +162,15 @@ def run_closed_loop(
     records: list[StepRecord] = []
     x = np.concatenate([sim.q, sim.v])
     controller.initial_solve(x, sim.obstacle_poses())
-    tau = np.zeros(robot.nv)
-    last_report = -1.0
+    held = np.zeros(robot.nv)
+    t_update, last_report = 0.0, -1.0
     for k in range(steps):
         x = np.concatenate([sim.q, sim.v])
         if k % per_update == 0:
-            tau, record = controller.step(sim.t, x, sim.obstacle_poses())
+            held, record = controller.step(sim.t, x, sim.obstacle_poses())
             records.append(record)
+            t_update = sim.t
+        tau = controller.torque(held, x, sim.t - t_update)
         samples["t"].append(sim.t)
         samples["q"].append(sim.q)
         samples["v"].append(sim.v)

@@ -60,6 +60,7 @@ _SIGNATURES = {  # name: (restype, argtypes); handle arguments are c_void_p
     "get_duals": (ctypes.c_int, [ctypes.c_void_p, _P]),
     "get_constraints": (ctypes.c_int, [ctypes.c_void_p, _P]),
     "get_stats": (ctypes.c_int, [ctypes.c_void_p, ctypes.POINTER(_Stats)]),
+    "get_feedback_gain": (ctypes.c_int, [ctypes.c_void_p, _P]),
     "status_string": (ctypes.c_char_p, [ctypes.c_int]),
 }
 
@@ -188,6 +189,12 @@ class NativeSolver:
             cost=stats.cost, max_violation=stats.max_violation, elastic=bool(stats.elastic), max_slack=stats.max_slack,
             timings=timings, duals=duals,
         )  # fmt: skip
+
+    def feedback_gain(self) -> np.ndarray:
+        """(nu, nx) K of the last solve: u0 + K (x - x0) is its first-order policy around x0."""
+        K = np.empty((self.ocp.nu, self.ocp.nx))
+        self._check(self.lib.get_feedback_gain(self._handle, _ptr(K)))
+        return K
 
     def constraints(self) -> np.ndarray:
         """(N, ng): d - eps at nodes 1..N of the last solve's final iterate."""

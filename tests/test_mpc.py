@@ -106,3 +106,54 @@ def test_simulate_rejects_unknown_variant_and_profile(tmp_path):
         simulate(SimulationRequest(scenario="panda_sphere", variant="windy", out=tmp_path), progress=None)
     with pytest.raises(ValueError, match="unknown profile"):
         simulate(SimulationRequest(scenario="panda_sphere", profile="fast", out=tmp_path), progress=None)
+
+
+def test_feedback_needs_a_solver_with_gains(ocp_k2):
+    with pytest.raises(ValueError, match="provides no feedback gains"):
+        MpcController(ocp_k2, SQPSolver(ocp_k2), max_iter=10, feedback=True)
+
+
+class _GainSolver:
+    """A solver returning a fixed plan and gain, to check how the controller applies them."""
+
+    def __init__(self, plan: Result, gain: np.ndarray):
+        self.plan, self.gain = plan, gain
+
+    def solve(self, x0, params, warm_start=None, max_iter=None, time_budget=None) -> Result:
+        return self.plan
+
+    def feedback_gain(self) -> np.ndarray:
+        return self.gain
+
+
+def test_feedback_corrects_the_deviation_from_the_plan_and_respects_the_limits(scenario, ocp_k2):
+    rng = np.random.default_rng(3)
+    x0 = np.concatenate([scenario.q0, rng.standard_normal(7)])
+    xs = np.tile(x0, (21, 1))
+    xs[1, 7:] += ocp_k2.dt * 2.0  # the plan accelerates every joint at 2 rad/s^2 over its first interval
+    us = np.tile(np.array(ocp_k2.gravity(scenario.q0)).ravel(), (20, 1))
+    gain = rng.standard_normal((7, 14))
+    plan = Result(xs, us, Status.CONVERGED, 1, 1, 0.0, 0.0, 0.0)
+    controller = MpcController(ocp_k2, _GainSolver(plan, gain), max_iter=1, feedback=True)
+    tau, _ = controller.step(0.0, x0, np.zeros((4, 12)))
+    elapsed = 0.004
+    on_plan = np.concatenate([x0[:7] + elapsed * x0[7:] + 0.5 * elapsed**2 * 2.0, x0[7:] + elapsed * 2.0])
+    np.testing.assert_allclose(controller.torque(tau, on_plan, elapsed), tau, atol=1e-12)
+    dx = 1e-3 * rng.standard_normal(14)
+    np.testing.assert_allclose(controller.torque(tau, on_plan + dx, elapsed), tau + gain @ dx, atol=1e-12)
+    limit = ocp_k2.robot.effort_limit
+    assert np.all(np.abs(controller.torque(tau, on_plan + 1e3, elapsed)) <= limit)
+    controller.solver = _FailingSolver(controller.solver)
+    controller.solver.calls = 1  # the next solve fails: the fallback holds a torque with no gain
+    held, record = controller.step(0.01, x0, np.zeros((4, 12)))
+    assert record.fallback == "previous_plan" and controller.gain is None
+    np.testing.assert_array_equal(controller.torque(held, on_plan + dx, elapsed), held)
+
+
+def test_simulate_with_feedback_logs_torques_that_vary_between_updates(tmp_path):
+    request = SimulationRequest(scenario="panda_sphere", K=5, duration=0.1, out=tmp_path, animation=False, feedback=True)
+    summary = simulate(request, progress=None)
+    assert summary["configuration"]["feedback"] and not summary["collided"]
+    tau = load_log(tmp_path / "log.npz")["tau"]
+    assert np.all(np.isfinite(tau))
+    assert np.abs(np.diff(tau[1:10], axis=0)).max() > 0  # corrected at 1 kHz, not held for 10 ms

@@ -167,3 +167,37 @@ def test_torque_limited_start_inside_the_margin_converges(scenario, robot, x0):
     assert result.status == Status.CONVERGED and result.max_violation < 1e-6
     lower, upper = map(np.asarray, ocp.control_bounds())
     assert np.all(result.us >= lower - 1e-6) and np.all(result.us <= upper + 1e-6)
+
+
+def test_feedback_gain_is_the_gauss_newton_qp_sensitivity(native, ocp, x0):
+    """K of the C API against an independent first-order analysis of the Python transcription's QP
+    at the solution (a dense KKT solve): x_0 moves the node-0 gap by A_0 dx and the u_0 gradient by
+    S_0 dx = Ju' Jx dx. eps = -1 keeps every collision row inactive, so the active set is empty."""
+    import dataclasses
+
+    import casadi as ca
+
+    from csqp.solver.transcription import Transcription
+
+    params = dataclasses.replace(ocp.params("B"), eps=-1.0)
+    result = native.solve(x0, params, max_iter=200)
+    assert result.status == Status.CONVERGED
+    K = native.feedback_gain()
+    p = params.vector(ocp.layout)
+    P, _, A, *_ = Transcription(ocp).subproblem(result.xs.T, result.us.T, p)
+    n, m = Transcription(ocp).layout.n_primal, ocp.N * ocp.nx
+    P = ca.DM(P).full()[:n, :n]
+    P = P + np.triu(P, 1).T
+    A = ca.DM(A).full()[:m, :n]
+    kkt = np.block([[P, A.T], [A, np.zeros((m, m))]])
+    _, A0, _, _, Jx, Ju, _, _ = ocp.running_node(result.xs[0], result.us[0], p)
+    rhs = np.zeros((n + m, ocp.nx))
+    rhs[: ocp.nu] = -ca.DM(Ju).full().T @ ca.DM(Jx).full()
+    rhs[n : n + ocp.nx] = ca.DM(A0).full()
+    expected = np.linalg.solve(kkt, rhs)[: ocp.nu]
+    assert np.abs(K - expected).max() <= 1e-8 * np.abs(expected).max()
+
+
+def test_feedback_gain_before_a_solve_is_an_error(library, ocp):
+    with pytest.raises(NativeError, match="no QP solved yet"):
+        NativeSolver(library, ocp).feedback_gain()

@@ -267,3 +267,49 @@ def test_sanitizers_clean(tmp_path, rng):
     out = run_selftest([str(exe)], tmp_path, rng)
     assert out.returncode == 0, out.stderr
     assert out.stdout.count("status=0") == 2
+
+
+def _shift_initial_state(prob: H.Problem, dx0: np.ndarray) -> H.Problem:
+    """The same QP with x_0 moved by dx0 (x_0 is fixed at 0 in the data convention)."""
+    b, r = prob.b.copy(), prob.r.copy()
+    b[0] += prob.A[0] @ dx0
+    r[0] += prob.S[0] @ dx0
+    return replace(prob, b=b, r=r)
+
+
+def _gain_by_differences(lib, prob: H.Problem, step: float) -> np.ndarray:
+    u0 = solve(lib, prob).sol["u"][0]
+    columns = []
+    for j in range(prob.nx):
+        dx0 = np.zeros(prob.nx)
+        dx0[j] = step
+        columns.append((solve(lib, _shift_initial_state(prob, dx0)).sol["u"][0] - u0) / step)
+    return np.array(columns).T
+
+
+def test_feedback_gain_of_an_lq_problem_is_exact(lib, rng):
+    prob = H.random_problem(rng, N=6, nx=4, nu=2, ng=0)
+    prob.S[0] = 0.1 * rng.standard_normal(prob.S[0].shape)  # a state-control cross term at node 0
+    solver = H.Solver.for_problem(lib, prob)
+    assert solver.solve(prob).status == H.SOLVED
+    status, K = solver.feedback_gain(prob)
+    assert status == 0
+    np.testing.assert_allclose(K, _gain_by_differences(lib, prob, 1.0), atol=1e-8)
+
+
+def test_feedback_gain_follows_the_active_set(lib, rng):
+    """With active rows and bounds the gain is that of the active set: finite differences of the
+    solution (small enough not to change the active set) agree to the IPM's tolerance."""
+    prob = H.random_problem(rng, N=8, nx=6, nu=3, ng=3, box=True)
+    solver = H.Solver.for_problem(lib, prob)
+    assert solver.solve(prob).status == H.SOLVED
+    status, K = solver.feedback_gain(prob)
+    assert status == 0 and np.all(np.isfinite(K))
+    K_fd = _gain_by_differences(lib, prob, 1e-5)
+    assert np.abs(K - K_fd).max() <= 1e-3 * max(1.0, np.abs(K_fd).max())
+
+
+def test_feedback_gain_before_any_solve_is_refused(lib, rng):
+    prob = H.random_problem(rng, N=3, nx=4, nu=2, ng=1)
+    status, K = H.Solver.for_problem(lib, prob).feedback_gain(prob)
+    assert status == H.ERR_INPUT and not K.any()

@@ -54,6 +54,7 @@ struct csqp_qp_ws {
     double *hc;  /* PAD4(ngmax) scratch for C_t x_t */
     double *Y;   /* np x (nxp + ngmax) scratch: XT L_P and sqrt(W) C' columns */
     double *tmp; /* np scratch */
+    int has_iterate; /* a solve has left a primal-dual iterate (for the feedback gain) */
 
     qp_point it, st, cr; /* iterate, step, refinement correction */
     qp_rhs res, cres;    /* KKT residuals at the iterate, residuals of the step */
@@ -1034,6 +1035,7 @@ int csqp_qp_solve(csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_settin
         return status;
     }
     initialize(ws, data, &set, guess);
+    ws->has_iterate = 1;
     /* the refinement step has no dynamics, inequality or complementarity residual */
     memset(ws->cres.rdyn, 0, sizeof(double) * (size_t)(N * nx));
     memset(ws->cres.rp, 0, sizeof(double) * (size_t)m);
@@ -1135,4 +1137,40 @@ int csqp_qp_solve(csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_settin
         stats->obj = objective(ws, data);
     }
     return status;
+}
+
+/* The stage-0 Riccati gain K = -(Rbar_0)^-1 (S_0 + B_0' P_1 A_0), Rbar_0 = R_0 + B_0' P_1 B_0
+ * (+ box weights), refactorised for `data` with the Newton weights lam / t of the last
+ * solve's final iterate standing in for its active set: du_0 = K dx_0 to first order. */
+int csqp_qp_feedback_gain(csqp_qp_ws *ws, const csqp_qp_data *data, double *K)
+{
+    int nx, nu, nup, np, i, j, k, status;
+    const double *Y, *L0;
+    double *col;
+    if (!ws || !data || !K)
+        return CSQP_QP_ERR_DIMS;
+    if (!ws->has_iterate)
+        return CSQP_QP_ERR_INPUT;
+    status = load_data(ws, data);
+    if (status == CSQP_QP_ERR_INPUT)
+        return status;
+    newton_weights(ws);
+    if (factorize(ws) != 0)
+        return CSQP_QP_NUMERICAL;
+    nx = ws->nx, nu = ws->nu, nup = ws->nup, np = ws->np;
+    csqp_gemm_nl(np, np - nup, nx, ws->XT, np, PBLK(ws, 1), np, ws->Y, np); /* [B' L; A' L] */
+    Y = ws->Y, L0 = LBLK(ws, 0), col = ws->tmp;
+    for (j = 0; j < nx; ++j) {
+        for (i = 0; i < nu; ++i) {
+            double c = data->S[i + j * nu];
+            for (k = 0; k < nx; ++k)
+                c += Y[i + k * np] * Y[nup + j + k * np];
+            col[i] = c;
+        }
+        csqp_trsv_ln(nu, L0, np, col);
+        csqp_trsv_lt(nu, L0, np, col);
+        for (i = 0; i < nu; ++i)
+            K[i + j * nu] = -col[i];
+    }
+    return 0;
 }

@@ -40,6 +40,8 @@ typedef struct {
 #define CSQP_ERR_ARGUMENT -3  /* out-of-range value (iterations, budget, index) */
 #define CSQP_ERR_NO_X0 -4     /* solve before set_x0 */
 #define CSQP_ERR_EVAL -5      /* a generated function reported an error */
+#define CSQP_ERR_NO_SOLVE -6  /* a result was asked for before any QP was solved */
+#define CSQP_ERR_NUMERICAL -7 /* a factorisation failed (feedback gain) */
 
 #define CSQP_MAX_ITER_CAP 1000 /* bounds the filter's memory */
 
@@ -84,6 +86,7 @@ int csqp_sqp_get_us(const csqp_sqp *s, double *us);
 int csqp_sqp_get_duals(const csqp_sqp *s, double *duals);
 int csqp_sqp_get_constraints(const csqp_sqp *s, double *g);
 int csqp_sqp_get_status(const csqp_sqp *s);
+int csqp_sqp_get_feedback_gain(csqp_sqp *s, double *K);
 int csqp_sqp_get_stats(const csqp_sqp *s, csqp_sqp_stats *stats);
 const char *csqp_sqp_status_string(int code);
 

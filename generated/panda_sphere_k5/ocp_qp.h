@@ -118,4 +118,11 @@ void csqp_qp_free(csqp_qp_ws *ws);
 int csqp_qp_solve(csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_settings *settings,
                   const csqp_qp_sol *guess, csqp_qp_sol *sol, csqp_qp_stats *stats);
 
+/* Feedback of the first control on the fixed initial state, du_0 = K dx_0 (K is nu x nx,
+ * column-major), for the QP `data` (usually the one just solved) with the active set of the
+ * last solve's final iterate (Newton weights lam / t). Uses the workspace's factor storage,
+ * no allocation. Returns 0, CSQP_QP_ERR_INPUT (bad data, or no solve yet), CSQP_QP_ERR_DIMS
+ * (NULL pointers) or CSQP_QP_NUMERICAL (factorisation failure). */
+int csqp_qp_feedback_gain(csqp_qp_ws *ws, const csqp_qp_data *data, double *K);
+
 #endif

@@ -112,6 +112,7 @@ int panda_sphere_k5_get_us(const panda_sphere_k5_solver *solver, double *us) { r
 int panda_sphere_k5_get_duals(const panda_sphere_k5_solver *solver, double *duals) { return csqp_sqp_get_duals(CS(solver), duals); }
 int panda_sphere_k5_get_constraints(const panda_sphere_k5_solver *solver, double *g) { return csqp_sqp_get_constraints(CS(solver), g); }
 int panda_sphere_k5_get_status(const panda_sphere_k5_solver *solver) { return csqp_sqp_get_status(CS(solver)); }
+int panda_sphere_k5_get_feedback_gain(panda_sphere_k5_solver *solver, double *K) { return csqp_sqp_get_feedback_gain(S(solver), K); }
 
 int panda_sphere_k5_get_stats(const panda_sphere_k5_solver *solver, panda_sphere_k5_stats *stats)
 {

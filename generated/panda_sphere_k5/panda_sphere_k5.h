@@ -51,6 +51,8 @@ extern "C" {
 #define PANDA_SPHERE_K5_ERR_ARGUMENT -3
 #define PANDA_SPHERE_K5_ERR_NO_X0 -4
 #define PANDA_SPHERE_K5_ERR_EVAL -5
+#define PANDA_SPHERE_K5_ERR_NO_SOLVE -6
+#define PANDA_SPHERE_K5_ERR_NUMERICAL -7
 
 typedef struct panda_sphere_k5_solver panda_sphere_k5_solver;
 
@@ -102,6 +104,11 @@ PANDA_SPHERE_K5_API int panda_sphere_k5_get_duals(const panda_sphere_k5_solver *
 /* g = d - eps at nodes 1..N of the last solve's final iterate. */
 PANDA_SPHERE_K5_API int panda_sphere_k5_get_constraints(const panda_sphere_k5_solver *solver, double *g);
 PANDA_SPHERE_K5_API int panda_sphere_k5_get_status(const panda_sphere_k5_solver *solver);
+/* Local feedback of the last solve: tau = u0 + K (x - x0) to first order, K row-major
+ * NU x NX (K[i * NX + j] = d u0_i / d x0_j), the stage-0 Riccati gain of the final QP with its
+ * active set (collision rows and bounds that are active damp it). Lets a faster inner loop
+ * (e.g. 1 kHz) correct between solves. Costs about one QP factorisation; no allocation. */
+PANDA_SPHERE_K5_API int panda_sphere_k5_get_feedback_gain(panda_sphere_k5_solver *solver, double *K);
 PANDA_SPHERE_K5_API int panda_sphere_k5_get_stats(const panda_sphere_k5_solver *solver, panda_sphere_k5_stats *stats);
 PANDA_SPHERE_K5_API const char *panda_sphere_k5_status_string(int code);
 /* dims = {N, NX, NU, NG, NP, N_DUALS}: lets bindings check they load the right library. */

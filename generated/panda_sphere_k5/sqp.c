@@ -30,6 +30,7 @@ struct csqp_sqp {
     int *ng;                 /* N+1 */
     csqp_qp_dims dims, dims_elastic;
     csqp_qp_ws *qp, *qp_elastic;
+    int last_qp; /* -1 before any QP, else whether the last QP was the elastic one */
     csqp_qp_sol sol;
 
     /* CasADi work memory, sized for the largest function */
@@ -135,7 +136,8 @@ csqp_sqp *csqp_sqp_create(const csqp_model *m)
     s->lg = dalloc(ngt, &fail);
     s->w = dalloc(ngt, &fail);
     s->g = dalloc(ngt, &fail);
-    s->scratch = dalloc((size_t)nx + ng + (size_t)ng * nx, &fail);
+    /* one node's f, g, C; or the feedback gain (nu x nx) */
+    s->scratch = dalloc((size_t)nx + ng + (size_t)ng * nx > (size_t)nu * nx ? (size_t)nx + ng + (size_t)ng * nx : (size_t)nu * nx, &fail);
     s->filter_cost = dalloc(CSQP_MAX_ITER_CAP + 2, &fail);
     s->filter_h = dalloc(CSQP_MAX_ITER_CAP + 2, &fail);
     s->sol.u = dalloc((size_t)N * nu, &fail);
@@ -169,6 +171,7 @@ csqp_sqp *csqp_sqp_create(const csqp_model *m)
     s->dims_elastic.flags |= CSQP_QP_ELASTIC;
     s->qp = csqp_qp_create(&s->dims);
     s->qp_elastic = ng ? csqp_qp_create(&s->dims_elastic) : NULL;
+    s->last_qp = -1;
     if (!s->qp || (ng && !s->qp_elastic)) {
         csqp_sqp_free(s);
         return NULL;
@@ -534,17 +537,23 @@ static void collect_qp_duals(csqp_sqp *s)
             s->duals_qp[off_nu_x(m) + i] = s->sol.lam_ubx[nx + i] - s->sol.lam_lbx[nx + i];
 }
 
+static void qp_data(const csqp_sqp *s, int elastic, csqp_qp_data *d)
+{
+    memset(d, 0, sizeof *d);
+    d->A = s->A, d->B = s->B, d->b = s->b, d->Q = s->Q, d->S = s->S, d->R = s->R, d->q = s->q, d->r = s->r;
+    d->C = s->C, d->lg = s->lg, d->w = elastic ? s->w : NULL;
+    d->lbu = s->lbu, d->ubu = s->ubu, d->lbx = s->lbx, d->ubx = s->ubx;
+}
+
 static int qp_solve(csqp_sqp *s, int elastic, int *iterations)
 {
     csqp_qp_data d;
     csqp_qp_stats st;
     int ret;
-    memset(&d, 0, sizeof d);
     memset(&st, 0, sizeof st); /* hist = NULL: no per-iteration history */
-    d.A = s->A, d.B = s->B, d.b = s->b, d.Q = s->Q, d.S = s->S, d.R = s->R, d.q = s->q, d.r = s->r;
-    d.C = s->C, d.lg = s->lg, d.w = elastic ? s->w : NULL;
-    d.lbu = s->lbu, d.ubu = s->ubu, d.lbx = s->lbx, d.ubx = s->ubx;
+    qp_data(s, elastic, &d);
     ret = csqp_qp_solve(elastic ? s->qp_elastic : s->qp, &d, NULL, NULL, &s->sol, &st);
+    s->last_qp = elastic;
     *iterations += ret >= 0 ? st.iter : 0;
     return ret;
 }
@@ -721,6 +730,31 @@ const char *csqp_sqp_status_string(int code)
     case CSQP_ERR_ARGUMENT: return "argument out of range";
     case CSQP_ERR_NO_X0: return "x0 not set";
     case CSQP_ERR_EVAL: return "generated function failed";
+    case CSQP_ERR_NO_SOLVE: return "no QP solved yet";
+    case CSQP_ERR_NUMERICAL: return "factorisation failed";
     default: return "unknown code";
     }
+}
+
+/* du_0 = K dx_0 around the last solve (K row-major nu x nx): the stage-0 Riccati gain of the
+ * QP at the final iterate, with the active set of the last QP. Fails before any QP. */
+int csqp_sqp_get_feedback_gain(csqp_sqp *s, double *K)
+{
+    csqp_qp_data d;
+    double *Kc;
+    int nx, nu, i, j, ret;
+    if (!s || !K)
+        return CSQP_ERR_NULL;
+    if (s->last_qp < 0)
+        return CSQP_ERR_NO_SOLVE;
+    nx = s->m->nx, nu = s->m->nu;
+    Kc = s->scratch; /* nu x nx column-major from the QP, transposed below */
+    qp_data(s, s->last_qp, &d);
+    ret = csqp_qp_feedback_gain(s->last_qp ? s->qp_elastic : s->qp, &d, Kc);
+    if (ret != 0)
+        return CSQP_ERR_NUMERICAL;
+    for (i = 0; i < nu; ++i)
+        for (j = 0; j < nx; ++j)
+            K[i * nx + j] = Kc[i + j * nu];
+    return 0;
 }

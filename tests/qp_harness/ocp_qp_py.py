@@ -79,6 +79,8 @@ def load_library(path: Path) -> ctypes.CDLL:
     lib.csqp_qp_workspace_size.argtypes = [ctypes.POINTER(Dims)]
     lib.csqp_qp_default_settings.argtypes = [ctypes.POINTER(Settings)]
     lib.csqp_qp_solve.restype = ctypes.c_int
+    lib.csqp_qp_feedback_gain.restype = ctypes.c_int
+    lib.csqp_qp_feedback_gain.argtypes = [ctypes.c_void_p, ctypes.POINTER(Data), _dp]
     lib.csqp_qp_solve.argtypes = [ctypes.c_void_p, ctypes.POINTER(Data), ctypes.POINTER(Settings),
                                   ctypes.POINTER(Sol), ctypes.POINTER(Sol), ctypes.POINTER(Stats)]
     return lib
@@ -197,6 +199,14 @@ class Solver:
         for k, v in overrides.items():
             setattr(s, k, v)
         return s
+
+    def feedback_gain(self, prob: Problem) -> tuple[int, np.ndarray]:
+        """(status, K) with du_0 = K dx_0 (nu x nx) after a solve of prob."""
+        arrays = pack(prob)
+        data = Data(**{k: _ptr(v) for k, v in arrays.items()})
+        K = np.zeros(self.nu * self.nx)
+        status = self.lib.csqp_qp_feedback_gain(self.ws, ctypes.byref(data), _ptr(K))
+        return status, K.reshape(self.nx, self.nu).T
 
     def sizes(self) -> dict[str, int]:
         N, nx, nu, ngt = self.N, self.nx, self.nu, int(self.ng.sum())
