@@ -6,9 +6,12 @@ A solver with coal pairs is built with COAL_PREFIX = the cmeel prefix of the ins
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import shutil
+import subprocess
+import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -79,15 +82,35 @@ def make(directory: Path, target: str, cflags: str = "-O2", progress: Callable[[
     return run_with_progress(command, f"make {target}", progress)
 
 
+PORTABLE_CFLAGS = "-O2"
+# Measured on the solver (x86-64 with AVX2): 1.25x faster open-loop solves than -O2; -O3 and
+# 512-bit vectors are slower on these small kernels.
+LOCAL_CFLAGS = "-O2 -march=native -mprefer-vector-width=256"
+
+
+@functools.cache
+def host_cflags() -> str:
+    """LOCAL_CFLAGS when the compiler accepts them for this machine, else PORTABLE_CFLAGS: for
+    libraries built and loaded on the same machine (csqp.native), never for shipped sources."""
+    with tempfile.TemporaryDirectory() as tmp:
+        source = Path(tmp) / "probe.c"
+        source.write_text("int main(void) { return 0; }\n")
+        command = [find_compiler(), *LOCAL_CFLAGS.split(), str(source), "-o", str(Path(tmp) / "probe")]
+        accepted = subprocess.run(command, capture_output=True, check=False).returncode == 0
+    return LOCAL_CFLAGS if accepted else PORTABLE_CFLAGS
+
+
 def build(
     ocp: OCP,
     *,
     name: str | None = None,
-    cflags: str = "-O2",
+    cflags: str | None = None,
     cache_dir: Path | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> Built:
-    """The generated directory with lib<name>.so built, reusing a cached build of identical sources."""
+    """The generated directory with lib<name>.so built (host_cflags() unless cflags is given),
+    reusing a cached build of identical sources."""
+    cflags = host_cflags() if cflags is None else cflags
     cache = (cache_dir or default_cache_dir()) / "native"
     staging = cache / "staging" / f"gen-{os.getpid()}"
     shutil.rmtree(staging, ignore_errors=True)

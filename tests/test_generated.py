@@ -145,3 +145,13 @@ def test_missing_make_is_a_clear_error(tmp_path, monkeypatch):
     monkeypatch.setattr(build.shutil, "which", lambda name: None if name == "make" else "/usr/bin/" + name)
     with pytest.raises(build.CompilerNotFoundError, match="`make` was not found"):
         build.make(tmp_path, "all", progress=None)
+
+
+def test_host_flags_fall_back_to_portable_ones(monkeypatch):
+    from codegen import build
+
+    class Refused:
+        returncode = 1
+
+    monkeypatch.setattr(build.subprocess, "run", lambda *args, **kwargs: Refused())
+    assert build.host_cflags.__wrapped__() == build.PORTABLE_CFLAGS
