@@ -201,3 +201,26 @@ def test_feedback_gain_is_the_gauss_newton_qp_sensitivity(native, ocp, x0):
 def test_feedback_gain_before_a_solve_is_an_error(library, ocp):
     with pytest.raises(NativeError, match="no QP solved yet"):
         NativeSolver(library, ocp).feedback_gain()
+
+
+def test_start_in_collision_is_escaped_by_the_next_node(native, ocp, robot, scenario, x0):
+    """An obstacle jumps onto the hand (deep penetration at the measured state, node 0): with a
+    small iteration budget the result is a usable best effort with finite outputs; given the
+    iterations, every node from 1 on is back outside the margin (coal-checked)."""
+    import pinocchio as pin
+
+    from test_pairs import coal_pair_distances
+
+    data = robot.model.createData()
+    pin.framesForwardKinematics(robot.model, data, x0[: ocp.nq])
+    poses = ocp.params("B").obstacle_poses.copy()
+    poses[ocp.pairs[0].obstacle, :3] = data.oMf[robot.ee_frame_id].translation
+    assert coal_pair_distances(robot, scenario, x0[: ocp.nq], poses, ocp.K).min() < -0.05
+    params = ocp.params("B", obstacle_poses=poses)
+    hurried = native.solve(x0, params, max_iter=10)
+    assert hurried.status.usable and np.all(np.isfinite(hurried.xs)) and np.all(np.isfinite(hurried.us))
+    result = native.solve(x0, params, max_iter=200)
+    assert result.status == Status.CONVERGED
+    node_distances = [coal_pair_distances(robot, scenario, x[: ocp.nq], poses, ocp.K).min() for x in result.xs[1:]]
+    assert min(node_distances) >= params.eps - 1e-6
+    assert native.solve(x0, ocp.params("B"), max_iter=200).status == Status.CONVERGED
