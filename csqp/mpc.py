@@ -120,7 +120,6 @@ class MpcController:
                             goal_index(self.ocp.scenario, t), fallback)  # fmt: skip
         return tau, record
 
-
     def _checked_gain(self) -> np.ndarray | None:
         gain = self.solver.feedback_gain()
         return gain if np.all(np.isfinite(gain)) else None

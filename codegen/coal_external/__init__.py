@@ -17,7 +17,6 @@ import sysconfig
 from pathlib import Path
 
 import casadi as ca
-
 import numpy as np
 
 from csqp.geometry.coal_callback import CONSISTENCY_TOLERANCE, EPA_TOLERANCE, GJK_TOLERANCE

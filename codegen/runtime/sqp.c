@@ -88,6 +88,7 @@ csqp_sqp *csqp_sqp_create(const csqp_model *m)
     const csqp_fn *fns[5];
     int sz_arg = 0, sz_res = 0, sz_iw = 0, sz_w = 0, i, t, fail = 0;
     int N, nx, nu, ng, ngt, flags = 0;
+    size_t node_scratch;
     if (!m || m->N < 1 || m->nx < 1 || m->nu < 1 || m->ng < 0)
         return NULL;
     s = calloc(1, sizeof *s);
@@ -137,8 +138,8 @@ csqp_sqp *csqp_sqp_create(const csqp_model *m)
     s->lg = dalloc(ngt, &fail);
     s->w = dalloc(ngt, &fail);
     s->g = dalloc(ngt, &fail);
-    /* one node's f, g, C; or the feedback gain (nu x nx) */
-    s->scratch = dalloc((size_t)nx + ng + (size_t)ng * nx > (size_t)nu * nx ? (size_t)nx + ng + (size_t)ng * nx : (size_t)nu * nx, &fail);
+    node_scratch = (size_t)nx + ng + (size_t)ng * nx; /* one node's f, g, C */
+    s->scratch = dalloc(node_scratch > (size_t)nu * nx ? node_scratch : (size_t)nu * nx, &fail); /* or K */
     s->filter_cost = dalloc(CSQP_MAX_ITER_CAP + 2, &fail);
     s->filter_h = dalloc(CSQP_MAX_ITER_CAP + 2, &fail);
     s->sol.u = dalloc((size_t)N * nu, &fail);
