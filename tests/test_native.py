@@ -81,7 +81,9 @@ def test_iterates_match_step_by_step(native, reference, ocp, x0):
     for k in (1, 5):
         ours, theirs = native.solve(x0, params, max_iter=k), reference.solve(x0, params, max_iter=k)
         assert ours.status == theirs.status == Status.MAX_ITER and ours.iterations == k
-        assert ours.kkt == pytest.approx(theirs.kkt, rel=1e-4)
+        assert np.isnan(ours.kkt) and np.isnan(theirs.kkt)  # the last step is not re-linearised
+        assert ours.cost == pytest.approx(theirs.cost, rel=1e-6)
+        assert ours.max_violation == pytest.approx(theirs.max_violation, rel=1e-3, abs=1e-9)
         assert np.abs(ours.xs - theirs.xs).max() < 1e-4
 
 
@@ -110,9 +112,15 @@ def test_warm_start_with_duals_is_already_converged(native, ocp, x0):
 
 
 def test_rti_is_one_iteration(native, ocp, x0):
-    result = native.solve(x0, ocp.params("B"), max_iter=1)
+    params = ocp.params("B")
+    result = native.solve(x0, params, max_iter=1)
     assert result.status == Status.MAX_ITER and result.iterations == 1
     assert np.all(np.isfinite(result.xs)) and np.all(np.isfinite(result.us))
+    # not re-linearised, yet the reported constraints and cost belong to the returned iterate
+    p = params.vector(ocp.layout)
+    g = np.array([np.array(ocp.distances(x[: ocp.nq], p[ocp.layout.obstacles])).ravel() for x in result.xs[1:]])
+    np.testing.assert_allclose(native.constraints(), g - params.eps, rtol=0, atol=1e-12)
+    assert np.isnan(result.kkt) and result.cost == pytest.approx(native.solve(x0, params, result.warm_start(), max_iter=0).cost, rel=1e-12)
 
 
 @pytest.mark.parametrize(

@@ -26,6 +26,7 @@ struct csqp_sqp {
     double *A, *B, *b, *Q, *S, *R, *q, *r, *C, *lg, *w;
     double *lbu, *ubu, *lbx, *ubx;
     double *g;               /* N x ng: g at nodes 1..N */
+    double *gt;              /* N x ng: g at the line-search trial point */
     double *scratch;         /* one node's f / g / C where the QP has no slot */
     int *ng;                 /* N+1 */
     csqp_qp_dims dims, dims_elastic;
@@ -138,6 +139,7 @@ csqp_sqp *csqp_sqp_create(const csqp_model *m)
     s->lg = dalloc(ngt, &fail);
     s->w = dalloc(ngt, &fail);
     s->g = dalloc(ngt, &fail);
+    s->gt = dalloc(ngt, &fail);
     node_scratch = (size_t)nx + ng + (size_t)ng * nx; /* one node's f, g, C */
     s->scratch = dalloc(node_scratch > (size_t)nu * nx ? node_scratch : (size_t)nu * nx, &fail); /* or K */
     s->filter_cost = dalloc(CSQP_MAX_ITER_CAP + 2, &fail);
@@ -192,7 +194,7 @@ void csqp_sqp_free(csqp_sqp *s)
     free(s->p), free(s->x0), free(s->X), free(s->U), free(s->Xt), free(s->Ut);
     free(s->duals), free(s->duals_qp);
     free(s->A), free(s->B), free(s->b), free(s->Q), free(s->S), free(s->R), free(s->q), free(s->r);
-    free(s->C), free(s->lg), free(s->w), free(s->g), free(s->scratch);
+    free(s->C), free(s->lg), free(s->w), free(s->g), free(s->gt), free(s->scratch);
     free(s->lbu), free(s->ubu), free(s->lbx), free(s->ubx);
     free(s->filter_cost), free(s->filter_h);
     free(s->sol.u), free(s->sol.x), free(s->sol.pi), free(s->sol.s);
@@ -422,15 +424,17 @@ static violation current_violation(const csqp_sqp *s)
     return v;
 }
 
-/* Cost and violation at the trial point (Xt, Ut), without derivatives. */
+/* Cost, violation and constraint values (into s->gt) at the trial point (Xt, Ut), without
+ * derivatives. */
 static int eval_merit(csqp_sqp *s, double *cost, violation *v)
 {
     const csqp_model *m = s->m;
     const int N = m->N, nx = m->nx, nu = m->nu, ng = m->ng;
-    double *f = s->scratch, *g = s->scratch + nx, node_cost;
+    double *f = s->scratch, *g, node_cost;
     int t, i;
     *cost = 0, v->l1 = 0, v->inf = 0;
     for (t = 0; t < N; ++t) {
+        g = t ? s->gt + (t - 1) * ng : s->scratch + nx; /* node 0's rows are not constraints */
         s->arg[0] = s->Xt + t * nx, s->arg[1] = s->Ut + t * nu, s->arg[2] = s->p;
         s->res[0] = f, s->res[1] = &node_cost, s->res[2] = g;
         if (call(s, &m->run_merit))
@@ -442,6 +446,7 @@ static int eval_merit(csqp_sqp *s, double *cost, violation *v)
             for (i = 0; i < ng; ++i)
                 add_g(v, g[i]);
     }
+    g = s->gt + (N - 1) * ng;
     s->arg[0] = s->Xt + N * nx, s->arg[1] = s->p;
     s->res[0] = &node_cost, s->res[1] = g;
     if (call(s, &m->term_merit))
@@ -580,8 +585,9 @@ static int qp_solve(csqp_sqp *s, int elastic, int *iterations)
 
 /* ------------------------------------------------------------------ line search */
 
-/* Backtracks along the QP step until the filter accepts; the last trial is taken anyway. */
-static int line_search(csqp_sqp *s)
+/* Backtracks along the QP step until the filter accepts; the last trial is taken anyway.
+ * Returns the accepted point's cost and violation (its constraint values are in s->gt). */
+static int line_search(csqp_sqp *s, double *accepted_cost, violation *accepted)
 {
     const csqp_model *m = s->m;
     const int N = m->N, nx = m->nx, nu = m->nu;
@@ -598,6 +604,7 @@ static int line_search(csqp_sqp *s)
             return err;
         if (filter_acceptable(s, cost, v.l1) || alpha <= s->opt.min_step) {
             filter_add(s, cost, v.l1);
+            *accepted_cost = cost, *accepted = v;
             break;
         }
         alpha *= 0.5;
@@ -680,10 +687,19 @@ int csqp_sqp_solve(csqp_sqp *s, int max_iter, double budget)
                 max_slack = s->sol.s[i] > max_slack ? s->sol.s[i] : max_slack;
         collect_qp_duals(s);
         tic = now();
-        err = line_search(s);
+        err = line_search(s, &cost, &v);
         st->t_line_search += now() - tic;
         if (err)
             return err;
+        if (iterations >= max_iter) {
+            /* The budget is spent: return the step without re-linearising (one
+             * derivative evaluation less per RTI step); cost, violation and the
+             * constraint values are the line search's, the KKT is not known. */
+            memcpy(s->g, s->gt, sizeof(double) * (size_t)(m->N * m->ng));
+            kkt_value = NAN;
+            status = CSQP_MAX_ITER;
+            break;
+        }
     }
     if (status != CSQP_CONVERGED && elastic && max_slack > s->opt.tolerance)
         status = CSQP_INFEASIBLE;

@@ -47,7 +47,7 @@ typedef struct {
 
 typedef struct {
     int iterations, qp_iterations, elastic;
-    double kkt, cost, max_violation, max_slack;
+    double kkt, cost, max_violation, max_slack; /* kkt NaN: stopped at max_iter after a step */
     double t_total, t_derivatives, t_qp, t_line_search; /* seconds */
 } csqp_sqp_stats;
 

@@ -43,7 +43,7 @@ class Result:
     status: Status
     iterations: int
     qp_iterations: int
-    kkt: float
+    kkt: float  # NaN when the solve stopped at max_iter right after a step (not re-linearised)
     cost: float
     max_violation: float  # max over nodes 1..N of max(0, eps - d) and of |gaps|
     elastic: bool = False  # the last QP needed L1 slacks (hard QP infeasible)

@@ -207,8 +207,13 @@ class SQPSolver:
                 break
             max_slack = float(w[L.n_primal :].max(initial=0.0)) if elastic else 0.0
             tic = time.perf_counter()
-            X, U, y = self._line_search(X, U, p, w, y, y_qp, accepted)
+            X, U, y, (cost, gaps, g) = self._line_search(X, U, p, w, y, y_qp, accepted)
             timings["line_search"] += time.perf_counter() - tic
+            if iterations >= max_iter:
+                # The budget is spent: return the step without re-linearising (one derivative
+                # evaluation less per RTI step); cost and violation are the line search's.
+                status, kkt = Status.MAX_ITER, math.nan
+                break
         if status != Status.CONVERGED and elastic and max_slack > opts.tolerance:
             status = Status.INFEASIBLE
         _, violation = self._violation(gaps, g)
@@ -231,5 +236,5 @@ class SQPSolver:
             infeasibility, _ = self._violation(gaps, g)
             if accepted.acceptable(float(cost), infeasibility) or alpha <= self.options.min_step:
                 accepted.add(float(cost), infeasibility)
-                return X_trial, U_trial, (1 - alpha) * y + alpha * y_qp
+                return X_trial, U_trial, (1 - alpha) * y + alpha * y_qp, (cost, gaps, g)
             alpha *= 0.5

@@ -59,6 +59,8 @@ typedef struct panda_sphere_k5_solver panda_sphere_k5_solver;
 typedef struct {
     int iterations, qp_iterations;
     int elastic; /* the last QP needed L1 slacks */
+    /* kkt is NaN when the solve stopped at max_iter right after a step: the returned
+     * iterate is not re-linearised (one derivative evaluation less per RTI step) */
     double kkt, cost, max_violation, max_slack;
     double t_total, t_derivatives, t_qp, t_line_search; /* seconds */
 } panda_sphere_k5_stats;
