@@ -163,18 +163,16 @@ def _coal_node_functions(ocp: OCP, name: str, external: ca.Function | None) -> l
     external = external or signature_external()
     nq, nv = ocp.nq, ocp.nx - ocp.nq
     x, u, p = ca.SX.sym("x", ocp.nx), ca.SX.sym("u", ocp.nu), ca.SX.sym("p", ocp.layout.size)
-    r_run_fn, r_term_fn = ocp.residuals_without_penalty
+    run_jacobians, term_jacobians = ocp.residual_jacobians
     (f, A), B = ocp.dynamics_jacobians(x, u)
-    r = r_run_fn(x, u, p)
-    Jx, Ju = ca.jacobian(r, x), ca.jacobian(r, u)
+    r, Jx, Ju = run_jacobians(x, u, p)
     run_base = ca.Function(
         f"{name}_run_base",
         [x, u, p],
         [_dense(e) for e in (f, A, B, Jx.T @ Jx, Ju.T @ Jx, Ju.T @ Ju, Jx.T @ r, Ju.T @ r, 0.5 * ca.sumsqr(r))],
         _OPTIONS,
     )
-    r_T = r_term_fn(x, p)
-    Jx_T = ca.jacobian(r_T, x)
+    r_T, Jx_T = term_jacobians(x, p)
     term_base = ca.Function(f"{name}_term_base", [x, p], [_dense(e) for e in (Jx_T.T @ Jx_T, Jx_T.T @ r_T, 0.5 * ca.sumsqr(r_T))], _OPTIONS)
     run_merit_base = ca.Function(f"{name}_run_merit_base", [x, u, p], [_dense(ocp.step(x, u)), _dense(0.5 * ca.sumsqr(r))], _OPTIONS)
     term_merit_base = ca.Function(f"{name}_term_merit_base", [x, p], [_dense(0.5 * ca.sumsqr(r_T))], _OPTIONS)

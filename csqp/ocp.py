@@ -17,11 +17,11 @@ from functools import cached_property
 import casadi as ca
 import numpy as np
 
-from csqp.geometry.pairs import POSE_SIZE, Pair, collision_pairs, pair_distances_from_pairs
+from csqp.geometry.pairs import POSE_SIZE, Pair, collision_pairs, pair_distance_jacobians_from_pairs, pair_distances_from_pairs
 from csqp.robot import Robot
 from csqp.scenario import CostTerms, Scenario
 from csqp.motion import obstacle_poses_at, pose_vector
-from csqp.symbolic import SymbolicRobot, log6
+from csqp.symbolic import SymbolicRobot, log6, log6_jacobian
 
 
 @dataclass(frozen=True)
@@ -118,15 +118,37 @@ class OCP:
     def distances(self) -> ca.Function:
         return pair_distances_from_pairs(self.symbolic, self.pairs, self.layout.n_obstacles)
 
+    @cached_property
+    def distance_jacobians(self) -> ca.Function:
+        """(q, p_obstacles) -> (d, dd/dq) in the paper's analytic form; closed-form pairs only."""
+        return pair_distance_jacobians_from_pairs(self.symbolic, self.pairs, self.layout.n_obstacles)
+
     @property
     def symbolic_distances(self) -> bool:
         """True when every pair is closed form, so the node functions are pure SX (and pure C)."""
         return all(pair.backend == "closed_form" for pair in self.pairs)
 
-    def _goal_residual(self, q, p):
+    def _goal_error(self, q, p):
+        """(R, p) of T_goal^-1 T_ee(q)."""
         ee = self.symbolic.frame_world_placement(q, self.robot.ee_frame_id)
         goal_p, goal_R = p[0:3], ca.reshape(p[3:12], 3, 3)
-        return log6(goal_R.T @ ee.R, goal_R.T @ (ee.p - goal_p))
+        return goal_R.T @ ee.R, goal_R.T @ (ee.p - goal_p)
+
+    def _goal_residual(self, q, p):
+        return log6(*self._goal_error(q, p))
+
+    def _goal_residual_jacobian(self, q, p):
+        """d log6(T_goal^-1 T_ee(q)) / dq = Jlog6 J_ee,LOCAL(q): about half the instructions of AD
+        through the kinematics (tests/test_ocp.py compares the two)."""
+        return log6_jacobian(*self._goal_error(q, p)) @ self.symbolic.frame_jacobian_expr(q, self.robot.ee_frame_id)
+
+    def _residual_jacobians(self, x, u, p, terminal: bool):
+        """(r, dr/dx, dr/du) of _residual: the goal rows (first 6) analytic, the rest by AD."""
+        r = self._residual(x, u, p, terminal)
+        w_goal = _residual_weights(self.scenario.ocp.terminal if terminal else self.scenario.ocp.running, 1.0 if terminal else self.dt, self.nq)[0]
+        goal_rows = ca.horzcat(w_goal * self._goal_residual_jacobian(x[: self.nq], p), ca.SX(6, self.nx - self.nq))
+        Jx = ca.vertcat(goal_rows, ca.jacobian(r[6:], x))
+        return r, Jx, (None if terminal else ca.jacobian(r, u))
 
     def _residual(self, x, u, p, terminal: bool):
         terms = self.scenario.ocp.terminal if terminal else self.scenario.ocp.running
@@ -141,6 +163,17 @@ class OCP:
     def _distance_expr(self, x, p):
         """d(q) - eps for the pairs, as an expression of the node's symbols (SX or MX)."""
         return self.distances(x[: self.nq], p[self.layout.obstacles]) - p[self.layout.eps]
+
+    def _constraint_rows(self, x, p):
+        """(g, dg/dx) of the hard constraints: the analytic Jacobian for closed-form pairs, CasADi's
+        chain rule through the coal external otherwise (also n^T (J_wB - J_wA), from coal's witnesses)."""
+        if not self.hard:
+            return type(x)(0, 1), type(x)(0, self.nx)
+        if not self.symbolic_distances:
+            g = self._distance_expr(x, p)
+            return g, ca.jacobian(g, x)
+        d, dd_dq = self.distance_jacobians(x[: self.nq], p[self.layout.obstacles])
+        return d - p[self.layout.eps], ca.horzcat(dd_dq, ca.SX(self.K, self.nx - self.nq))
 
     def _penalty_residual(self, x, p, scale: float):
         """sqrt(W scale) min(d - eps, 0): the paper's quadratic barrier as a residual."""
@@ -157,14 +190,16 @@ class OCP:
         """(x, u, p) -> f, A, B, r, Jr_x, Jr_u, g, Jg_x at one running node."""
         x, u, p = self._symbols()
         f_x, f_u = self.dynamics_jacobians(x, u)
-        residual = self._residual_call(x, u, p, terminal=False)
+        residual, Jr_x, Jr_u = self.residual_jacobians[0](x, u, p)
         if not self.hard:
-            residual = ca.vertcat(residual, self._penalty_residual(x, p, self.dt))
-        g = self._distance_expr(x, p) if self.hard else type(x)(0, 1)
+            penalty = self._penalty_residual(x, p, self.dt)
+            residual, Jr_x = ca.vertcat(residual, penalty), ca.vertcat(Jr_x, ca.jacobian(penalty, x))
+            Jr_u = ca.vertcat(Jr_u, type(x)(penalty.shape[0], self.nu))
+        g, Jg_x = self._constraint_rows(x, p)
         return ca.Function(
             "running_node",
             [x, u, p],
-            [f_x[0], f_x[1], f_u, residual, ca.jacobian(residual, x), ca.jacobian(residual, u), g, ca.jacobian(g, x)],
+            [f_x[0], f_x[1], f_u, residual, Jr_x, Jr_u, g, Jg_x],
             ["x", "u", "p"],
             ["f", "A", "B", "r", "Jr_x", "Jr_u", "g", "Jg_x"],
         )
@@ -173,13 +208,12 @@ class OCP:
     def terminal_node(self) -> ca.Function:
         """(x, p) -> r, Jr_x, g, Jg_x at the terminal node."""
         x, _, p = self._symbols()
-        residual = self._residual_call(x, None, p, terminal=True)
+        residual, Jr_x = self.residual_jacobians[1](x, p)
         if not self.hard:
-            residual = ca.vertcat(residual, self._penalty_residual(x, p, 1.0))
-        g = self._distance_expr(x, p) if self.hard else type(x)(0, 1)
-        return ca.Function(
-            "terminal_node", [x, p], [residual, ca.jacobian(residual, x), g, ca.jacobian(g, x)], ["x", "p"], ["r", "Jr_x", "g", "Jg_x"]
-        )
+            penalty = self._penalty_residual(x, p, 1.0)
+            residual, Jr_x = ca.vertcat(residual, penalty), ca.vertcat(Jr_x, ca.jacobian(penalty, x))
+        g, Jg_x = self._constraint_rows(x, p)
+        return ca.Function("terminal_node", [x, p], [residual, Jr_x, g, Jg_x], ["x", "p"], ["r", "Jr_x", "g", "Jg_x"])
 
     @cached_property
     def _step_sx(self) -> ca.Function:
@@ -194,14 +228,17 @@ class OCP:
             ca.Function("terminal_residual", [x, p], [self._residual(x, None, p, True)]),
         )
 
-    @property
-    def residuals_without_penalty(self) -> tuple[ca.Function, ca.Function]:
-        """(running (x,u,p) -> r, terminal (x,p) -> r) as SX Functions, never with the penalty term.
-
-        cost_residuals adds the penalty term, which is MX when a pair needs coal; code generation
-        builds that term itself around the coal external.
-        """
-        return self._residual_sx
+    @cached_property
+    def residual_jacobians(self) -> tuple[ca.Function, ca.Function]:
+        """(running (x,u,p) -> r, dr/dx, dr/du; terminal (x,p) -> r, dr/dx) as SX Functions, without
+        the penalty term; the goal rows' Jacobian is the analytic Jlog6 J_ee."""
+        x, u, p = self._x, self._u, self._p
+        r, Jx, Ju = self._residual_jacobians(x, u, p, False)
+        r_T, Jx_T, _ = self._residual_jacobians(x, None, p, True)
+        return (
+            ca.Function("running_residual_jacobians", [x, u, p], [r, Jx, Ju]),
+            ca.Function("terminal_residual_jacobians", [x, p], [r_T, Jx_T]),
+        )
 
     def dynamics_jacobians(self, x, u):
         """((x_next, A), B) on SX or MX symbols; the Jacobians use the M^-1 form of ABA derivatives."""

@@ -4,8 +4,9 @@ pin 4 ships no `pinocchio.casadi`, so frame placements, RNEA, CRBA, ABA, the SE(
 semi-implicit Euler step are written here over (R, p) pairs and 6-vectors in Pinocchio's
 [linear; angular] order. Every function is checked against Pinocchio in tests/test_symbolic.py.
 
-The ABA Jacobian is assembled as M^-1 [-dRNEA/dq, -dRNEA/dv, I] (RNEA derivatives by AD at
-a = ABA(q, v, tau)); scripts/bench_dynamics.py measures it against plain `jacobian(aba)`.
+The forward-dynamics Jacobian is assembled as M^-1 [-dRNEA/dq, -dRNEA/dv, I] (M from CRBA, its
+inverse from a symbolic Cholesky factor, RNEA derivatives by reverse-mode AD at a = M^-1 (tau - h));
+scripts/bench_dynamics.py measures it against plain `jacobian(aba)`.
 """
 
 from __future__ import annotations
@@ -88,6 +89,26 @@ _SMALL_ANGLE_SIN2 = 1e-8  # below this sin^2(theta) the Taylor branch is exact t
 _NEAR_PI_COS = -0.99  # below this cos(theta) the axis comes from the symmetric part of R
 
 
+def spd_inverse(M: SX) -> SX:
+    """Inverse of a symmetric positive definite matrix via its Cholesky factor M = L L'."""
+    n = M.shape[0]
+    L = [[SX(0)] * n for _ in range(n)]
+    for j in range(n):
+        L[j][j] = ca.sqrt(M[j, j] - sum((L[j][k] ** 2 for k in range(j)), SX(0)))
+        for i in range(j + 1, n):
+            L[i][j] = (M[i, j] - sum((L[i][k] * L[j][k] for k in range(j)), SX(0))) / L[j][j]
+    Linv = [[SX(0)] * n for _ in range(n)]  # lower triangular L^-1, column by column
+    for j in range(n):
+        Linv[j][j] = 1 / L[j][j]
+        for i in range(j + 1, n):
+            Linv[i][j] = -sum((L[i][k] * Linv[k][j] for k in range(j, i)), SX(0)) / L[i][i]
+    inverse = SX(n, n)
+    for i in range(n):  # M^-1 = L^-T L^-1
+        for j in range(i + 1):
+            inverse[i, j] = inverse[j, i] = sum((Linv[k][i] * Linv[k][j] for k in range(i, n)), SX(0))
+    return inverse
+
+
 def log3_with_angle(R: SX) -> tuple[SX, SX]:
     """(w, theta) with exp(skew(w)) = R, theta = |w| in [0, pi].
 
@@ -139,6 +160,17 @@ def log6(R: SX, p: SX) -> SX:
     beta = ca.if_else(small, 1.0 / 12 + theta2 / 720, beta_regular)
     v = alpha * p - 0.5 * ca.cross(w, p) + beta * ca.dot(w, p) * w
     return ca.vertcat(v, w)
+
+
+def log6_jacobian(R: SX, p: SX) -> SX:
+    """Jlog6 (6 x 6): d log6(M exp6(delta)) / d delta at delta = 0, Pinocchio's `Jlog6`.
+
+    Taken by AD of log6 along the first-order curve (R (I + [dw]), p + R dv), which has the
+    derivative of M exp6(delta) at 0, so only log6 (not the kinematics) is differentiated.
+    """
+    delta = SX.sym("delta", 6)
+    perturbed = log6(R @ (SX.eye(3) + skew(delta[3:])), p + R @ delta[:3])
+    return ca.substitute(ca.jacobian(perturbed, delta), delta, SX.zeros(6))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -249,6 +281,35 @@ class SymbolicRobot:
         """World placement of a body-fixed frame given by its placement in a joint frame."""
         return self.joint_world_placements(q)[joint_id] * Placement.from_se3(in_joint)
 
+    def frame_jacobian_expr(self, q: SX, frame_id: int) -> SX:
+        """6 x nv Jacobian of a frame in its own axes (Pinocchio's LOCAL): the body twist
+        [R' v(origin); R' omega] per unit joint velocity."""
+        frame = self.model.frames[frame_id]
+        placement = self.frame_world_placement(q, frame_id)
+        world = self.joint_world_placements(q)
+        jacobian = SX(6, self.nv)
+        j = frame.parentJoint
+        while j > 0:
+            subspace, joint = self.kinds[j - 1].subspace, world[j]
+            omega = joint.R @ subspace[3:]
+            velocity = joint.R @ subspace[:3] + ca.cross(omega, placement.p - joint.p)
+            jacobian[:, self.model.joints[j].idx_v] = ca.vertcat(placement.R.T @ velocity, placement.R.T @ omega)
+            j = self.parents[j]
+        return jacobian
+
+    def point_jacobian_expr(self, q: SX, joint_id: int, point: SX) -> SX:
+        """3 x nv: velocity of the world point `point` moving with joint `joint_id`'s body, per unit
+        joint velocity (the linear part of the LOCAL_WORLD_ALIGNED Jacobian moved to the point)."""
+        world = self.joint_world_placements(q)
+        jacobian = SX(3, self.nv)
+        j = joint_id
+        while j > 0:
+            subspace, placement = self.kinds[j - 1].subspace, world[j]
+            omega = placement.R @ subspace[3:]
+            jacobian[:, self.model.joints[j].idx_v] = placement.R @ subspace[:3] + ca.cross(omega, point - placement.p)
+            j = self.parents[j]
+        return jacobian
+
     # -- dynamics -------------------------------------------------------------------------------
     def rnea_expr(self, q: SX, v: SX, a: SX) -> SX:
         """Recursive Newton-Euler with armature: tau = M(q) a + C(q, v) v + g(q)."""
@@ -331,13 +392,20 @@ class SymbolicRobot:
         return ca.vertcat(*qdd)
 
     def aba_derivatives_expr(self, q: SX, v: SX, tau: SX) -> tuple[SX, SX, SX, SX]:
-        """(a, da/dq, da/dv, da/dtau) with da/d(q, v) = -M^-1 dRNEA/d(q, v) at a = ABA."""
-        a = self.aba_expr(q, v, tau)
+        """(a, da/dq, da/dv, da/dtau) of the forward dynamics, with da/d(q, v) = -M^-1 dRNEA/d(q, v).
+
+        The Jacobians need M^-1 anyway, so a = M^-1 (tau - h(q, v)) reuses it instead of running
+        ABA (the same accelerations to rounding, checked against pinocchio.aba): M from CRBA and
+        M^-1 from its symbolic Cholesky factor, 4k fewer instructions than jacobian(ABA, tau) plus
+        ABA. The RNEA gradients are taken in reverse mode, one sweep per joint torque (13 % fewer
+        instructions than CasADi's forward choice).
+        """
+        minv = spd_inverse(self.crba_expr(q))
+        a = minv @ (tau - self.rnea_expr(q, v, SX.zeros(self.nv)))
         rnea = self.rnea_expr(q, v, self.a)
-        drnea_dq = ca.substitute(ca.jacobian(rnea, q), self.a, a)
-        drnea_dv = ca.substitute(ca.jacobian(rnea, v), self.a, a)
-        minv = ca.jacobian(a, tau)  # ABA is affine in tau: its tau-Jacobian is M^-1, O(n^2) to build
-        return a, -minv @ drnea_dq, -minv @ drnea_dv, minv
+        qv = ca.vertcat(q, v)
+        drnea = ca.substitute(ca.vertcat(*[ca.gradient(rnea[i], qv).T for i in range(self.nv)]), self.a, a)
+        return a, -minv @ drnea[:, : self.nq], -minv @ drnea[:, self.nq :], minv
 
     # -- Functions (built on first use) ------------------------------------------------------------
     @cached_property

@@ -7,6 +7,7 @@ block order, signs of the bounds) fails a test instead of silently changing the 
 
 import dataclasses
 
+import casadi as ca
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -71,6 +72,20 @@ def test_node_derivatives_match_central_differences(scenario, robot, ocp, penalt
         end = term(x=x, p=p)
         assert _close(end["Jr_x"], _central_difference(lambda z: term(x=z, p=p)["r"], x))
         assert _close(end["Jg_x"], _central_difference(lambda z: term(x=z, p=p)["g"], x))
+
+
+def test_analytic_node_jacobians_equal_ad(ocp):
+    """The analytic residual and constraint Jacobians (goal rows Jlog6 J_ee, distances n^T J) are
+    CasADi's derivatives of the same expressions, to rounding."""
+    rng = np.random.default_rng(4)
+    x, u, p = (ca.SX.sym(n, k) for n, k in (("x", ocp.nx), ("u", ocp.nu), ("p", ocp.layout.size)))
+    r, g = ocp.cost_residuals[0](x, u, p), ocp.distances(x[: ocp.nq], p[ocp.layout.obstacles])
+    by_ad = ca.Function("ad", [x, u, p], [ca.jacobian(r, x), ca.jacobian(r, u), ca.jacobian(g, x)])
+    for _ in range(10):
+        point = _random_point(ocp, rng)
+        out, ad = ocp.running_node(*point), by_ad(*point)
+        for ours, theirs in zip((out[4], out[5], out[7]), ad):
+            np.testing.assert_allclose(np.array(ours), np.array(theirs), rtol=0, atol=1e-12)
 
 
 def test_dynamics_is_pinocchio_semi_implicit_euler(robot, ocp):

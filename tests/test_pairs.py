@@ -11,10 +11,11 @@ import pytest
 
 from conftest import random_configurations
 from csqp.geometry.coal_callback import distance_request
-from csqp.geometry.pairs import pair_distances
+from csqp.geometry.pairs import collision_pairs, pair_distance_jacobians_from_pairs, pair_distances
 from csqp.motion import pose_vector
 from csqp.robot import capsule_placements
 from csqp.shapes import rpy_to_matrix
+from csqp.symbolic import SymbolicRobot
 
 
 def coal_pair_results(robot, scenario, q: np.ndarray, obstacle_poses: np.ndarray, K: int):
@@ -69,12 +70,25 @@ def test_closed_form_and_coal_backends_agree_with_coal(robot, scenario, K, rando
         assert np.abs(d_coal - reference).max() < 1e-9
 
 
-@pytest.mark.parametrize("backend", ["closed_form", "coal"])
+def _analytic_jacobian(robot, scenario, K: int):
+    """(q, p) -> dd/dq from the closed-form pairs' analytic Jacobian (what the OCP uses)."""
+    function = pair_distance_jacobians_from_pairs(SymbolicRobot(robot), collision_pairs(robot, scenario, K, "closed_form"), len(scenario.obstacles))
+    return lambda q, p: function(q, p)[1]
+
+
+def _jacobian(robot, scenario, K: int, backend: str, d=None):
+    """dd/dq of `d` (keep it alive: coal Functions hold their callbacks), or the analytic one."""
+    if backend == "analytic":
+        return _analytic_jacobian(robot, scenario, K)
+    return d.factory("d_jacobian", ["q", "p"], ["jac:d:q"])
+
+
+@pytest.mark.parametrize("backend", ["closed_form", "coal", "analytic"])
 def test_distance_gradient_matches_central_differences(robot, scenario, backend):
     K, h = 12, 1e-6
     rng = np.random.default_rng(3)
-    d = pair_distances(robot, scenario, K, backend)
-    jac = d.factory("d_jacobian", ["q", "p"], ["jac:d:q"])
+    d = pair_distances(robot, scenario, K, "coal" if backend == "coal" else "closed_form")
+    jac = _jacobian(robot, scenario, K, backend, d)
     p = _static_poses(scenario).ravel()
     for q in random_configurations(robot, rng, 10):
         analytic = np.array(jac(q, p)).reshape(K, robot.nq)
@@ -84,12 +98,14 @@ def test_distance_gradient_matches_central_differences(robot, scenario, backend)
         assert np.abs(analytic - numeric).max() < 1e-6
 
 
-def test_distance_gradient_matches_paper_formula(robot, scenario):
+@pytest.mark.parametrize("backend", ["closed_form", "analytic"])
+def test_distance_gradient_matches_paper_formula(robot, scenario, backend):
     """dd/dq = n^T (J_wB - J_wA): the static obstacle has J_wB = 0; J_wA is the capsule's joint Jacobian moved to w_A."""
     K = 12
     rng = np.random.default_rng(11)
     poses = _static_poses(scenario)
-    jac = pair_distances(robot, scenario, K, "closed_form").factory("d_jacobian", ["q", "p"], ["jac:d:q"])
+    d = pair_distances(robot, scenario, K, "closed_form")
+    jac = _jacobian(robot, scenario, K, backend, d)
     for q in random_configurations(robot, rng, 20):
         data, results = coal_pair_results(robot, scenario, q, poses, K)
         pin.computeJointJacobians(robot.model, data, q)
@@ -101,3 +117,19 @@ def test_distance_gradient_matches_paper_formula(robot, scenario):
             J_witness = J[:3] - pin.skew(arm) @ J[3:]  # v(w) = v(o) + omega x (w - o)
             paper = result.normal @ (np.zeros((3, robot.nq)) - J_witness)
             assert np.abs(analytic[k] - paper).max() < 1e-8, k
+
+
+def test_analytic_jacobian_equals_differentiating_the_closed_form(robot, scenario):
+    """Same distances and, at random poses (obstacles moved and rotated, K = 48), the same Jacobian as
+    CasADi's derivative of the closed form: the envelope argument holds for every pair type used."""
+    K = 48
+    rng = np.random.default_rng(5)
+    symbolic = SymbolicRobot(robot)
+    analytic = pair_distance_jacobians_from_pairs(symbolic, collision_pairs(robot, scenario, K, "closed_form"), len(scenario.obstacles))
+    d = pair_distances(robot, scenario, K, "closed_form")
+    jac = d.factory("d_jacobian", ["q", "p"], ["jac:d:q"])
+    for q in random_configurations(robot, rng, 20):
+        p = _random_poses(scenario, rng).ravel()
+        value, gradient = (np.array(v) for v in analytic(q, p))
+        np.testing.assert_allclose(value, np.array(d(q, p)), rtol=0, atol=1e-14)
+        np.testing.assert_allclose(gradient, np.array(jac(q, p)), rtol=0, atol=1e-12)

@@ -7,7 +7,7 @@ import pytest
 
 from conftest import random_configurations
 from csqp.cbuild import compile_functions
-from csqp.symbolic import log3, log6
+from csqp.symbolic import log3, log6, log6_jacobian
 
 SAMPLES = 200
 
@@ -143,6 +143,28 @@ def test_log6_at_exactly_pi_is_a_valid_logarithm(rng):
         assert abs(np.linalg.norm(value[3:]) - np.pi) < 1e-9
         assert np.abs(pin.exp6(pin.Motion(value)).homogeneous - M.homogeneous).max() < 1e-9
         assert np.all(np.isfinite(np.array(jacobian)))
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-7, 1e-4, 0.5, 2.0, 3.0])
+def test_log6_jacobian_matches_pinocchio(angle, rng):
+    R, p = ca.SX.sym("R", 3, 3), ca.SX.sym("p", 3)
+    jlog = ca.Function("jlog6", [R, p], [log6_jacobian(R, p)])
+    for _ in range(10):
+        axis = rng.normal(size=3)
+        M = pin.exp6(pin.Motion(rng.normal(size=3), angle * axis / np.linalg.norm(axis)))
+        assert np.abs(np.array(jlog(M.rotation, M.translation)) - pin.Jlog6(M)).max() < 1e-7
+
+
+def test_frame_jacobians_match_pinocchio_local(robot, symbolic, samples):
+    q_sym = ca.SX.sym("q", robot.nq)
+    data = robot.model.createData()
+    for frame_id in (robot.ee_frame_id, robot.model.getFrameId("panda_link4")):
+        jacobian = ca.Function("J", [q_sym], [symbolic.frame_jacobian_expr(q_sym, frame_id)])
+        for q in samples[0][::20]:
+            pin.computeJointJacobians(robot.model, data, q)
+            pin.updateFramePlacements(robot.model, data)
+            reference = pin.getFrameJacobian(robot.model, data, frame_id, pin.LOCAL)
+            assert np.abs(np.array(jacobian(q)) - reference).max() < 1e-12
 
 
 def test_log3_derivative_matches_finite_differences(rng):

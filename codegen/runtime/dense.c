@@ -3,6 +3,8 @@
 #include <math.h>
 #include <stddef.h>
 
+#define CHOL_NOISE 1e-14 /* ~ 64 eps: rounding level of a pivot, relative to the largest diagonal */
+
 #define AT(a, ld, i, j) ((a)[(i) + (size_t)(j) * (size_t)(ld)])
 
 void csqp_gemv_n(int m, int n, double alpha, const double *a, int lda, const double *x,
@@ -265,6 +267,12 @@ void csqp_syrk_ln(int np, int j0, int n, int k, const double *y, int ldy, double
 int csqp_potrf_lp(int np, int n, int nstrict, double *a, int lda)
 {
     int i, j, c, k, r;
+    double noise = 0.0;
+    /* rounding level of the eliminations: a pivot within it of zero is a PSD direction, whatever
+     * its own diagonal (huge interior-point weights in other columns leave O(eps * max diag)) */
+    for (i = 0; i < n; ++i)
+        noise = fabs(a[i + (size_t)i * (size_t)lda]) > noise ? fabs(a[i + (size_t)i * (size_t)lda]) : noise;
+    noise *= CHOL_NOISE;
     /* left-looking over panels of 4 columns: update the panel with all
      * finished columns (register-blocked), factor its 4 x 4 diagonal block,
      * then solve the blocks below with fixed-size 4-row loops */
@@ -290,9 +298,9 @@ int csqp_potrf_lp(int np, int n, int nstrict, double *a, int lda)
             if (jc < nstrict) {
                 if (!(d > 0.0))
                     return -1 - jc;
-            } else if (d < -1e-6 * d0[c] || d != d) {
+            } else if (d < -1e-6 * d0[c] - noise || d != d) {
                 return -1 - jc; /* clearly indefinite */
-            } else if (!(d > 1e-15 * d0[c]) || !(d > 1e-300)) {
+            } else if (!(d > 1e-15 * d0[c] + noise) || !(d > 1e-300)) {
                 /* PSD direction with (numerically) zero pivot: drop it */
                 for (r = c; r < 4; ++r)
                     col[r] = 0.0;

@@ -46,7 +46,10 @@
 #define CSQP_QP_ELASTIC 8 /* L1-penalised slacks on the lower general rows */
 
 /* return / status codes */
-#define CSQP_QP_SOLVED 0
+#define CSQP_QP_SOLVED 0      /* tolerances met; or, when the iteration broke down numerically
+                                 * after it, an iterate met them relative to the problem's scale
+                                 * (tol_comp * max(1, max lam), tol_stat * max(1, max w)): that
+                                 * iterate is returned and stats hold its residuals */
 #define CSQP_QP_MAX_ITER 1    /* last iterate returned, tolerances not met */
 #define CSQP_QP_INFEASIBLE 2  /* Farkas certificate found (or lg > ug) */
 #define CSQP_QP_NUMERICAL 3   /* factorisation failure or stalled steps */

@@ -36,19 +36,33 @@ def closed_form_distance(
 
     Negative values are the penetration depth (never clipped), as coal reports for these shapes.
     """
+    point_a, point_b = core_points(shape_a, pos_a, rot_a, shape_b, pos_b, rot_b)
+    return distance_and_normal(shape_a, point_a, shape_b, point_b)[0]
+
+
+def core_points(
+    shape_a: Shape, pos_a: ca.SX, rot_a: ca.SX, shape_b: Shape, pos_b: ca.SX, rot_b: ca.SX
+) -> tuple[ca.SX, ca.SX]:
+    """The closest points of the two cores (centre or axis segment); the witness points are these
+    moved by each radius along the normal."""
     if not supports(shape_a, shape_b):
         raise TypeError(f"no closed form for {type(shape_a).__name__}-{type(shape_b).__name__}")
     start_a, axis_a = _core(shape_a, pos_a, rot_a)
     start_b, axis_b = _core(shape_b, pos_b, rot_b)
     if axis_a is None and axis_b is None:
-        gap = start_b - start_a
-    elif axis_a is None:
-        gap = _point_segment(start_a, start_b, axis_b)
-    elif axis_b is None:
-        gap = _point_segment(start_b, start_a, axis_a)
-    else:
-        gap = _segment_segment(start_a, axis_a, start_b, axis_b)
-    return ca.sqrt(ca.dot(gap, gap) + _EPS**2) - shape_a.radius - shape_b.radius
+        return start_a, start_b
+    if axis_a is None:
+        return start_a, _closest_on_segment(start_a, start_b, axis_b)
+    if axis_b is None:
+        return _closest_on_segment(start_b, start_a, axis_a), start_b
+    return _segment_segment(start_a, axis_a, start_b, axis_b)
+
+
+def distance_and_normal(shape_a: Shape, point_a: ca.SX, shape_b: Shape, point_b: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """(d, n) from the core closest points: d = |gap| - radii, n the unit normal from A to B."""
+    gap = point_b - point_a
+    norm = ca.sqrt(ca.dot(gap, gap) + _EPS**2)
+    return norm - shape_a.radius - shape_b.radius, gap / norm
 
 
 def _core(shape: Sphere | Capsule, pos: ca.SX, rot: ca.SX) -> tuple[ca.SX, ca.SX | None]:
@@ -66,14 +80,14 @@ def _clamp01(x: ca.SX) -> ca.SX:
     return ca.fmin(ca.fmax(x, 0), 1)
 
 
-def _point_segment(point: ca.SX, start: ca.SX, axis: ca.SX) -> ca.SX:
-    """Vector from `point` to the closest point of the segment start + t axis, t in [0, 1]."""
+def _closest_on_segment(point: ca.SX, start: ca.SX, axis: ca.SX) -> ca.SX:
+    """The point of the segment start + t axis, t in [0, 1], closest to `point`."""
     t = _clamp01(ca.dot(point - start, axis) / ca.dot(axis, axis))
-    return start + t * axis - point
+    return start + t * axis
 
 
-def _segment_segment(start_1: ca.SX, axis_1: ca.SX, start_2: ca.SX, axis_2: ca.SX) -> ca.SX:
-    """Vector between the closest points of two segments (Ericson, Real-Time Collision Detection 5.1.9).
+def _segment_segment(start_1: ca.SX, axis_1: ca.SX, start_2: ca.SX, axis_2: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """The closest points of two segments (Ericson, Real-Time Collision Detection 5.1.9).
 
     Branch-free form of Ericson's case split: clamp the line-line parameter s, take the best t
     for that s, then the best s for that t (the minimiser over s for a fixed t is unique, so this
@@ -95,4 +109,4 @@ def _segment_segment(start_1: ca.SX, axis_1: ca.SX, start_2: ca.SX, axis_2: ca.S
     s = _clamp01(ca.if_else(sin2_scaled <= floor, 0, s_line))
     t = _clamp01((b * s + f) / e)
     s = _clamp01((b * t - c) / a)
-    return start_2 + t * axis_2 - start_1 - s * axis_1
+    return start_1 + s * axis_1, start_2 + t * axis_2

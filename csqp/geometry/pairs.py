@@ -109,6 +109,34 @@ def pair_distances_from_pairs(symbolic: SymbolicRobot, pairs: list[Pair], n_obst
     return function
 
 
+def pair_distance_jacobians_from_pairs(
+    symbolic: SymbolicRobot, pairs: list[Pair], n_obstacles: int, name: str = "pair_distance_jacobians"
+) -> ca.Function:
+    """SX Function (q, p) -> (d, dd/dq) for closed-form pairs, the Jacobian in the paper's analytic
+    form dd/dq = n^T (J_wB - J_wA) (eq. 5): the obstacle's point is fixed (J_wB = 0) and the capsule's
+    moves with its body. The core closest points stand in for the witness points (they differ along
+    n, which n^T (omega x .) does not see), and the clamped segment parameters drop out because the
+    points minimise the distance. About a third of the instructions of differentiating the closed
+    form, the same values to rounding (tests/test_pairs.py)."""
+    from csqp.geometry.closed_form import core_points, distance_and_normal
+
+    if any(pair.backend != "closed_form" for pair in pairs):
+        raise ValueError("analytic distance Jacobians are built for closed-form pairs only")
+    q, p = ca.SX.sym("q", symbolic.nq), ca.SX.sym("p", POSE_SIZE * n_obstacles)
+    distances, rows = [], []
+    for pair in pairs:
+        position, rotation = capsule_pose_expr(symbolic, q, pair.capsule)
+        point_a, point_b = core_points(pair.shape_a, position, rotation, pair.shape_b, *obstacle_pose_expr(p, pair.obstacle))
+        d, normal = distance_and_normal(pair.shape_a, point_a, pair.shape_b, point_b)
+        joint = symbolic.robot.capsules[pair.capsule].joint_id
+        distances.append(d)
+        rows.append(-normal.T @ symbolic.point_jacobian_expr(q, joint, point_a))
+    K = len(pairs)
+    d_all = ca.vertcat(*distances) if K else ca.SX(0, 1)
+    J_all = ca.vertcat(*rows) if K else ca.SX(0, symbolic.nq)
+    return ca.Function(name, [q, p], [d_all, J_all], ["q", "p"], ["d", "dd_dq"])
+
+
 def pair_distances(robot: Robot, scenario: Scenario, K: int | None = None, backend: str = "closed_form") -> ca.Function:
     """CasADi Function (q, p) -> the K signed distances of the scenario's first K pairs, in pair order."""
     symbolic = SymbolicRobot(robot)

@@ -57,6 +57,7 @@ struct csqp_qp_ws {
     int has_iterate; /* a solve has left a primal-dual iterate (for the feedback gain) */
 
     qp_point it, st, cr; /* iterate, step, refinement correction */
+    qp_point keep;       /* last acceptable iterate (see csqp_qp_solve) */
     qp_rhs res, cres;    /* KKT residuals at the iterate, residuals of the step */
 
     /* per-solve inequality data and Newton weights */
@@ -156,6 +157,7 @@ static size_t layout(const csqp_qp_dims *dims, struct csqp_qp_ws *ws, char *mem)
     CARVE_POINT(it);
     CARVE_POINT(st);
     CARVE_POINT(cr);
+    CARVE_POINT(keep);
     CARVE_RHS(res);
     CARVE_RHS(cres);
 #undef CARVE_POINT
@@ -871,6 +873,17 @@ static int point_finite(const struct csqp_qp_ws *ws, const qp_point *z)
            all_finite(z->pi, N * nx) && all_finite(z->t, ws->m) && all_finite(z->lam, ws->m);
 }
 
+static void copy_point(const struct csqp_qp_ws *ws, qp_point *dst, const qp_point *src)
+{
+    const int N = ws->N, nx = ws->nx, nu = ws->nu;
+    memcpy(dst->u, src->u, sizeof(double) * (size_t)(N * nu));
+    memcpy(dst->x, src->x, sizeof(double) * (size_t)((N + 1) * nx));
+    memcpy(dst->s, src->s, sizeof(double) * (size_t)ws->ngt);
+    memcpy(dst->pi, src->pi, sizeof(double) * (size_t)(N * nx));
+    memcpy(dst->t, src->t, sizeof(double) * (size_t)ws->m);
+    memcpy(dst->lam, src->lam, sizeof(double) * (size_t)ws->m);
+}
+
 static void axpy(int n, double a, const double *x, double *y)
 {
     int i;
@@ -1016,7 +1029,8 @@ int csqp_qp_solve(csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_settin
     csqp_qp_settings set;
     qp_point *z, *st;
     int N, nx, nu, m, m_act = 0, iter = 0, status, i;
-    double res_stat = 0.0, res_eq = 0.0, res_comp = 0.0;
+    double res_stat = 0.0, res_eq = 0.0, res_comp = 0.0, price_scale = 1.0, kept[3] = {0.0, 0.0, 0.0};
+    int have_keep = 0;
 
     if (!ws || !data)
         return CSQP_QP_ERR_DIMS;
@@ -1042,9 +1056,17 @@ int csqp_qp_solve(csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_settin
     memset(ws->cres.rc, 0, sizeof(double) * (size_t)m);
     for (i = 0; i < m; ++i)
         m_act += ws->mask[i] != 0.0;
+    /* An iterate is acceptable when it meets the tolerances relative to the problem's scale:
+     * complementarity relative to the largest multiplier, stationarity relative to the slack prices
+     * in elastic mode. Driving rows with large multipliers to the absolute targets can push their
+     * slacks t to 1e-13 and the Newton weights lam / t past 1e16, where the Riccati steps are
+     * rounding noise: when the iteration then breaks down, the last acceptable iterate is returned
+     * as solved instead of a failure. */
+    for (i = 0; i < ((ws->flags & CSQP_QP_ELASTIC) ? ws->ngt : 0); ++i)
+        price_scale = data->w[i] > price_scale ? data->w[i] : price_scale;
 
     for (iter = 0; status != CSQP_QP_INFEASIBLE; ++iter) {
-        double farkas, dual_norm, mu = 0.0, alpha, sigma = 0.0, wmax;
+        double farkas, dual_norm, mu = 0.0, alpha, sigma = 0.0, wmax, lam_scale;
         const qp_rhs *r = &ws->res;
         status = CSQP_QP_MAX_ITER;
         dual_norm = residuals(ws, data, &farkas);
@@ -1056,18 +1078,24 @@ int csqp_qp_solve(csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_settin
         res_eq = norm_inf(r->rdyn, N * nx);
         if (norm_inf(r->rp, m) > res_eq)
             res_eq = norm_inf(r->rp, m);
-        res_comp = 0.0;
+        res_comp = 0.0, lam_scale = 1.0;
         for (i = 0; i < m; ++i) {
             const double c = z->t[i] * z->lam[i];
             mu += c;
             if (c > res_comp)
                 res_comp = c;
+            if (ws->mask[i] * z->lam[i] > lam_scale)
+                lam_scale = z->lam[i];
         }
         mu = m_act ? mu / m_act : 0.0;
 
         if (res_stat <= set.tol_stat && res_eq <= set.tol_eq && res_comp <= set.tol_comp) {
             status = CSQP_QP_SOLVED;
             break;
+        }
+        if (res_stat <= set.tol_stat * price_scale && res_eq <= set.tol_eq && res_comp <= set.tol_comp * lam_scale) {
+            copy_point(ws, &ws->keep, z);
+            kept[0] = res_stat, kept[1] = res_eq, kept[2] = res_comp, have_keep = 1;
         }
         if (res_eq > set.tol_eq && farkas > 0.0 && dual_norm <= EPS_INFEAS * farkas) {
             status = CSQP_QP_INFEASIBLE;
@@ -1127,6 +1155,11 @@ int csqp_qp_solve(csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_settin
         axpy(m, alpha, st->lam, z->lam);
     }
 
+    if (status == CSQP_QP_NUMERICAL && have_keep) {
+        copy_point(ws, z, &ws->keep);
+        res_stat = kept[0], res_eq = kept[1], res_comp = kept[2];
+        status = CSQP_QP_SOLVED;
+    }
     write_solution(ws, sol);
     if (stats) {
         stats->status = status;
