@@ -72,7 +72,15 @@ def _coal_identity() -> str:
     return f"coal {getattr(coal, '__version__', '?')} {library} {stat.st_size} {stat.st_mtime_ns}"
 
 
-def make(directory: Path, target: str, cflags: str = "-O2", progress: Callable[[str], None] | None = None) -> float:
+# -std=c99 switches GCC's fused multiply-add contraction off; -ffp-contract=fast switches it back
+# on (1.1x on open-loop solves where the CPU has FMA: derivatives -17 %, QP -8 %).
+PORTABLE_CFLAGS = "-O2 -ffp-contract=fast"
+# Measured on the solver (x86-64 with AVX2): 1.25x faster open-loop solves than -O2; -O3 and
+# 512-bit vectors are slower on these small kernels.
+LOCAL_CFLAGS = "-O2 -ffp-contract=fast -march=native -mprefer-vector-width=256"
+
+
+def make(directory: Path, target: str, cflags: str = PORTABLE_CFLAGS, progress: Callable[[str], None] | None = None) -> float:
     """Run the generated Makefile (with COAL_PREFIX when it has coal pairs); return the wall time."""
     cc = find_compiler()
     if shutil.which("make") is None:
@@ -80,12 +88,6 @@ def make(directory: Path, target: str, cflags: str = "-O2", progress: Callable[[
     jobs = str(os.cpu_count() or 1)
     command = ["make", "-C", str(directory), f"-j{jobs}", f"CC={cc}", f"CFLAGS={cflags}", *coal_make_variables(directory), target]
     return run_with_progress(command, f"make {target}", progress)
-
-
-PORTABLE_CFLAGS = "-O2"
-# Measured on the solver (x86-64 with AVX2): 1.25x faster open-loop solves than -O2; -O3 and
-# 512-bit vectors are slower on these small kernels.
-LOCAL_CFLAGS = "-O2 -march=native -mprefer-vector-width=256"
 
 
 @functools.cache

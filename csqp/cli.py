@@ -75,7 +75,7 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def _generate(args: argparse.Namespace) -> int:
-    from codegen.build import make
+    from codegen.build import PORTABLE_CFLAGS, make
     from codegen.generate import generate
 
     def say(message: str) -> None:
@@ -84,8 +84,9 @@ def _generate(args: argparse.Namespace) -> int:
     generated = generate(args.scenario, args.pairs, args.out, args.name, progress=say)
     print(f"generation: {generated.seconds:.1f} s")
     if not args.no_build:
-        seconds = make(generated.directory, "all", args.cflags, progress=say)
-        print(f"compilation: {seconds:.1f} s (make -j, CFLAGS={args.cflags}); try {generated.directory}/example")
+        cflags = args.cflags or PORTABLE_CFLAGS
+        seconds = make(generated.directory, "all", cflags, progress=say)
+        print(f"compilation: {seconds:.1f} s (make -j, CFLAGS={cflags}); try {generated.directory}/example")
     return 0
 
 
@@ -138,8 +139,9 @@ def build_parser() -> argparse.ArgumentParser:
     generate.add_argument("-o", "--out", default=None, help="output directory (default generated/NAME)")
     generate.add_argument("--name", default=None, help="C prefix and library name (default <scenario>_k<K>)")
     generate.add_argument("--no-build", action="store_true", help="only write the sources")
-    generate.add_argument("--cflags", default="-O2",
-                          help='build flags; "-O2 -march=native -mprefer-vector-width=256" is 1.25x faster on AVX2 machines (not portable)')
+    generate.add_argument("--cflags", default=None,
+                          help='build flags (default "-O2 -ffp-contract=fast"); adding "-march=native -mprefer-vector-width=256" is '
+                               "1.25x faster on AVX2 machines (not portable)")
     generate.set_defaults(run=_generate)
 
     bench = commands.add_parser("bench", help="all solvers side by side in the same closed loop (JSON, table, plot)")

@@ -246,22 +246,29 @@ void csqp_qp_default_settings(csqp_qp_settings *set)
 
 /* ------------------------------------------------------------ validation */
 
+/* x * 0 is 0 for finite x and NaN for inf / NaN: four branch-free sums instead of a test per
+ * entry (this check reads every QP entry on every solve). */
 static int all_finite(const double *v, int n)
 {
+    double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;
     int i;
-    for (i = 0; i < n; ++i)
-        if (!isfinite(v[i]))
-            return 0;
-    return 1;
+    for (i = 0; i + 3 < n; i += 4) {
+        s0 += v[i] * 0.0;
+        s1 += v[i + 1] * 0.0;
+        s2 += v[i + 2] * 0.0;
+        s3 += v[i + 3] * 0.0;
+    }
+    for (; i < n; ++i)
+        s0 += v[i] * 0.0;
+    return (s0 + s1) + (s2 + s3) == 0.0;
 }
 
 static int lower_finite(const double *a, int n)
 {
-    int i, j;
+    int j;
     for (j = 0; j < n; ++j)
-        for (i = j; i < n; ++i)
-            if (!isfinite(a[i + j * n]))
-                return 0;
+        if (!all_finite(a + j * n + j, n - j))
+            return 0;
     return 1;
 }
 
@@ -374,14 +381,12 @@ static int load_data(struct csqp_qp_ws *ws, const csqp_qp_data *dt)
         int p;
         double *XP = ws->XP + (size_t)t * (ws->np - ws->nup) * ws->np;
         const int nxp = ws->np - ws->nup;
-        for (p = 0; p < nx; ++p) {
-            for (i = 0; i < nu; ++i)
+        for (i = 0; i < nu; ++i) /* column by column: contiguous reads */
+            for (p = 0; p < nx; ++p)
                 X[i + p * ws->np] = XP[p + i * nxp] = B[p + i * nx];
-            for (i = 0; i < nx; ++i)
-                XP[p + (ws->nup + i) * nxp] = A[p + i * nx];
-            for (i = 0; i < nx; ++i)
-                X[ws->nup + i + p * ws->np] = A[p + i * nx];
-        }
+        for (i = 0; i < nx; ++i)
+            for (p = 0; p < nx; ++p)
+                X[ws->nup + i + p * ws->np] = XP[p + (ws->nup + i) * nxp] = A[p + i * nx];
     }
     return (infeasible && !(f & CSQP_QP_ELASTIC)) ? CSQP_QP_INFEASIBLE : 0;
 }

@@ -9,6 +9,9 @@ if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
   set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
 endif()
 set(CMAKE_C_FLAGS_RELEASE "-O2" CACHE STRING "Release flags")
+if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
+  add_compile_options(-ffp-contract=fast) # FMA contraction, which C_STANDARD 99 switches off
+endif()
 
 set(RUNTIME_SOURCES panda_sphere_k5.c sqp.c ocp_qp.c dense.c)
 set(GENERATED_SOURCES panda_sphere_k5_run_qp.c panda_sphere_k5_term_qp.c panda_sphere_k5_run_merit.c panda_sphere_k5_term_merit.c panda_sphere_k5_gravity.c panda_sphere_k5_ee.c)
