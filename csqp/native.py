@@ -42,7 +42,7 @@ class _Options(ctypes.Structure):
     _fields_ = [(n, ctypes.c_double) for n in ("tolerance", "elastic_weight", "filter_margin", "min_step")]
 
 
-_P = ctypes.POINTER(ctypes.c_double)
+_P = ctypes.c_void_p  # double arrays pass as addresses: array.ctypes.data is 5x cheaper than data_as
 _SIGNATURES = {  # name: (restype, argtypes); handle arguments are c_void_p
     "create": (ctypes.c_void_p, []),
     "free": (None, [ctypes.c_void_p]),
@@ -65,8 +65,9 @@ _SIGNATURES = {  # name: (restype, argtypes); handle arguments are c_void_p
 }
 
 
-def _ptr(array: np.ndarray | None):
-    return None if array is None else array.ctypes.data_as(_P)
+def _ptr(array: np.ndarray | None) -> int | None:
+    """Address of a C-contiguous float64 array that the caller keeps alive during the call."""
+    return None if array is None else array.ctypes.data
 
 
 def _doubles(values, shape: tuple[int, ...]) -> np.ndarray:
@@ -120,7 +121,7 @@ class NativeSolver:
     def _bad_input(self, warm_start: WarmStart | None, message: str) -> Result:
         """Like SQPSolver: the warm start if it is usable, else a gravity hold at the scenario's start."""
         o = self.ocp
-        if warm_start is not None and self._warm_start_problem(warm_start) == "":
+        if warm_start is not None and self._warm_start_shape_problem(warm_start) == "" and np.isfinite(warm_start.xs).all() and np.isfinite(warm_start.us).all():
             xs, us = warm_start.xs.copy(), warm_start.us.copy()
         else:
             x = np.concatenate([o.x_init()[: o.nq], np.zeros(o.nq)])
@@ -128,12 +129,11 @@ class NativeSolver:
             xs, us = np.tile(x, (o.N + 1, 1)), np.tile(gravity, (o.N, 1))
         return Result(xs, us, Status.BAD_INPUT, 0, 0, math.inf, math.inf, math.inf, message=message)
 
-    def _warm_start_problem(self, warm_start: WarmStart) -> str:
+    def _warm_start_shape_problem(self, warm_start: WarmStart) -> str:
+        """Shapes only: set_warm_start itself rejects NaN and inf (ERR_NONFINITE)."""
         o = self.ocp
         if np.shape(warm_start.xs) != (o.N + 1, o.nx) or np.shape(warm_start.us) != (o.N, o.nu):
             return f"warm start must have xs ({o.N + 1}, {o.nx}) and us ({o.N}, {o.nu})"
-        if not (np.all(np.isfinite(warm_start.xs)) and np.all(np.isfinite(warm_start.us))):
-            return "warm start contains NaN or inf"
         return ""
 
     def solve(
@@ -156,7 +156,7 @@ class NativeSolver:
         x0 = np.asarray(x0, dtype=float)
         if x0.shape != (o.nx,):
             return self._bad_input(warm_start, f"x0 must have shape ({o.nx},), got {x0.shape}")
-        if warm_start is not None and (problem := self._warm_start_problem(warm_start)):
+        if warm_start is not None and (problem := self._warm_start_shape_problem(warm_start)):
             return self._bad_input(warm_start, problem)
         x0 = _doubles(x0, (o.nx,))
         for code, what in ((lib.set_x0(h, _ptr(x0)), "x0"), (lib.set_params(h, _ptr(p)), "the parameter vector")):
@@ -171,7 +171,7 @@ class NativeSolver:
             xs, us = _doubles(warm_start.xs, (o.N + 1, o.nx)), _doubles(warm_start.us, (o.N, o.nu))
             code = lib.set_warm_start(h, _ptr(xs), _ptr(us), _ptr(duals))
             if code == ERR_NONFINITE:
-                return self._bad_input(warm_start, "warm start duals contain NaN or inf")
+                return self._bad_input(warm_start, "warm start contains NaN or inf")
             self._check(code)
         status = self._check(lib.solve(h, max_iter, budget))
         return self._result(_STATUS[status])

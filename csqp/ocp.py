@@ -20,7 +20,7 @@ import numpy as np
 from csqp.geometry.pairs import POSE_SIZE, Pair, collision_pairs, pair_distance_jacobians_from_pairs, pair_distances_from_pairs
 from csqp.robot import Robot
 from csqp.scenario import CostTerms, Scenario
-from csqp.motion import obstacle_poses_at, pose_vector
+from csqp.motion import obstacle_poses_at
 from csqp.symbolic import SymbolicRobot, log6, log6_jacobian
 
 
@@ -64,14 +64,15 @@ class Params:
 
     def vector(self, layout: ParamLayout) -> np.ndarray:
         p = np.empty(layout.size)
-        p[layout.goal] = pose_vector(self.goal_position, self.goal_rotation)
+        p[0:3] = self.goal_position  # pose_vector's layout, written in place (this runs every MPC step)
+        p[3:12] = np.asarray(self.goal_rotation, dtype=float).reshape(3, 3).ravel(order="F")
         p[layout.x_ref] = self.x_ref
         p[layout.eps] = self.eps
         poses = np.asarray(self.obstacle_poses, dtype=float)
         if poses.shape != (layout.n_obstacles, POSE_SIZE):
             raise ValueError(f"obstacle_poses must have shape ({layout.n_obstacles}, {POSE_SIZE}), got {poses.shape}")
         p[layout.obstacles] = poses.ravel()
-        if not np.all(np.isfinite(p)):
+        if not np.isfinite(p).all():
             raise ValueError("parameters contain NaN or inf")
         return p
 
