@@ -9,20 +9,25 @@ codegen/runtime/ocp_qp.h.
 When every collision pair has a closed form, each node function is one SX graph (pure C). Pairs
 that need coal (box, ellipsoid, convex mesh, ...) cannot live in an SX graph: their distance is a
 call of the C++ external `csqp_coal_distance` (codegen/coal_external) on the two 12-number poses,
-and its gradient one call of `jac_csqp_coal_distance`. Those node functions are MX compositions of
-SX parts (dynamics, cost residuals and their Gauss-Newton blocks; capsule poses and their
-Jacobians in q; the closed-form pairs) with the external calls; the chain rule dd/dq =
-dd/dpose_capsule dpose_capsule/dq is spelled out (the obstacle pose is a parameter), so each coal
-pair costs one distance query in a merit function and two (value, gradient) in a QP function.
+and, in a QP function, value and gradient are one call of `csqp_coal_distance_gradient`. Those
+node functions are MX compositions of SX parts (dynamics, cost residuals and their Gauss-Newton
+blocks; capsule poses and their Jacobians in q; the closed-form pairs) with the external calls;
+the chain rule dd/dq = dd/dpose_capsule dpose_capsule/dq is spelled out (the obstacle pose is a
+parameter), so each coal pair costs one distance query per node function.
 """
 
 from __future__ import annotations
+
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
 
 from csqp.geometry.pairs import POSE_SIZE, Pair, capsule_pose_expr, obstacle_pose_expr
 from csqp.ocp import OCP
+
+if TYPE_CHECKING:  # the external's module imports coal; generation of closed-form scenes never needs it
+    from codegen.coal_external import CoalExternals
 
 
 def _dense(expression: ca.SX) -> ca.SX:
@@ -33,7 +38,7 @@ def _dense(expression: ca.SX) -> ca.SX:
 _OPTIONS = {"cse": True}
 
 
-def node_functions(ocp: OCP, name: str, coal_external: ca.Function | None = None) -> list[ca.Function]:
+def node_functions(ocp: OCP, name: str, coal_external: CoalExternals | None = None) -> list[ca.Function]:
     """[run_qp, term_qp, run_merit, term_merit, gravity, ee], each named `<name>_<kind>`.
 
     run_qp   (x, u, p) -> f, A, B, Q, S, R, q, r, g, C, cost   (from ocp.running_node)
@@ -43,8 +48,9 @@ def node_functions(ocp: OCP, name: str, coal_external: ca.Function | None = None
     gravity  (q)       -> u = g(q)                             (quasi-static initial guess)
     ee       (q)       -> end-effector position                (diagnostics)
     cost = 0.5 |r|^2; g = d(q) - eps for the collision pairs.
-    coal_external: the `csqp_coal_distance` External the coal pairs call (default: the signature
-    stub, enough for code generation; pass a built external to evaluate the Functions in Python).
+    coal_external: the coal external's entry points the coal pairs call (default: the signature
+    stub, enough for code generation; pass CoalExternals.load(built library) to evaluate the
+    Functions in Python).
     """
     if not ocp.symbolic_distances:
         return _coal_node_functions(ocp, name, coal_external)
@@ -131,13 +137,12 @@ def _geometry(ocp: OCP, name: str) -> tuple[ca.Function, ca.Function]:
     return value, jacobian
 
 
-def _distances(ocp: OCP, geometry: ca.Function, external: ca.Function, q: ca.MX, po: ca.MX, with_jacobian: bool):
+def _distances(ocp: OCP, geometry: ca.Function, external: CoalExternals, q: ca.MX, po: ca.MX, with_jacobian: bool):
     """d (K) of all pairs in pair order and, with_jacobian, dd/dq (K x nq), as MX of (q, po)."""
     outputs = geometry(q, po)
     d_closed, D_closed = outputs[0], outputs[1] if with_jacobian else None
     poses, P = outputs[-2:] if with_jacobian else (outputs[1], None)
     slot = {capsule: k for k, capsule in enumerate(sorted({pair.capsule for pair in coal_pairs(ocp)}))}
-    jacobian = external.jacobian() if with_jacobian else None  # jac_csqp_coal_distance
     d, D, n_closed, n_coal = [], [], 0, 0
     for pair in ocp.pairs:
         if pair.backend == "closed_form":
@@ -148,15 +153,17 @@ def _distances(ocp: OCP, geometry: ca.Function, external: ca.Function, q: ca.MX,
             continue
         rows = slice(POSE_SIZE * slot[pair.capsule], POSE_SIZE * (slot[pair.capsule] + 1))
         pose_a, pose_b = poses[rows], po[POSE_SIZE * pair.obstacle : POSE_SIZE * (pair.obstacle + 1)]
-        d.append(external(n_coal, pose_a, pose_b))
         if with_jacobian:
-            dd_dpose_a = jacobian(n_coal, pose_a, pose_b, ca.MX(1, 1))[1]  # 1 x 12
+            value, dd_dpose_a = external.gradient(n_coal, pose_a, pose_b)  # one coal query; 1 x 12
+            d.append(value)
             D.append(ca.mtimes(dd_dpose_a, P[rows, :]))
+        else:
+            d.append(external.distance(n_coal, pose_a, pose_b))
         n_coal += 1
     return ca.vertcat(*d), ca.vertcat(*D) if with_jacobian else None
 
 
-def _coal_node_functions(ocp: OCP, name: str, external: ca.Function | None) -> list[ca.Function]:
+def _coal_node_functions(ocp: OCP, name: str, external: CoalExternals | None) -> list[ca.Function]:
     """node_functions for OCPs with coal pairs: MX compositions of SX parts and the coal external."""
     from codegen.coal_external import signature_external
 

@@ -136,7 +136,8 @@ def test_coal_pairs_generate_calls_to_the_coal_external(scenario, robot, tmp_pat
     assert generated.coal and {"coal_distance_external.cpp", "coal_shapes.h"} <= set(generated.files)
     assert (tmp_path / "coal_shapes.h").read_text().count("CSQP_SPHERE") == 2
     assert "COAL_PREFIX" in (tmp_path / "Makefile").read_text() and "COAL_PREFIX" in (tmp_path / "CMakeLists.txt").read_text()
-    assert "jac_csqp_coal_distance(" in (tmp_path / "s_run_qp.c").read_text()
+    qp_source = (tmp_path / "s_run_qp.c").read_text()
+    assert "csqp_coal_distance_gradient(" in qp_source and "jac_csqp_coal_distance(" not in qp_source
 
 
 def test_missing_make_is_a_clear_error(tmp_path, monkeypatch):

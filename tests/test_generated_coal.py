@@ -21,7 +21,7 @@ import pinocchio as pin
 import pytest
 
 from codegen.build import build
-from codegen.coal_external import FUNCTION_NAME, build_coal_external, cmeel_prefix, signature_external
+from codegen.coal_external import FUNCTION_NAME, GRADIENT_NAME, CoalExternals, build_coal_external, cmeel_prefix, signature_external
 from codegen.functions import coal_pairs, node_functions
 from codegen.generate import generate_ocp
 from csqp.geometry.coal_callback import distance_request
@@ -65,9 +65,9 @@ def box_ocp(box_scenario, box_robot) -> OCP:
 
 
 @pytest.fixture(scope="module")
-def real_external(box_ocp, tmp_path_factory) -> ca.Function:
+def real_external(box_ocp, tmp_path_factory) -> CoalExternals:
     pairs = [(pair.shape_a, pair.shape_b) for pair in coal_pairs(box_ocp)]
-    return ca.external(FUNCTION_NAME, str(build_coal_external(pairs, tmp_path_factory.mktemp("coal_external"))))
+    return CoalExternals.load(build_coal_external(pairs, tmp_path_factory.mktemp("coal_external")))
 
 
 @pytest.fixture(scope="module")
@@ -94,10 +94,24 @@ def _signature(function: ca.Function) -> list:
 
 def test_signature_stub_matches_the_real_external(real_external):
     stub = signature_external()
-    assert stub.name() == real_external.name() == FUNCTION_NAME
-    assert _signature(stub) == _signature(real_external)
-    assert stub.jacobian().name() == real_external.jacobian().name() == f"jac_{FUNCTION_NAME}"
-    assert _signature(stub.jacobian()) == _signature(real_external.jacobian())
+    assert stub.distance.name() == real_external.distance.name() == FUNCTION_NAME
+    assert _signature(stub.distance) == _signature(real_external.distance)
+    assert stub.distance.jacobian().name() == real_external.distance.jacobian().name() == f"jac_{FUNCTION_NAME}"
+    assert _signature(stub.distance.jacobian()) == _signature(real_external.distance.jacobian())
+    assert stub.gradient.name() == real_external.gradient.name() == GRADIENT_NAME
+    assert _signature(stub.gradient) == _signature(real_external.gradient)
+
+
+def test_one_query_gradient_equals_the_jacobian(real_external, box_ocp, rng):
+    """csqp_coal_distance_gradient returns the distance and the Jacobian's pose_a row in one query."""
+    jacobian = real_external.distance.jacobian()
+    for k in range(len(coal_pairs(box_ocp))):
+        for _ in range(5):
+            pose_a = np.concatenate([rng.uniform(-0.3, 0.3, 3), pin.exp3(rng.normal(size=3)).ravel(order="F")])
+            pose_b = np.concatenate([rng.uniform(-0.3, 0.3, 3), pin.exp3(rng.normal(size=3)).ravel(order="F")])
+            value, gradient = real_external.gradient(k, pose_a, pose_b)
+            assert float(value) == float(real_external.distance(k, pose_a, pose_b))
+            np.testing.assert_array_equal(np.array(gradient), np.array(jacobian(k, pose_a, pose_b, 0)[1]))
 
 
 @pytest.mark.parametrize("penalty_weight", [None, 10.0], ids=["hard", "penalty"])
@@ -142,7 +156,8 @@ def test_generated_directory_has_the_external_and_is_deterministic(box_ocp, tmp_
     table = (tmp_path / "a" / "coal_shapes.h").read_text()
     assert table.count("{CSQP_CAPSULE, {0.013, 0.03, 0.0}") == table.count("{CSQP_BOX, {0.3, 0.3, 0.35}") == 2  # the coal pairs only
     assert "csqp_coal_distance(" in (tmp_path / "a" / "box_run_merit.c").read_text()
-    assert "jac_csqp_coal_distance(" in (tmp_path / "a" / "box_run_qp.c").read_text()
+    qp_source = (tmp_path / "a" / "box_run_qp.c").read_text()  # one query (value + gradient) per coal pair
+    assert qp_source.count("csqp_coal_distance_gradient(") >= 1 and "jac_csqp_coal_distance(" not in qp_source
     refused = subprocess.run(["make", "-C", str(tmp_path / "a"), "-n"], capture_output=True, text=True)
     assert refused.returncode != 0 and "COAL_PREFIX is not set" in refused.stderr
 

@@ -1,4 +1,5 @@
-"""Build the coal signed-distance CasADi external (`csqp_coal_distance` + `jac_csqp_coal_distance`).
+"""Build the coal signed-distance CasADi external (`csqp_coal_distance` + `jac_csqp_coal_distance`,
+and `csqp_coal_distance_gradient`: value and pose gradient from one coal query).
 
 The C++ source is fixed; what varies per robot/scenario is the table of shape pairs, written as the
 generated header `coal_shapes.h`. Generated solver code refers to a pair by its index in that table.
@@ -14,6 +15,7 @@ import os
 import shutil
 import subprocess
 import sysconfig
+from dataclasses import dataclass
 from pathlib import Path
 
 import casadi as ca
@@ -23,8 +25,22 @@ from csqp.geometry.coal_callback import CONSISTENCY_TOLERANCE, EPA_TOLERANCE, GJ
 from csqp.shapes import Box, Capsule, ConvexMesh, Cylinder, Ellipsoid, Shape, Sphere
 
 FUNCTION_NAME = "csqp_coal_distance"
+GRADIENT_NAME = "csqp_coal_distance_gradient"
 SOURCE = Path(__file__).with_name("coal_distance_external.cpp")
 STUB_SOURCE = Path(__file__).with_name("signature_stub.c")
+
+
+@dataclass(frozen=True)
+class CoalExternals:
+    """The external's entry points as CasADi Functions: `distance` (pair_index, pose_a, pose_b) -> d
+    for merit functions, `gradient` -> (d, dd/dpose_a) for QP functions (one coal query for both)."""
+
+    distance: ca.Function
+    gradient: ca.Function
+
+    @staticmethod
+    def load(library: str | Path) -> CoalExternals:
+        return CoalExternals(ca.external(FUNCTION_NAME, str(library)), ca.external(GRADIENT_NAME, str(library)))
 
 
 def _shape_entry(shape: Shape, mesh_name: str, declarations: list[str]) -> str:
@@ -114,12 +130,13 @@ def build_coal_external(pairs: list[tuple[Shape, Shape]], out_dir: str | Path) -
 
 
 @functools.cache
-def signature_external(cache_dir: Path | None = None) -> ca.Function:
-    """`csqp_coal_distance` as a CasADi External with the real signature and Jacobian, but no coal.
+def signature_external(cache_dir: Path | None = None) -> CoalExternals:
+    """The external's entry points with the real signatures (and Jacobian), but no coal.
 
-    For code generation only: generated C then calls `csqp_coal_distance` / `jac_csqp_coal_distance`,
-    which the generated build provides by compiling coal_distance_external.cpp. Evaluating this
-    Function fails. The stub library is compiled once per content and compiler into the csqp cache.
+    For code generation only: generated C then calls `csqp_coal_distance` /
+    `csqp_coal_distance_gradient`, which the generated build provides by compiling
+    coal_distance_external.cpp. Evaluating these Functions fails. The stub library is compiled
+    once per content and compiler into the csqp cache.
     """
     from csqp.cbuild import _compiler_identity, default_cache_dir, find_compiler
 
@@ -135,4 +152,4 @@ def signature_external(cache_dir: Path | None = None) -> ca.Function:
         if done.returncode != 0:
             raise RuntimeError(f"building {library} failed:\n{' '.join(command)}\n{done.stderr}")
         partial.rename(library)  # atomic: a concurrent build never sees a half-written library
-    return ca.external(FUNCTION_NAME, str(library))
+    return CoalExternals.load(library)

@@ -4,6 +4,8 @@
 //   csqp_coal_distance(pair_index, pose_a[12], pose_b[12]) -> d
 //   jac_csqp_coal_distance(pair_index, pose_a, pose_b, out_d)
 //       -> (jac_d_pair_index [structurally zero], jac_d_pose_a [1x12], jac_d_pose_b [1x12])
+//   csqp_coal_distance_gradient(pair_index, pose_a, pose_b) -> (d, dd_dpose_a [1x12])
+//       value and gradient from one coal query (what a QP node function needs)
 //
 // A pose is position (3) then the rotation matrix, column-major (9). With n the unit normal from A
 // to B and l = R^T (w - p) the witness point in the shape's frame, dd/dp_b = n, dd/dR_b[i,j] =
@@ -126,6 +128,19 @@ bool query(const casadi_real** arg, coal::DistanceResult& result) {
          std::abs(result.normal.dot(gap) - result.min_distance) < CSQP_CONSISTENCY_TOLERANCE;
 }
 
+// dd/dpose of one side (sign -1 for A, +1 for B) into jac[12], from the query's witness data.
+void pose_gradient(const coal::DistanceResult& result, const casadi_real* pose, int side, casadi_real* jac) {
+  const coal::Vec3s& n = result.normal;
+  const double sign = side == 0 ? -1.0 : 1.0;
+  const coal::Vec3s rel = result.nearest_points[side] - coal::Vec3s(pose[0], pose[1], pose[2]);
+  for (int i = 0; i < 3; ++i) jac[i] = sign * n[i];
+  for (int j = 0; j < 3; ++j) {
+    // l[j] = (R^T rel)[j] = column j of R dotted with rel
+    const double l = pose[3 + 3 * j] * rel[0] + pose[4 + 3 * j] * rel[1] + pose[5 + 3 * j] * rel[2];
+    for (int i = 0; i < 3; ++i) jac[3 + i + 3 * j] = sign * n[i] * l;
+  }
+}
+
 const casadi_int kScalar[3] = {1, 1, 1};             // dense 1x1
 const casadi_int kPose[3] = {12, 1, 1};              // dense 12x1
 const casadi_int kRow[3] = {1, 12, 1};               // dense 1x12
@@ -175,20 +190,8 @@ CSQP_EXPORT int jac_csqp_coal_distance(const casadi_real** arg, casadi_real** re
                                        casadi_real*, int) {
   coal::DistanceResult result;
   if (!query(arg, result)) return 1;
-  const coal::Vec3s& n = result.normal;
-  for (int side = 0; side < 2; ++side) {
-    casadi_real* jac = res[1 + side];
-    if (!jac) continue;
-    const casadi_real* pose = arg[1 + side];
-    const double sign = side == 0 ? -1.0 : 1.0;
-    const coal::Vec3s rel = result.nearest_points[side] - coal::Vec3s(pose[0], pose[1], pose[2]);
-    for (int i = 0; i < 3; ++i) jac[i] = sign * n[i];
-    for (int j = 0; j < 3; ++j) {
-      // l[j] = (R^T rel)[j] = column j of R dotted with rel
-      const double l = pose[3 + 3 * j] * rel[0] + pose[4 + 3 * j] * rel[1] + pose[5 + 3 * j] * rel[2];
-      for (int i = 0; i < 3; ++i) jac[3 + i + 3 * j] = sign * n[i] * l;
-    }
-  }
+  for (int side = 0; side < 2; ++side)
+    if (res[1 + side]) pose_gradient(result, arg[1 + side], side, res[1 + side]);
   return 0;
 }
 
@@ -217,5 +220,41 @@ CSQP_EXPORT const casadi_int* jac_csqp_coal_distance_sparsity_out(casadi_int i) 
 CSQP_EXPORT int jac_csqp_coal_distance_work(casadi_int* sz_arg, casadi_int* sz_res,
                                             casadi_int* sz_iw, casadi_int* sz_w) {
   *sz_arg = 4, *sz_res = 3, *sz_iw = 0, *sz_w = 0;
+  return 0;
+}
+
+CSQP_EXPORT int csqp_coal_distance_gradient(const casadi_real** arg, casadi_real** res, casadi_int*,
+                                            casadi_real*, int) {
+  coal::DistanceResult result;
+  if (!query(arg, result)) return 1;
+  if (res[0]) res[0][0] = result.min_distance;
+  if (res[1]) pose_gradient(result, arg[1], 0, res[1]);
+  return 0;
+}
+
+CSQP_EXPORT casadi_int csqp_coal_distance_gradient_n_in(void) { return 3; }
+CSQP_EXPORT casadi_int csqp_coal_distance_gradient_n_out(void) { return 2; }
+
+CSQP_EXPORT const char* csqp_coal_distance_gradient_name_in(casadi_int i) {
+  static const char* const names[] = {"pair_index", "pose_a", "pose_b"};
+  return i >= 0 && i < 3 ? names[i] : nullptr;
+}
+
+CSQP_EXPORT const char* csqp_coal_distance_gradient_name_out(casadi_int i) {
+  static const char* const names[] = {"d", "dd_dpose_a"};
+  return i >= 0 && i < 2 ? names[i] : nullptr;
+}
+
+CSQP_EXPORT const casadi_int* csqp_coal_distance_gradient_sparsity_in(casadi_int i) {
+  return i == 0 ? kScalar : (i == 1 || i == 2) ? kPose : nullptr;
+}
+
+CSQP_EXPORT const casadi_int* csqp_coal_distance_gradient_sparsity_out(casadi_int i) {
+  return i == 0 ? kScalar : i == 1 ? kRow : nullptr;
+}
+
+CSQP_EXPORT int csqp_coal_distance_gradient_work(casadi_int* sz_arg, casadi_int* sz_res,
+                                                 casadi_int* sz_iw, casadi_int* sz_w) {
+  *sz_arg = 3, *sz_res = 2, *sz_iw = 0, *sz_w = 0;
   return 0;
 }
