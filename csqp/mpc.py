@@ -60,6 +60,8 @@ class MpcController:
     time_budget: float | None = None
     eps: float | None = None
     feedback: bool = False  # apply the solver's local gain at every plant step between updates
+    # after each solve, run the solver's preparation phase for the next step (solvers with prepare())
+    prepare_ahead: bool = False
     plan: Result | None = None
     plan_age: int = 0  # MPC periods since `plan` was computed
     fallbacks: dict[str, int] = field(default_factory=lambda: {"previous_plan": 0, "gravity_hold": 0})
@@ -68,6 +70,8 @@ class MpcController:
     def __post_init__(self) -> None:
         if self.feedback and not hasattr(self.solver, "feedback_gain"):
             raise ValueError(f"{type(self.solver).__name__} provides no feedback gains (use the native solver)")
+        if self.prepare_ahead and not hasattr(self.solver, "prepare"):
+            raise ValueError(f"{type(self.solver).__name__} has no preparation phase (use the native solver)")
 
     @property
     def period_fraction(self) -> float:
@@ -83,6 +87,7 @@ class MpcController:
         result = self.solver.solve(x0, self._params(0.0, obstacle_poses), None, max_iter=max_iter)
         if result.status != Status.BAD_INPUT and np.all(np.isfinite(result.us)):
             self.plan, self.plan_age = result, 0
+        self._prepare_next(0.0, x0, obstacle_poses)  # the first MPC step is at t = 0 too
         return result
 
     def _warm_start(self, x: np.ndarray) -> WarmStart | None:
@@ -118,7 +123,15 @@ class MpcController:
             self.gain = None
         record = StepRecord(t, solve_time, result.status.value, result.iterations, result.qp_iterations, result.kkt,
                             goal_index(self.ocp.scenario, t), fallback)  # fmt: skip
+        self._prepare_next(t + self.ocp.scenario.simulation.mpc_period, x, obstacle_poses)
         return tau, record
+
+    def _prepare_next(self, t_next: float, x: np.ndarray, obstacle_poses: np.ndarray) -> None:
+        """With prepare_ahead: the solver's preparation for the step at t_next, from the warm start
+        and parameters as far as known now (obstacles as measured now). If they hold, that step's
+        solve only evaluates node 0 before its first QP; otherwise it is solved as usual."""
+        if self.prepare_ahead and self.plan is not None:
+            self.solver.prepare(self._params(t_next, obstacle_poses), self._warm_start(x))
 
     def _checked_gain(self) -> np.ndarray | None:
         gain = self.solver.feedback_gain()

@@ -34,7 +34,7 @@ class _Stats(ctypes.Structure):
         ("iterations", ctypes.c_int), ("qp_iterations", ctypes.c_int), ("elastic", ctypes.c_int),
         ("kkt", ctypes.c_double), ("cost", ctypes.c_double), ("max_violation", ctypes.c_double),
         ("max_slack", ctypes.c_double), ("t_total", ctypes.c_double), ("t_derivatives", ctypes.c_double),
-        ("t_qp", ctypes.c_double), ("t_line_search", ctypes.c_double),
+        ("t_qp", ctypes.c_double), ("t_line_search", ctypes.c_double), ("t_prepare", ctypes.c_double),
     ]  # fmt: skip
 
 
@@ -55,6 +55,7 @@ _SIGNATURES = {  # name: (restype, argtypes); handle arguments are c_void_p
     "reset_warm_start": (ctypes.c_int, [ctypes.c_void_p]),
     "shift_warm_start": (ctypes.c_int, [ctypes.c_void_p]),
     "solve": (ctypes.c_int, [ctypes.c_void_p, ctypes.c_int, ctypes.c_double]),
+    "prepare": (ctypes.c_int, [ctypes.c_void_p]),
     "get_xs": (ctypes.c_int, [ctypes.c_void_p, _P]),
     "get_us": (ctypes.c_int, [ctypes.c_void_p, _P]),
     "get_duals": (ctypes.c_int, [ctypes.c_void_p, _P]),
@@ -68,6 +69,18 @@ _SIGNATURES = {  # name: (restype, argtypes); handle arguments are c_void_p
 def _ptr(array: np.ndarray | None) -> int | None:
     """Address of a C-contiguous float64 array that the caller keeps alive during the call."""
     return None if array is None else array.ctypes.data
+
+
+def _same_guess(warm_start: WarmStart | None, prepared: WarmStart) -> bool:
+    """warm_start is what prepare() set, up to xs[0] (the measured state replaces it)."""
+    if warm_start is None or np.shape(warm_start.xs) != prepared.xs.shape or np.shape(warm_start.us) != prepared.us.shape:
+        return False
+    if prepared.duals is None:
+        if warm_start.duals is not None:
+            return False
+    elif np.shape(warm_start.duals) != prepared.duals.shape or not np.array_equal(warm_start.duals, prepared.duals):
+        return False
+    return np.array_equal(warm_start.xs[1:], prepared.xs[1:]) and np.array_equal(warm_start.us, prepared.us)
 
 
 def _doubles(values, shape: tuple[int, ...]) -> np.ndarray:
@@ -110,6 +123,7 @@ class NativeSolver:
         self._check(library.get_options(self._handle, ctypes.byref(options)))
         options.tolerance = tolerance
         self._check(library.set_options(self._handle, ctypes.byref(options)))
+        self._prepared: tuple[np.ndarray, WarmStart] | None = None  # what prepare() evaluated at
 
     def _check(self, code: int) -> int:
         if code == ERR_ARGUMENT:
@@ -159,6 +173,15 @@ class NativeSolver:
         if warm_start is not None and (problem := self._warm_start_shape_problem(warm_start)):
             return self._bad_input(warm_start, problem)
         x0 = _doubles(x0, (o.nx,))
+        prepared, self._prepared = self._prepared, None
+        if prepared is not None and np.array_equal(p, prepared[0]) and _same_guess(warm_start, prepared[1]):
+            # what prepare() evaluated: setting it again would discard the preparation
+            code = lib.set_x0(h, _ptr(x0))
+            if code == ERR_NONFINITE:
+                return self._bad_input(warm_start, "x0 contains NaN or inf")
+            self._check(code)
+            status = self._check(lib.solve(h, max_iter, budget))
+            return self._result(_STATUS[status])
         for code, what in ((lib.set_x0(h, _ptr(x0)), "x0"), (lib.set_params(h, _ptr(p)), "the parameter vector")):
             if code == ERR_NONFINITE:
                 return self._bad_input(warm_start, f"{what} contains NaN or inf")
@@ -183,12 +206,33 @@ class NativeSolver:
             self._check(getter(h, _ptr(array)))
         stats = _Stats()
         self._check(lib.get_stats(h, ctypes.byref(stats)))
-        timings = {"derivatives": stats.t_derivatives, "qp": stats.t_qp, "line_search": stats.t_line_search, "total": stats.t_total}
+        timings = {"derivatives": stats.t_derivatives, "qp": stats.t_qp, "line_search": stats.t_line_search, "total": stats.t_total,
+                   "prepare": stats.t_prepare}  # fmt: skip
         return Result(
             xs=xs, us=us, status=status, iterations=stats.iterations, qp_iterations=stats.qp_iterations, kkt=stats.kkt,
             cost=stats.cost, max_violation=stats.max_violation, elastic=bool(stats.elastic), max_slack=stats.max_slack,
             timings=timings, duals=duals,
         )  # fmt: skip
+
+    def prepare(self, params: Params, warm_start: WarmStart) -> None:
+        """Real-time-iteration preparation: evaluate nodes 1..N at (params, warm_start) before the
+        next measured state is known. A following solve() with the same parameters and warm start
+        (xs[0] aside, the measured state replaces it) then evaluates only node 0 before its first
+        QP; anything else is solved as usual. Result.timings["prepare"] reports the time."""
+        o, lib, h = self.ocp, self.lib, self._handle
+        self._prepared = None
+        if self._warm_start_shape_problem(warm_start):
+            raise ValueError(self._warm_start_shape_problem(warm_start))
+        p = _doubles(params.vector(o.layout), (o.layout.size,))
+        duals = warm_start.duals
+        duals = _doubles(duals, (self.n_duals,)) if duals is not None and np.shape(duals) == (self.n_duals,) else None
+        xs, us = _doubles(warm_start.xs, (o.N + 1, o.nx)), _doubles(warm_start.us, (o.N, o.nu))
+        for code in (lib.set_params(h, _ptr(p)), lib.set_warm_start(h, _ptr(xs), _ptr(us), _ptr(duals))):
+            if code == ERR_NONFINITE:
+                raise ValueError("prepare: parameters or warm start contain NaN or inf")
+            self._check(code)
+        self._check(lib.prepare(h))
+        self._prepared = (p, WarmStart(xs.copy(), us.copy(), None if duals is None else duals.copy()))
 
     def feedback_gain(self) -> np.ndarray:
         """(nu, nx) K of the last solve: u0 + K (x - x0) is its first-order policy around x0."""

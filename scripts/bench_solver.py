@@ -2,7 +2,9 @@
 """Benchmark of the generated C solver (not a test): generation and compile times, and per-solve
 times measured inside the solver (clock_gettime around csqp_sqp_solve, reported in its stats, so
 no Python overhead) for the open-loop problem and for the closed-loop sequence of the MPC on the
-simulated plant, converge (10 SQP iterations) and RTI (1) profiles, for several K.
+simulated plant (at the scenario's termination tolerance), converge (10 SQP iterations) and RTI
+(1) profiles, each also with the preparation phase run between steps (`_prepared`: the solve
+time is then the feedback latency, `prepare_ms` the work moved ahead), for several K.
 The Python reference runs the same problems (fewer of them) for the ratio. Writes JSON + a table.
 
     .venv/bin/python scripts/bench_solver.py [--pairs 1,5,12] [--repeats 50] [--duration 3] [--out out/bench_solver.json]
@@ -41,12 +43,17 @@ class Recorder:
     inner: Solver
     times: list[float] = field(default_factory=list)
     iterations: list[int] = field(default_factory=list)
+    prepare_times: list[float] = field(default_factory=list)
 
     def solve(self, x0, params, warm_start=None, max_iter=None, time_budget=None) -> Result:
         result = self.inner.solve(x0, params, warm_start, max_iter=max_iter, time_budget=time_budget)
         self.times.append(result.timings.get("total", float("nan")))
         self.iterations.append(result.iterations)
+        self.prepare_times.append(result.timings.get("prepare", 0.0))
         return result
+
+    def prepare(self, params, warm_start) -> None:
+        self.inner.prepare(params, warm_start)
 
 
 def summary(seconds: list[float]) -> dict[str, float]:
@@ -57,11 +64,12 @@ def summary(seconds: list[float]) -> dict[str, float]:
     }  # fmt: skip
 
 
-def closed_loop(scenario, robot, ocp, solver: Solver, max_iter: int, duration: float) -> Recorder:
+def closed_loop(scenario, robot, ocp, solver: Solver, max_iter: int, duration: float, prepare_ahead: bool = False) -> Recorder:
     recorder = Recorder(solver)
-    controller = MpcController(ocp, recorder, max_iter)
+    controller = MpcController(ocp, recorder, max_iter, prepare_ahead=prepare_ahead)
     run_closed_loop(scenario, robot, controller, "static", duration)
-    recorder.times, recorder.iterations = recorder.times[1:], recorder.iterations[1:]  # drop the initial cold solve
+    # drop the initial cold solve
+    recorder.times, recorder.iterations, recorder.prepare_times = recorder.times[1:], recorder.iterations[1:], recorder.prepare_times[1:]
     return recorder
 
 
@@ -70,6 +78,10 @@ def bench_K(scenario, robot, K: int, args, cache: Path) -> dict:
     built = build(ocp, cache_dir=cache, progress=lambda m: print(f"  [K={K}] {m}", file=sys.stderr, flush=True) if "..." not in m else None)
     native = NativeSolver(NativeLibrary(built.library, built.name), ocp, max_iter=200, tolerance=1e-6)
     reference = SQPSolver(ocp, SqpOptions(max_iter=200, compiled=True))
+    # the closed loop runs at the scenario's termination tolerance, as the side-by-side benchmark
+    mpc_tolerance = scenario.solver.sqp_termination_tolerance
+    mpc_native = NativeSolver(NativeLibrary(built.library, built.name), ocp, max_iter=200, tolerance=mpc_tolerance)
+    mpc_reference = SQPSolver(ocp, SqpOptions(max_iter=200, compiled=True, tolerance=mpc_tolerance))
     x0 = np.concatenate([scenario.goal(scenario.open_loop.start_goal).q_ik, np.zeros(ocp.nq)])
     params = ocp.params(scenario.open_loop.target_goal)
 
@@ -86,10 +98,17 @@ def bench_K(scenario, robot, K: int, args, cache: Path) -> dict:
     }  # fmt: skip
     row["open_loop"]["ratio_python_over_native"] = row["open_loop_python"]["mean_ms"] / row["open_loop"]["mean_ms"]
     for profile, max_iter in PROFILES.items():
-        recorded = closed_loop(scenario, robot, ocp, native, max_iter, args.duration)
+        recorded = closed_loop(scenario, robot, ocp, mpc_native, max_iter, args.duration)
         row[f"closed_loop_{profile}"] = {**summary(recorded.times), "mean_iterations": float(np.mean(recorded.iterations))}
+        # the same loop with the preparation phase run between steps: the solve is what remains
+        # once the state is measured (feedback latency); prepare_ms is the work moved ahead
+        prepared = closed_loop(scenario, robot, ocp, mpc_native, max_iter, args.duration, prepare_ahead=True)
+        row[f"closed_loop_{profile}_prepared"] = {
+            **summary(prepared.times), "mean_iterations": float(np.mean(prepared.iterations)),
+            "prepare_ms": summary(prepared.prepare_times), "prepared_fraction": float(np.mean(np.asarray(prepared.prepare_times) > 0)),
+        }  # fmt: skip
         if args.python_duration > 0:
-            ref = closed_loop(scenario, robot, ocp, reference, max_iter, args.python_duration)
+            ref = closed_loop(scenario, robot, ocp, mpc_reference, max_iter, args.python_duration)
             row[f"closed_loop_{profile}_python"] = summary(ref.times)
             row[f"closed_loop_{profile}"]["ratio_python_over_native"] = float(np.mean(ref.times) / np.mean(recorded.times[: len(ref.times)]))
     return row
@@ -98,7 +117,7 @@ def bench_K(scenario, robot, K: int, args, cache: Path) -> dict:
 def table(rows: list[dict]) -> str:
     lines = ["| K | gen s | compile s | case | mean ms | min | median | p99 | max | iters | x Python |", "|" + "---|" * 11]
     for row in rows:
-        for case in ("open_loop", "closed_loop_converge", "closed_loop_rti"):
+        for case in ("open_loop", "closed_loop_converge", "closed_loop_converge_prepared", "closed_loop_rti", "closed_loop_rti_prepared"):
             r = row[case]
             iters = r.get("iterations", r.get("mean_iterations", float("nan")))
             ratio = r.get("ratio_python_over_native", float("nan"))

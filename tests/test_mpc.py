@@ -113,6 +113,11 @@ def test_feedback_needs_a_solver_with_gains(ocp_k2):
         MpcController(ocp_k2, SQPSolver(ocp_k2), max_iter=10, feedback=True)
 
 
+def test_prepare_ahead_needs_a_solver_with_a_preparation_phase(ocp_k2):
+    with pytest.raises(ValueError, match="no preparation phase"):
+        MpcController(ocp_k2, SQPSolver(ocp_k2), max_iter=1, prepare_ahead=True)
+
+
 class _GainSolver:
     """A solver returning a fixed plan and gain, to check how the controller applies them."""
 

@@ -72,7 +72,7 @@ def test_open_loop_parity(native, reference, ocp, x0):
     _assert_same(ocp, params, ours, theirs)
     assert ours.iterations == 19 and len(_active(ocp, params, ours)) >= 3
     assert ours.max_violation < 1e-6 and not ours.elastic
-    assert set(ours.timings) == {"derivatives", "qp", "line_search", "total"} and ours.timings["total"] > 0
+    assert set(ours.timings) == {"derivatives", "qp", "line_search", "total", "prepare"} and ours.timings["total"] > 0
 
 
 def test_iterates_match_step_by_step(native, reference, ocp, x0):
@@ -109,6 +109,49 @@ def test_warm_start_with_duals_is_already_converged(native, ocp, x0):
     first = native.solve(x0, params)
     again = native.solve(x0, params, first.warm_start())
     assert again.status == Status.CONVERGED and again.iterations == 0
+
+
+@pytest.mark.parametrize("max_iter", [1, 10])
+def test_prepared_solve_equals_a_plain_one(library, ocp, x0, max_iter):
+    """prepare() + solve() gives bit for bit the plain solve's result (two solvers with the same
+    history: the QP warm start carries over between solves), with node 0 the only node left to
+    evaluate; a changed parameter after prepare() is solved as usual."""
+    plain_solver, prepared_solver = (NativeSolver(library, ocp, max_iter=200) for _ in range(2))
+    params = ocp.params("B")
+    guess = plain_solver.solve(x0, params).warm_start()
+    assert np.array_equal(prepared_solver.solve(x0, params).us, guess.us)
+    x = guess.xs[1] + 1e-3
+    plain = plain_solver.solve(x, params, guess, max_iter=max_iter)
+    prepared_solver.prepare(params, guess)
+    prepared = prepared_solver.solve(x, params, WarmStart(guess.xs.copy(), guess.us.copy(), guess.duals.copy()), max_iter=max_iter)
+    assert prepared.timings["prepare"] > 0 and plain.timings["prepare"] == 0
+    for a, b in ((prepared.xs, plain.xs), (prepared.us, plain.us), (prepared.duals, plain.duals)):
+        np.testing.assert_array_equal(a, b)
+    assert (prepared.iterations, prepared.status, prepared.cost) == (plain.iterations, plain.status, plain.cost)
+    prepared_solver.prepare(ocp.params("A"), guess)  # another goal than the solve's: discarded
+    again, reference = (solver.solve(x, params, guess, max_iter=max_iter) for solver in (prepared_solver, plain_solver))
+    assert again.timings["prepare"] == 0
+    np.testing.assert_array_equal(again.us, reference.us)
+
+
+def test_closed_loop_prepared_ahead_applies_the_same_torques(library, ocp, scenario, robot):
+    """MpcController(prepare_ahead=True) runs the preparation between steps; every solve uses it
+    (static scene) and the robot gets bit for bit the same torques."""
+    from csqp.mpc import MpcController, run_closed_loop
+
+    class Recorder(NativeSolver):
+        def solve(self, *args, **kwargs):
+            result = super().solve(*args, **kwargs)
+            self.prepare_times = getattr(self, "prepare_times", []) + [result.timings["prepare"]]
+            return result
+
+    logs, solvers = [], []
+    for prepare_ahead in (False, True):
+        solver = Recorder(library, ocp, max_iter=200, tolerance=scenario.solver.sqp_termination_tolerance)
+        logs.append(run_closed_loop(scenario, robot, MpcController(ocp, solver, 1, prepare_ahead=prepare_ahead), duration=0.3))
+        solvers.append(solver)
+    np.testing.assert_array_equal(logs[0]["tau"], logs[1]["tau"])
+    assert not any(solvers[0].prepare_times) and all(t > 0 for t in solvers[1].prepare_times[1:])  # the initial solve is cold
 
 
 def test_rti_is_one_iteration(native, ocp, x0):

@@ -49,6 +49,7 @@ typedef struct {
     int iterations, qp_iterations, elastic;
     double kkt, cost, max_violation, max_slack; /* kkt NaN: stopped at max_iter after a step */
     double t_total, t_derivatives, t_qp, t_line_search; /* seconds */
+    double t_prepare; /* the csqp_sqp_prepare this solve used (not in t_total), else 0 */
 } csqp_sqp_stats;
 
 typedef struct {
@@ -77,6 +78,10 @@ int csqp_sqp_set_warm_start(csqp_sqp *s, const double *xs, const double *us, con
 int csqp_sqp_shift_warm_start(csqp_sqp *s);
 int csqp_sqp_reset_warm_start(csqp_sqp *s);
 
+/* Preparation phase of a real-time iteration: the node functions of nodes 1..N at the current
+ * warm start and parameters, before the measured state is known; the next solve then evaluates
+ * only node 0, unless the warm start or the parameters change in between. */
+int csqp_sqp_prepare(csqp_sqp *s);
 int csqp_sqp_solve(csqp_sqp *s, int max_iter, double time_budget);
 
 int csqp_sqp_n_duals(const csqp_sqp *s);

@@ -105,6 +105,7 @@ int panda_sphere_k5_solve(panda_sphere_k5_solver *solver, int max_iter, double t
 }
 
 int panda_sphere_k5_solve_rti(panda_sphere_k5_solver *solver, double time_budget) { return csqp_sqp_solve(S(solver), 1, time_budget); }
+int panda_sphere_k5_prepare(panda_sphere_k5_solver *solver) { return csqp_sqp_prepare(S(solver)); }
 
 int panda_sphere_k5_get_u0(const panda_sphere_k5_solver *solver, double *u0) { return csqp_sqp_get_u0(CS(solver), u0); }
 int panda_sphere_k5_get_xs(const panda_sphere_k5_solver *solver, double *xs) { return csqp_sqp_get_xs(CS(solver), xs); }
@@ -125,7 +126,7 @@ int panda_sphere_k5_get_stats(const panda_sphere_k5_solver *solver, panda_sphere
     stats->iterations = s.iterations, stats->qp_iterations = s.qp_iterations, stats->elastic = s.elastic;
     stats->kkt = s.kkt, stats->cost = s.cost, stats->max_violation = s.max_violation, stats->max_slack = s.max_slack;
     stats->t_total = s.t_total, stats->t_derivatives = s.t_derivatives;
-    stats->t_qp = s.t_qp, stats->t_line_search = s.t_line_search;
+    stats->t_qp = s.t_qp, stats->t_line_search = s.t_line_search, stats->t_prepare = s.t_prepare;
     return 0;
 }
 

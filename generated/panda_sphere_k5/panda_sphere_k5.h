@@ -63,6 +63,7 @@ typedef struct {
      * iterate is not re-linearised (one derivative evaluation less per RTI step) */
     double kkt, cost, max_violation, max_slack;
     double t_total, t_derivatives, t_qp, t_line_search; /* seconds */
+    double t_prepare; /* the _prepare call this solve used (not part of t_total), else 0 */
 } panda_sphere_k5_stats;
 
 typedef struct {
@@ -98,6 +99,13 @@ PANDA_SPHERE_K5_API int panda_sphere_k5_reset_warm_start(panda_sphere_k5_solver 
 PANDA_SPHERE_K5_API int panda_sphere_k5_solve(panda_sphere_k5_solver *solver, int max_iter, double time_budget);
 /* Real-time iteration: one SQP iteration (QP + line search). */
 PANDA_SPHERE_K5_API int panda_sphere_k5_solve_rti(panda_sphere_k5_solver *solver, double time_budget);
+/* Preparation phase (call it between MPC steps, after set/shift_warm_start and the parameters,
+ * before the new x0 is known): evaluates nodes 1..N, which do not depend on x0, so that the next
+ * solve only evaluates node 0 before its first QP (that solve's stats hold the time in t_prepare).
+ * Changing the warm start or any parameter afterwards discards the preparation; set_x0 does not.
+ * Without a warm start it uses the quasi-static guess from the current x0. Returns 0 or an error
+ * (ERR_NULL, ERR_NO_X0, ERR_EVAL). */
+PANDA_SPHERE_K5_API int panda_sphere_k5_prepare(panda_sphere_k5_solver *solver);
 
 PANDA_SPHERE_K5_API int panda_sphere_k5_get_u0(const panda_sphere_k5_solver *solver, double *u0);
 PANDA_SPHERE_K5_API int panda_sphere_k5_get_xs(const panda_sphere_k5_solver *solver, double *xs);

@@ -17,6 +17,10 @@ struct csqp_sqp {
     csqp_sqp_options opt;
     int have_x0, have_guess, status, n_duals;
     csqp_sqp_stats stats;
+    /* csqp_sqp_prepare has evaluated nodes 1..N at the current warm start and parameters (their
+     * cost sum, and how long that took); any change of either clears the flag */
+    int prepared;
+    double prepared_cost, t_prepare;
 
     double *p, *x0;
     double *X, *U, *duals; /* iterate ((N+1) x nx, N x nu) and its multipliers */
@@ -250,6 +254,7 @@ static int set_block(csqp_sqp *s, int offset, const double *v, int n)
     if (!finite_vec(v, n))
         return CSQP_ERR_NONFINITE;
     memcpy(s->p + offset, v, sizeof(double) * (size_t)n);
+    s->prepared = 0;
     return 0;
 }
 
@@ -293,6 +298,7 @@ int csqp_sqp_set_warm_start(csqp_sqp *s, const double *xs, const double *us, con
     else
         memset(s->duals, 0, sizeof(double) * (size_t)s->n_duals);
     s->have_guess = 1;
+    s->prepared = 0;
     return 0;
 }
 
@@ -311,6 +317,7 @@ int csqp_sqp_shift_warm_start(csqp_sqp *s)
     m = s->m;
     if (!s->have_guess)
         return 0;
+    s->prepared = 0;
     shift(s->X, m->N + 1, m->nx);
     shift(s->U, m->N, m->nu);
     shift(s->duals, m->N, m->nx);
@@ -328,6 +335,7 @@ int csqp_sqp_reset_warm_start(csqp_sqp *s)
         return CSQP_ERR_NULL;
     s->have_guess = 0;
     s->qp_guess = 0; /* a reset solve is a cold solve, QPs included */
+    s->prepared = 0;
     return 0;
 }
 
@@ -351,34 +359,54 @@ static int initial_guess(csqp_sqp *s)
 /* ------------------------------------------------------------------ evaluation */
 
 /* The QP blocks at (X, U); returns the cost, or NAN when a function fails. */
-static double eval_qp(csqp_sqp *s)
+/* QP blocks of running node t at (X_t, U_t, p); returns its cost (NaN on an evaluation error). */
+static double eval_running(csqp_sqp *s, int t)
 {
     const csqp_model *m = s->m;
-    const int N = m->N, nx = m->nx, nu = m->nu, ng = m->ng;
+    const int nx = m->nx, nu = m->nu, ng = m->ng;
+    double *f = s->scratch, *g0 = s->scratch + nx, *C0 = g0 + ng, node_cost;
+    int i;
+    s->arg[0] = s->X + t * nx, s->arg[1] = s->U + t * nu, s->arg[2] = s->p;
+    s->res[0] = f;
+    s->res[1] = s->A + t * nx * nx, s->res[2] = s->B + t * nx * nu;
+    s->res[3] = s->Q + t * nx * nx, s->res[4] = s->S + t * nu * nx, s->res[5] = s->R + t * nu * nu;
+    s->res[6] = s->q + t * nx, s->res[7] = s->r + t * nu;
+    s->res[8] = t ? s->g + (t - 1) * ng : g0;
+    s->res[9] = t ? s->C + (t - 1) * ng * nx : C0;
+    s->res[10] = &node_cost;
+    if (call(s, &m->run_qp))
+        return NAN;
+    for (i = 0; i < nx; ++i)
+        s->b[t * nx + i] = f[i] - s->X[(t + 1) * nx + i];
+    return node_cost;
+}
+
+/* Nodes 1..N (everything that does not depend on x0); returns their cost (NaN on an error). */
+static double eval_after_x0(csqp_sqp *s)
+{
+    const csqp_model *m = s->m;
+    const int N = m->N, nx = m->nx, ng = m->ng;
     double cost = 0, node_cost;
-    double *f = s->scratch, *g0 = s->scratch + nx, *C0 = g0 + ng;
-    int t, i;
-    for (t = 0; t < N; ++t) {
-        s->arg[0] = s->X + t * nx, s->arg[1] = s->U + t * nu, s->arg[2] = s->p;
-        s->res[0] = f;
-        s->res[1] = s->A + t * nx * nx, s->res[2] = s->B + t * nx * nu;
-        s->res[3] = s->Q + t * nx * nx, s->res[4] = s->S + t * nu * nx, s->res[5] = s->R + t * nu * nu;
-        s->res[6] = s->q + t * nx, s->res[7] = s->r + t * nu;
-        s->res[8] = t ? s->g + (t - 1) * ng : g0;
-        s->res[9] = t ? s->C + (t - 1) * ng * nx : C0;
-        s->res[10] = &node_cost;
-        if (call(s, &m->run_qp))
-            return NAN;
-        for (i = 0; i < nx; ++i)
-            s->b[t * nx + i] = f[i] - s->X[(t + 1) * nx + i];
-        cost += node_cost;
-    }
+    int t;
+    for (t = 1; t < N; ++t)
+        cost += eval_running(s, t);
     s->arg[0] = s->X + N * nx, s->arg[1] = s->p;
     s->res[0] = s->Q + N * nx * nx, s->res[1] = s->q + N * nx;
     s->res[2] = s->g + (N - 1) * ng, s->res[3] = s->C + (N - 1) * ng * nx, s->res[4] = &node_cost;
     if (call(s, &m->term_qp))
         return NAN;
-    cost += node_cost;
+    return cost + node_cost;
+}
+
+/* Every node's QP blocks at the current iterate (nodes 1..N reused when prepared), the
+ * constraint bounds, and the cost. */
+static double eval_qp(csqp_sqp *s)
+{
+    const csqp_model *m = s->m;
+    const int N = m->N, nx = m->nx, nu = m->nu, ng = m->ng;
+    double cost = eval_running(s, 0) + (s->prepared ? s->prepared_cost : eval_after_x0(s));
+    int t, i;
+    s->prepared = 0; /* the iterate moves on from here */
     for (i = 0; i < N * ng; ++i)
         s->lg[i] = -s->g[i];
     if (m->u_lb)
@@ -394,6 +422,29 @@ static double eval_qp(csqp_sqp *s)
                 s->ubx[t * nx + i] = m->x_ub[i] - s->X[t * nx + i];
             }
     return cost;
+}
+
+int csqp_sqp_prepare(csqp_sqp *s)
+{
+    double start, cost;
+    int err;
+    if (!s)
+        return CSQP_ERR_NULL;
+    if (!s->have_guess) { /* the quasi-static guess needs x0, as solve's own */
+        if (!s->have_x0)
+            return CSQP_ERR_NO_X0;
+        if ((err = initial_guess(s)))
+            return err;
+        s->have_guess = 1;
+    }
+    start = now();
+    s->prepared = 0;
+    cost = eval_after_x0(s);
+    if (isnan(cost))
+        return CSQP_ERR_EVAL;
+    s->prepared = 1, s->prepared_cost = cost;
+    s->t_prepare = now() - start;
+    return 0;
 }
 
 /* L1 infeasibility (filter) and its inf-norm (reporting) of gaps and collision rows. */
@@ -642,6 +693,7 @@ int csqp_sqp_solve(csqp_sqp *s, int max_iter, double budget)
     s->have_guess = 1;
     s->n_filter = 0;
     memset(st, 0, sizeof *st);
+    st->t_prepare = s->prepared ? s->t_prepare : 0;
     for (;;) {
         tic = now();
         cost = eval_qp(s);

@@ -46,6 +46,8 @@ int main(void)
           "obstacle index out of range");
     check(panda_sphere_k5_get_stats(s, NULL) == PANDA_SPHERE_K5_ERR_NULL, "NULL stats");
     check(panda_sphere_k5_solve(NULL, 10, 1.0) == PANDA_SPHERE_K5_ERR_NULL, "solve NULL");
+    check(panda_sphere_k5_prepare(NULL) == PANDA_SPHERE_K5_ERR_NULL, "prepare NULL");
+    check(panda_sphere_k5_prepare(s) == PANDA_SPHERE_K5_ERR_NO_X0, "prepare without x0 or warm start");
 
     panda_sphere_k5_get_params(s, p);
     for (i = 0; i < 7; ++i) /* a bent, reachable configuration at rest */
@@ -76,6 +78,26 @@ int main(void)
            stats.iterations, stats.kkt);
     check(panda_sphere_k5_set_warm_start(s, xs, us, NULL) == 0, "set_warm_start");
     check(panda_sphere_k5_solve(s, 50, INFINITY) == PANDA_SPHERE_K5_CONVERGED, "warm solve converges");
+
+    /* preparation phase: used by the next solve only while warm start and parameters hold */
+    before = allocations;
+    panda_sphere_k5_shift_warm_start(s);
+    check(panda_sphere_k5_prepare(s) == 0, "prepare");
+    x0[1] += 0.01; /* a new measurement does not discard it */
+    panda_sphere_k5_set_x0(s, x0);
+    status = panda_sphere_k5_solve_rti(s, INFINITY);
+    panda_sphere_k5_get_stats(s, &stats);
+    check(status >= 0 && stats.t_prepare > 0, "the next solve uses the preparation");
+    check(allocations == before, "no heap allocation in prepare/solve");
+    panda_sphere_k5_shift_warm_start(s);
+    panda_sphere_k5_prepare(s);
+    panda_sphere_k5_set_eps(s, p[PANDA_SPHERE_K5_P_EPS]);
+    status = panda_sphere_k5_solve_rti(s, INFINITY);
+    panda_sphere_k5_get_stats(s, &stats);
+    check(status >= 0 && stats.t_prepare == 0, "a parameter change discards the preparation");
+    status = panda_sphere_k5_solve_rti(s, INFINITY);
+    panda_sphere_k5_get_stats(s, &stats);
+    check(status >= 0 && stats.t_prepare == 0, "a preparation serves one solve");
     us[4] = NAN;
     check(panda_sphere_k5_set_warm_start(s, xs, us, NULL) == PANDA_SPHERE_K5_ERR_NONFINITE, "NaN warm start");
     panda_sphere_k5_free(s);
