@@ -92,7 +92,7 @@ def bench_K(scenario, robot, K: int, args, cache: Path) -> dict:
         "K": ocp.K, "generate_s": built.generate_seconds, "compile_s": built.compile_seconds,
         "open_loop": {**summary([r.timings["total"] for r in open_loop]), "iterations": open_loop[-1].iterations,
                       "status": open_loop[-1].status.value, "kkt": open_loop[-1].kkt, "cost": open_loop[-1].cost,
-                      "phases_ms": {k: v * 1e3 for k, v in open_loop[-1].timings.items()}},
+                      "phases_ms": {k: v * 1e3 for k, v in min(open_loop, key=lambda r: r.timings["total"]).timings.items()}},
         "open_loop_python": {**summary([r.timings["total"] for r in ref_open]), "iterations": ref_open[-1].iterations,
                              "cost": ref_open[-1].cost},
     }  # fmt: skip
