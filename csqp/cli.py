@@ -27,8 +27,9 @@ def _validate(args: argparse.Namespace) -> int:
 def _print_summary(summary: dict, out: Path) -> None:
     timing = summary["solve_time_ms"] or {}
     print(f"closed loop: {summary['t_final']:.2f} s simulated, {summary['mpc_steps']} MPC steps")
+    latency = " (feedback latency: the preparation between steps is not included)" if summary["configuration"].get("prepare_ahead") else ""
     print(f"  solve time ms: mean {timing.get('mean', float('nan')):.2f}  p50 {timing.get('p50', float('nan')):.2f}  "
-          f"p99 {timing.get('p99', float('nan')):.2f}  max {timing.get('max', float('nan')):.2f}")
+          f"p99 {timing.get('p99', float('nan')):.2f}  max {timing.get('max', float('nan')):.2f}{latency}")
     print(f"  statuses: {summary['status_counts']}  fallbacks: {summary['configuration']['fallbacks']}")
     print(f"  min true distance: constrained pairs {summary['min_distance_selected'] * 100:.2f} cm (eps "
           f"{summary['eps'] * 100:.1f} cm, {summary['time_below_eps_ms']:.0f} ms below), all capsules "
@@ -48,7 +49,7 @@ def _simulate(args: argparse.Namespace) -> int:
     request = SimulationRequest(
         scenario=args.scenario, variant=args.variant, solver=args.solver, K=args.pairs, eps=args.eps,
         profile=args.profile, penalty=args.penalty, duration=args.duration, time_budget=args.budget, out=out,
-        animation=not args.no_animation, feedback=args.feedback,
+        animation=not args.no_animation, feedback=args.feedback, prepare_ahead=args.prepare_ahead,
     )  # fmt: skip
     _print_summary(simulate(request), out)
     return 0
@@ -105,6 +106,9 @@ def _add_simulate_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-animation", action="store_true")
     parser.add_argument("--feedback", action="store_true",
                         help="between MPC updates, correct the torque at 1 kHz with the solver's gain (native)")
+    parser.add_argument("--prepare-ahead", action="store_true",
+                        help="evaluate the next step's nodes 1..N between MPC updates (native): the solve "
+                             "times are then the feedback latency, the preparation is not in them")
 
 
 def build_parser() -> argparse.ArgumentParser:

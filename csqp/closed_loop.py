@@ -31,6 +31,7 @@ class SimulationRequest:
     out: Path = Path("out")
     animation: bool = True
     feedback: bool = False  # 1 kHz feedback with the solver's gain between MPC updates (native)
+    prepare_ahead: bool = False  # run the solver's preparation phase between steps (native): solve time = latency
 
 
 def make_solver(ocp: OCP, kind: str, tolerance: float) -> Solver:
@@ -56,7 +57,8 @@ def simulate(request: SimulationRequest, progress=stderr_progress) -> dict:
     ocp = OCP(scenario, robot, OcpOptions(K=request.K, penalty_weight=request.penalty))
     eps = scenario.ocp.eps if request.eps is None else request.eps
     solver = make_solver(ocp, request.solver, scenario.solver.sqp_termination_tolerance)
-    controller = MpcController(ocp, solver, scenario.solver.profiles[profile], request.time_budget, eps, request.feedback)
+    controller = MpcController(ocp, solver, scenario.solver.profiles[profile], request.time_budget, eps, request.feedback,
+                               prepare_ahead=request.prepare_ahead)  # fmt: skip
     log = run_closed_loop(scenario, robot, controller, request.variant, request.duration, progress)
     out = Path(request.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -66,7 +68,7 @@ def simulate(request: SimulationRequest, progress=stderr_progress) -> dict:
     summary["configuration"] = {
         "scenario": scenario.name, "variant": request.variant, "solver": request.solver, "pairs": len(pairs),
         "eps": eps, "profile": profile, "penalty": request.penalty, "time_budget": request.time_budget,
-        "feedback": request.feedback, "fallbacks": controller.fallbacks,
+        "feedback": request.feedback, "prepare_ahead": request.prepare_ahead, "fallbacks": controller.fallbacks,
     }  # fmt: skip
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float))
     report.plot_all(log, scenario.with_variant(request.variant), robot, pairs, eps, out)
