@@ -54,9 +54,9 @@ void csqp_syrk_ln(int np, int j0, int n, int k, const double *y, int ldy, double
  * must be positive (returns -1 - j for the first failing pivot j). Later
  * pivots may be (numerically) zero: the matrix is then treated as positive
  * semidefinite and the column is zeroed, which keeps L L' = A exact for PSD
- * input; "zero" includes the rounding level 1e-14 * max diag, which huge
- * weights in other columns impose on every pivot. A clearly negative pivot
- * (below -1e-6 times the diagonal entry, minus that level) is a failure.
+ * input. A clearly negative pivot (below -1e-6 times the diagonal entry, minus
+ * the rounding level 1e-14 * max diag that huge weights in other columns impose
+ * on every pivot) is a failure; a negative one within it is dropped as zero.
  * Returns 0 on success. */
 int csqp_potrf_lp(int np, int n, int nstrict, double *a, int lda);
 

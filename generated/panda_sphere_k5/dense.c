@@ -268,8 +268,9 @@ int csqp_potrf_lp(int np, int n, int nstrict, double *a, int lda)
 {
     int i, j, c, k, r;
     double noise = 0.0;
-    /* rounding level of the eliminations: a pivot within it of zero is a PSD direction, whatever
-     * its own diagonal (huge interior-point weights in other columns leave O(eps * max diag)) */
+    /* rounding level of the eliminations: huge interior-point weights in other columns leave
+     * errors of O(eps * max diag) in every pivot, so a negative pivot within it is a PSD direction
+     * (dropped), not a failure; small positive pivots are kept as they are */
     for (i = 0; i < n; ++i)
         noise = fabs(a[i + (size_t)i * (size_t)lda]) > noise ? fabs(a[i + (size_t)i * (size_t)lda]) : noise;
     noise *= CHOL_NOISE;
@@ -300,7 +301,7 @@ int csqp_potrf_lp(int np, int n, int nstrict, double *a, int lda)
                     return -1 - jc;
             } else if (d < -1e-6 * d0[c] - noise || d != d) {
                 return -1 - jc; /* clearly indefinite */
-            } else if (!(d > 1e-15 * d0[c] + noise) || !(d > 1e-300)) {
+            } else if (!(d > 1e-15 * d0[c]) || !(d > 1e-300)) {
                 /* PSD direction with (numerically) zero pivot: drop it */
                 for (r = c; r < 4; ++r)
                     col[r] = 0.0;
