@@ -77,8 +77,12 @@ def test_active_rows_match_osqp(lib, rng, ng, active):
     res = solve(lib, prob)
     assert res.status == H.SOLVED
     assert (res.sol["lam_lg"] > 1e-6).sum() > 0  # the problem really has active rows
-    assert_matches_osqp(prob, res)
     assert_kkt(prob, res)
+    # the default complementarity target 1e-8 lets weakly active rows (lam ~ 1e-2) sit up to 1e-6
+    # from their bound; asked for 1e-10, the solution is OSQP's to 1e-6
+    tight = solve(lib, prob, tol_comp=1e-10)
+    assert tight.status == H.SOLVED
+    assert_matches_osqp(prob, tight)
 
 
 def test_upper_rows_and_box_bounds_match_osqp(lib, rng):

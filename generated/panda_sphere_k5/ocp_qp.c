@@ -20,6 +20,7 @@ enum { SEG_LG, SEG_UG, SEG_S, SEG_LBU, SEG_UBU, SEG_LBX, SEG_UBX, SEG_COUNT };
 #define ALPHA_STALL 1e-10   /* steps shorter than this mean the method is stuck */
 #define EPS_INFEAS 1e-7     /* relative accuracy of a Farkas certificate */
 #define W_REFINE 1e6        /* below this Newton weight the Riccati step is accurate enough */
+#define GAIN_W_CAP 1e10     /* Newton weights of the feedback gain's factorisation are capped here */
 
 /* A primal-dual point (or step): u N*nu, x (N+1)*nx with x_0 = 0, s sum(ng),
  * pi N*nx, t and lam m. */
@@ -724,13 +725,13 @@ static void riccati_solve(struct csqp_qp_ws *ws, const double *rdyn, qp_point *o
 
 /* Newton weights W = lam / t and the row weights wg used by the factorisation.
  * Returns max W. */
-static double newton_weights(struct csqp_qp_ws *ws)
+static double newton_weights(struct csqp_qp_ws *ws, double cap)
 {
     const int *seg = ws->seg, ngt = ws->ngt;
     double wmax = 0.0;
     int i;
     for (i = 0; i < ws->m; ++i) {
-        ws->W[i] = ws->mask[i] * ws->it.lam[i] / ws->it.t[i];
+        ws->W[i] = fmin(ws->mask[i] * ws->it.lam[i] / ws->it.t[i], cap);
         wmax = ws->W[i] > wmax ? ws->W[i] : wmax;
     }
     for (i = 0; i < ngt; ++i) {
@@ -1109,7 +1110,7 @@ int csqp_qp_solve(csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_settin
         if (iter >= set.max_iter)
             break;
 
-        wmax = newton_weights(ws);
+        wmax = newton_weights(ws, INFINITY);
         if (factorize(ws) != 0) {
             status = CSQP_QP_NUMERICAL;
             break;
@@ -1138,8 +1139,8 @@ int csqp_qp_solve(csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_settin
             break;
         }
         alpha = max_step(ws);
-        if (alpha < 1.0)
-            alpha *= STEP_FRACTION;
+        if (alpha < 1.0) /* fraction to the boundary, closer to 1 as mu -> 0 (IPOPT's tau rule) */
+            alpha *= fmax(STEP_FRACTION, 1.0 - mu);
         if (stats && stats->hist && iter < stats->hist_cap) {
             double *h = stats->hist + (size_t)iter * CSQP_QP_HIST_COLS;
             h[0] = res_stat;
@@ -1192,7 +1193,9 @@ int csqp_qp_feedback_gain(csqp_qp_ws *ws, const csqp_qp_data *data, double *K)
     status = load_data(ws, data);
     if (status == CSQP_QP_ERR_INPUT)
         return status;
-    newton_weights(ws);
+    /* capped: rows this strongly active stay enforced to 1e-10 relative, and weights of 1e16 and
+     * more (a solve converged far below its tolerances) would leave the factor at rounding noise */
+    newton_weights(ws, GAIN_W_CAP);
     if (factorize(ws) != 0)
         return CSQP_QP_NUMERICAL;
     nx = ws->nx, nu = ws->nu, nup = ws->nup, np = ws->np;
