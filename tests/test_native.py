@@ -198,6 +198,12 @@ def test_time_budget_stops_the_solve(native, ocp, x0):
     assert result.status == Status.TIME_BUDGET and result.iterations == 0
 
 
+def test_library_without_the_api_is_refused(library, tmp_path):
+    """A library of another name, or one generated before an API addition, is a clear error."""
+    with pytest.raises(NativeError, match="has no other_create.*regenerate"):
+        NativeLibrary(library.path, "other")
+
+
 def test_library_for_another_ocp_is_refused(library, scenario, robot):
     with pytest.raises(NativeError, match="generated for"):
         NativeSolver(library, OCP(scenario, robot, OcpOptions(K=1)))
