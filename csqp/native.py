@@ -141,7 +141,8 @@ class NativeSolver:
     def _bad_input(self, warm_start: WarmStart | None, message: str) -> Result:
         """Like SQPSolver: the warm start if it is usable, else a gravity hold at the scenario's start."""
         o = self.ocp
-        if warm_start is not None and self._warm_start_shape_problem(warm_start) == "" and np.isfinite(warm_start.xs).all() and np.isfinite(warm_start.us).all():
+        usable = warm_start is not None and not self._warm_start_shape_problem(warm_start)
+        if usable and np.isfinite(warm_start.xs).all() and np.isfinite(warm_start.us).all():
             xs, us = warm_start.xs.copy(), warm_start.us.copy()
         else:
             x = np.concatenate([o.x_init()[: o.nq], np.zeros(o.nq)])
@@ -155,6 +156,12 @@ class NativeSolver:
         if np.shape(warm_start.xs) != (o.N + 1, o.nx) or np.shape(warm_start.us) != (o.N, o.nu):
             return f"warm start must have xs ({o.N + 1}, {o.nx}) and us ({o.N}, {o.nu})"
         return ""
+
+    def _guess_arrays(self, warm_start: WarmStart) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """(xs, us, duals) as contiguous doubles for set_warm_start; duals of another size are dropped."""
+        o, duals = self.ocp, warm_start.duals
+        duals = _doubles(duals, (self.n_duals,)) if duals is not None and np.shape(duals) == (self.n_duals,) else None
+        return _doubles(warm_start.xs, (o.N + 1, o.nx)), _doubles(warm_start.us, (o.N, o.nu)), duals
 
     def solve(
         self,
@@ -180,24 +187,18 @@ class NativeSolver:
             return self._bad_input(warm_start, problem)
         x0 = _doubles(x0, (o.nx,))
         prepared, self._prepared = self._prepared, None
-        if prepared is not None and np.array_equal(p, prepared[0]) and _same_guess(warm_start, prepared[1]):
-            # what prepare() evaluated: setting it again would discard the preparation
-            code = lib.set_x0(h, _ptr(x0))
-            if code == ERR_NONFINITE:
-                return self._bad_input(warm_start, "x0 contains NaN or inf")
-            self._check(code)
-            status = self._check(lib.solve(h, max_iter, budget))
-            return self._result(_STATUS[status])
-        for code, what in ((lib.set_x0(h, _ptr(x0)), "x0"), (lib.set_params(h, _ptr(p)), "the parameter vector")):
+        # what prepare() evaluated is kept as it is: setting it again would discard the preparation
+        reuse = prepared is not None and np.array_equal(p, prepared[0]) and _same_guess(warm_start, prepared[1])
+        inputs = [(lib.set_x0, x0, "x0")] + ([] if reuse else [(lib.set_params, p, "the parameter vector")])
+        for setter, values, what in inputs:
+            code = setter(h, _ptr(values))
             if code == ERR_NONFINITE:
                 return self._bad_input(warm_start, f"{what} contains NaN or inf")
             self._check(code)
-        if warm_start is None:
+        if warm_start is None:  # never reused: prepare() always sets a warm start
             self._check(lib.reset_warm_start(h))
-        else:
-            duals = warm_start.duals
-            duals = _doubles(duals, (self.n_duals,)) if duals is not None and np.shape(duals) == (self.n_duals,) else None
-            xs, us = _doubles(warm_start.xs, (o.N + 1, o.nx)), _doubles(warm_start.us, (o.N, o.nu))
+        elif not reuse:
+            xs, us, duals = self._guess_arrays(warm_start)
             code = lib.set_warm_start(h, _ptr(xs), _ptr(us), _ptr(duals))
             if code == ERR_NONFINITE:
                 return self._bad_input(warm_start, "warm start contains NaN or inf")
@@ -227,12 +228,10 @@ class NativeSolver:
         QP; anything else is solved as usual. Result.timings["prepare"] reports the time."""
         o, lib, h = self.ocp, self.lib, self._handle
         self._prepared = None
-        if self._warm_start_shape_problem(warm_start):
-            raise ValueError(self._warm_start_shape_problem(warm_start))
+        if problem := self._warm_start_shape_problem(warm_start):
+            raise ValueError(problem)
         p = _doubles(params.vector(o.layout), (o.layout.size,))
-        duals = warm_start.duals
-        duals = _doubles(duals, (self.n_duals,)) if duals is not None and np.shape(duals) == (self.n_duals,) else None
-        xs, us = _doubles(warm_start.xs, (o.N + 1, o.nx)), _doubles(warm_start.us, (o.N, o.nu))
+        xs, us, duals = self._guess_arrays(warm_start)
         for code in (lib.set_params(h, _ptr(p)), lib.set_warm_start(h, _ptr(xs), _ptr(us), _ptr(duals))):
             if code == ERR_NONFINITE:
                 raise ValueError("prepare: parameters or warm start contain NaN or inf")

@@ -281,34 +281,29 @@ class SymbolicRobot:
         """World placement of a body-fixed frame given by its placement in a joint frame."""
         return self.joint_world_placements(q)[joint_id] * Placement.from_se3(in_joint)
 
-    def frame_jacobian_expr(self, q: SX, frame_id: int) -> SX:
-        """6 x nv Jacobian of a frame in its own axes (Pinocchio's LOCAL): the body twist
-        [R' v(origin); R' omega] per unit joint velocity."""
-        frame = self.model.frames[frame_id]
-        placement = self.frame_world_placement(q, frame_id)
+    def world_jacobian_expr(self, q: SX, joint_id: int, point: SX) -> SX:
+        """6 x nv: [velocity of `point`; angular velocity] of joint `joint_id`'s body per unit joint
+        velocity, in world axes (Pinocchio's LOCAL_WORLD_ALIGNED Jacobian moved to the point)."""
         world = self.joint_world_placements(q)
         jacobian = SX(6, self.nv)
-        j = frame.parentJoint
-        while j > 0:
-            subspace, joint = self.kinds[j - 1].subspace, world[j]
-            omega = joint.R @ subspace[3:]
-            velocity = joint.R @ subspace[:3] + ca.cross(omega, placement.p - joint.p)
-            jacobian[:, self.model.joints[j].idx_v] = ca.vertcat(placement.R.T @ velocity, placement.R.T @ omega)
-            j = self.parents[j]
-        return jacobian
-
-    def point_jacobian_expr(self, q: SX, joint_id: int, point: SX) -> SX:
-        """3 x nv: velocity of the world point `point` moving with joint `joint_id`'s body, per unit
-        joint velocity (the linear part of the LOCAL_WORLD_ALIGNED Jacobian moved to the point)."""
-        world = self.joint_world_placements(q)
-        jacobian = SX(3, self.nv)
         j = joint_id
         while j > 0:
             subspace, placement = self.kinds[j - 1].subspace, world[j]
             omega = placement.R @ subspace[3:]
-            jacobian[:, self.model.joints[j].idx_v] = placement.R @ subspace[:3] + ca.cross(omega, point - placement.p)
+            velocity = placement.R @ subspace[:3] + ca.cross(omega, point - placement.p)
+            jacobian[:, self.model.joints[j].idx_v] = ca.vertcat(velocity, omega)
             j = self.parents[j]
         return jacobian
+
+    def point_jacobian_expr(self, q: SX, joint_id: int, point: SX) -> SX:
+        """3 x nv: velocity of the world point `point` moving with joint `joint_id`'s body."""
+        return self.world_jacobian_expr(q, joint_id, point)[:3, :]
+
+    def frame_jacobian_expr(self, q: SX, frame_id: int) -> SX:
+        """6 x nv Jacobian of a frame in its own axes (Pinocchio's LOCAL)."""
+        placement = self.frame_world_placement(q, frame_id)
+        jacobian = self.world_jacobian_expr(q, self.model.frames[frame_id].parentJoint, placement.p)
+        return ca.vertcat(placement.R.T @ jacobian[:3, :], placement.R.T @ jacobian[3:, :])
 
     # -- dynamics -------------------------------------------------------------------------------
     def rnea_expr(self, q: SX, v: SX, a: SX) -> SX:

@@ -358,7 +358,6 @@ static int initial_guess(csqp_sqp *s)
 
 /* ------------------------------------------------------------------ evaluation */
 
-/* The QP blocks at (X, U); returns the cost, or NAN when a function fails. */
 /* QP blocks of running node t at (X_t, U_t, p); returns its cost (NaN on an evaluation error). */
 static double eval_running(csqp_sqp *s, int t)
 {
