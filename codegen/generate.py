@@ -25,6 +25,7 @@ import numpy as np
 from codegen.coal_external import SOURCE as COAL_SOURCE
 from codegen.coal_external import write_shape_table
 from codegen.functions import coal_pairs, node_functions
+from codegen.lanes import lanes_name, write_lanes
 from csqp.ocp import OCP, OcpOptions
 from csqp.robot import load_panda
 from csqp.scenario import Scenario, load, resolve
@@ -157,11 +158,14 @@ def generate_ocp(ocp: OCP, out_dir: Path | str, name: str, progress: Progress | 
     out.mkdir(parents=True, exist_ok=True)
 
     functions = node_functions(ocp, name)
+    batched = [function for function in functions if function.name() in (f"{name}_run_qp", f"{name}_run_merit")]
     files: list[str] = []
     for function in functions:
         say(f"generating {function.name()}.c ({function.n_instructions()} instructions)")
         _write_function(function, out)
         files += [f"{function.name()}.c", f"{function.name()}.h"]
+        if function in batched:
+            files += write_lanes(function, out)
     for file in RUNTIME_FILES:
         shutil.copyfile(RUNTIME_DIR / file, out / file)
     files += list(RUNTIME_FILES)
@@ -176,7 +180,8 @@ def generate_ocp(ocp: OCP, out_dir: Path | str, name: str, progress: Progress | 
     bounds, bound_entries = _bounds(ocp)
     n_duals = ocp.N * (ocp.nx + ocp.ng) + (ocp.N * ocp.nu if ocp.torque_limits else 0) + (ocp.N * ocp.nx if ocp.joint_limits else 0)
     box_note = (" | nu_u (N*NU)" if ocp.torque_limits else "") + (" | nu_x (N*NX)" if ocp.joint_limits else "")
-    generated_sources = [f"{f.name()}.c" for f in functions]
+    headers = [f.name() for f in functions] + [lanes_name(f) for f in batched]
+    generated_sources = [f"{header}.c" for header in headers]
     values = {
         "NAME": name, "UPPER": name.upper(), "SCENARIO": scenario.name, "SCENARIO_ARG": Path(str(scenario.source)).stem,
         "K": str(ocp.K), "N": str(ocp.N), "NX": str(ocp.nx), "NU": str(ocp.nu), "NQ": str(ocp.nq), "NG": str(ocp.ng),
@@ -186,7 +191,7 @@ def generate_ocp(ocp: OCP, out_dir: Path | str, name: str, progress: Progress | 
         "X0": _numbers(np.concatenate([start_goal.q_ik, np.zeros(ocp.nq)])),
         "START_GOAL": start_goal.name, "TARGET_GOAL": scenario.open_loop.target_goal,
         "MAX_ITER": str(scenario.open_loop.max_iters), "BOUNDS": bounds, "GENERATED_SOURCES": " ".join(generated_sources),
-        "FUNCTION_INCLUDES": "".join(f'#include "{f.name()}.h"\n' for f in functions),
+        "FUNCTION_INCLUDES": "".join(f'#include "{header}.h"\n' for header in headers),
         **bound_entries,
     }  # fmt: skip
     values.update(_coal_values(ocp, values))

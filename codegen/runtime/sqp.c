@@ -12,6 +12,9 @@
 #include <string.h>
 #include <time.h>
 
+#define LANE_IN 3   /* run_qp and run_merit: (x, u, p) */
+#define LANE_OUT 11 /* run_qp: f, A, B, Q, S, R, q, r, g, C, cost (run_merit: f, cost, g) */
+
 struct csqp_sqp {
     const csqp_model *m;
     csqp_sqp_options opt;
@@ -44,6 +47,14 @@ struct csqp_sqp {
     double **res;
     int *iw;
     double *wk;
+
+    /* lane batches (csqp_lanes_fn): nodes per call of the QP / merit function, the per-lane
+     * pointer tables, each lane's f and cost, and the sink for the outputs of the padding lanes
+     * that fill the last batch (they repeat the last node's inputs) */
+    int lanes_qp, lanes_merit;
+    const double *lane_arg[CSQP_MAX_LANES * LANE_IN];
+    double *lane_res[CSQP_MAX_LANES * LANE_OUT];
+    double *lane_f, lane_cost[CSQP_MAX_LANES], *sink;
 
     double *filter_cost, *filter_h;
     int n_filter;
@@ -122,6 +133,11 @@ csqp_sqp *csqp_sqp_create(const csqp_model *m)
     s->wk = dalloc((size_t)sz_w, &fail);
     s->ng = calloc((size_t)N + 1, sizeof(int));
     fail |= !s->arg || !s->res || !s->iw || !s->ng;
+    s->lanes_qp = m->run_qp_lanes.width(), s->lanes_merit = m->run_merit_lanes.width();
+    if (s->lanes_qp < 1 || s->lanes_qp > CSQP_MAX_LANES || s->lanes_merit < 1 || s->lanes_merit > CSQP_MAX_LANES)
+        fail = 1;
+    s->lane_f = dalloc((size_t)CSQP_MAX_LANES * nx, &fail);
+    s->sink = dalloc((size_t)nx * (size_t)(nx > ng ? nx : ng), &fail); /* the largest output, A or C (nu <= nx) */
 
     s->p = dalloc(m->np, &fail);
     s->x0 = dalloc(nx, &fail);
@@ -194,7 +210,7 @@ void csqp_sqp_free(csqp_sqp *s)
 {
     if (!s)
         return;
-    free(s->arg), free(s->res), free(s->iw), free(s->wk), free(s->ng);
+    free(s->arg), free(s->res), free(s->iw), free(s->wk), free(s->ng), free(s->lane_f), free(s->sink);
     free(s->p), free(s->x0), free(s->X), free(s->U), free(s->Xt), free(s->Ut);
     free(s->duals), free(s->duals_qp);
     free(s->A), free(s->B), free(s->b), free(s->Q), free(s->S), free(s->R), free(s->q), free(s->r);
@@ -358,37 +374,74 @@ static int initial_guess(csqp_sqp *s)
 
 /* ------------------------------------------------------------------ evaluation */
 
-/* QP blocks of running node t at (X_t, U_t, p); returns its cost (NaN on an evaluation error). */
-static double eval_running(csqp_sqp *s, int t)
+/* Points arg / res at running node t's QP function: (X_t, U_t, p) -> f (into f), the node's QP
+ * blocks, g and C (into scratch for node 0, whose rows are not constraints), its cost. */
+static void running_qp_io(csqp_sqp *s, int t, const double **arg, double **res, double *f, double *cost)
 {
     const csqp_model *m = s->m;
     const int nx = m->nx, nu = m->nu, ng = m->ng;
-    double *f = s->scratch, *g0 = s->scratch + nx, *C0 = g0 + ng, node_cost;
+    arg[0] = s->X + t * nx, arg[1] = s->U + t * nu, arg[2] = s->p;
+    res[0] = f;
+    res[1] = s->A + t * nx * nx, res[2] = s->B + t * nx * nu;
+    res[3] = s->Q + t * nx * nx, res[4] = s->S + t * nu * nx, res[5] = s->R + t * nu * nu;
+    res[6] = s->q + t * nx, res[7] = s->r + t * nu;
+    res[8] = t ? s->g + (t - 1) * ng : s->scratch + nx;
+    res[9] = t ? s->C + (t - 1) * ng * nx : s->scratch + nx + ng;
+    res[10] = cost;
+}
+
+/* A padding lane of a batch: the inputs of the lane before it, every output into the sink (the
+ * lane functions only write their outputs, so the aliasing is harmless). */
+static void padding_lane(csqp_sqp *s, int lane, int n_out)
+{
     int i;
-    s->arg[0] = s->X + t * nx, s->arg[1] = s->U + t * nu, s->arg[2] = s->p;
-    s->res[0] = f;
-    s->res[1] = s->A + t * nx * nx, s->res[2] = s->B + t * nx * nu;
-    s->res[3] = s->Q + t * nx * nx, s->res[4] = s->S + t * nu * nx, s->res[5] = s->R + t * nu * nu;
-    s->res[6] = s->q + t * nx, s->res[7] = s->r + t * nu;
-    s->res[8] = t ? s->g + (t - 1) * ng : g0;
-    s->res[9] = t ? s->C + (t - 1) * ng * nx : C0;
-    s->res[10] = &node_cost;
-    if (call(s, &m->run_qp))
-        return NAN;
+    for (i = 0; i < LANE_IN; ++i)
+        s->lane_arg[lane * LANE_IN + i] = s->lane_arg[(lane - 1) * LANE_IN + i];
+    for (i = 0; i < n_out; ++i)
+        s->lane_res[lane * n_out + i] = s->sink;
+}
+
+static void dynamics_gap(csqp_sqp *s, int t, const double *f)
+{
+    const int nx = s->m->nx;
+    int i;
     for (i = 0; i < nx; ++i)
         s->b[t * nx + i] = f[i] - s->X[(t + 1) * nx + i];
+}
+
+/* QP blocks of running node 0 at (x0, U_0, p); returns its cost (NaN on an evaluation error). */
+static double eval_node0(csqp_sqp *s)
+{
+    double node_cost;
+    running_qp_io(s, 0, s->arg, s->res, s->scratch, &node_cost);
+    if (call(s, &s->m->run_qp))
+        return NAN;
+    dynamics_gap(s, 0, s->scratch);
     return node_cost;
 }
 
-/* Nodes 1..N (everything that does not depend on x0); returns their cost (NaN on an error). */
+/* Nodes 1..N (everything that does not depend on x0), the running ones in lane batches; returns
+ * their cost, summed in node order (NaN on an error). */
 static double eval_after_x0(csqp_sqp *s)
 {
     const csqp_model *m = s->m;
-    const int N = m->N, nx = m->nx, ng = m->ng;
+    const int N = m->N, nx = m->nx, ng = m->ng, L = s->lanes_qp;
     double cost = 0, node_cost;
-    int t;
-    for (t = 1; t < N; ++t)
-        cost += eval_running(s, t);
+    int t, l;
+    for (t = 1; t < N; t += L) {
+        for (l = 0; l < L; ++l)
+            if (t + l < N)
+                running_qp_io(s, t + l, s->lane_arg + l * LANE_IN, s->lane_res + l * LANE_OUT, s->lane_f + l * nx,
+                              s->lane_cost + l);
+            else
+                padding_lane(s, l, LANE_OUT);
+        if (m->run_qp_lanes.eval(s->lane_arg, s->lane_res))
+            return NAN;
+        for (l = 0; l < L && t + l < N; ++l) {
+            dynamics_gap(s, t + l, s->lane_f + l * nx);
+            cost += s->lane_cost[l];
+        }
+    }
     s->arg[0] = s->X + N * nx, s->arg[1] = s->p;
     s->res[0] = s->Q + N * nx * nx, s->res[1] = s->q + N * nx;
     s->res[2] = s->g + (N - 1) * ng, s->res[3] = s->C + (N - 1) * ng * nx, s->res[4] = &node_cost;
@@ -403,7 +456,7 @@ static double eval_qp(csqp_sqp *s)
 {
     const csqp_model *m = s->m;
     const int N = m->N, nx = m->nx, nu = m->nu, ng = m->ng;
-    double cost = eval_running(s, 0) + (s->prepared ? s->prepared_cost : eval_after_x0(s));
+    double cost = eval_node0(s) + (s->prepared ? s->prepared_cost : eval_after_x0(s));
     int t, i;
     s->prepared = 0; /* the iterate moves on from here */
     for (i = 0; i < N * ng; ++i)
@@ -475,26 +528,38 @@ static violation current_violation(const csqp_sqp *s)
 }
 
 /* Cost, violation and constraint values (into s->gt) at the trial point (Xt, Ut), without
- * derivatives. */
+ * derivatives; the running nodes in lane batches, every sum in node order. */
 static int eval_merit(csqp_sqp *s, double *cost, violation *v)
 {
     const csqp_model *m = s->m;
-    const int N = m->N, nx = m->nx, nu = m->nu, ng = m->ng;
-    double *f = s->scratch, *g, node_cost;
-    int t, i;
+    const int N = m->N, nx = m->nx, nu = m->nu, ng = m->ng, L = s->lanes_merit;
+    double *g, node_cost;
+    int t, l, i;
     *cost = 0, v->l1 = 0, v->inf = 0;
-    for (t = 0; t < N; ++t) {
-        g = t ? s->gt + (t - 1) * ng : s->scratch + nx; /* node 0's rows are not constraints */
-        s->arg[0] = s->Xt + t * nx, s->arg[1] = s->Ut + t * nu, s->arg[2] = s->p;
-        s->res[0] = f, s->res[1] = &node_cost, s->res[2] = g;
-        if (call(s, &m->run_merit))
+    for (t = 0; t < N; t += L) {
+        for (l = 0; l < L; ++l) {
+            const int k = t + l;
+            const double **arg = s->lane_arg + l * LANE_IN;
+            double **res = s->lane_res + l * 3;
+            if (k >= N) {
+                padding_lane(s, l, 3);
+                continue;
+            }
+            arg[0] = s->Xt + k * nx, arg[1] = s->Ut + k * nu, arg[2] = s->p;
+            res[0] = s->lane_f + l * nx, res[1] = s->lane_cost + l;
+            res[2] = k ? s->gt + (k - 1) * ng : s->scratch + nx; /* node 0's rows are not constraints */
+        }
+        if (m->run_merit_lanes.eval(s->lane_arg, s->lane_res))
             return CSQP_ERR_EVAL;
-        *cost += node_cost;
-        for (i = 0; i < nx; ++i)
-            add_gap(v, f[i] - s->Xt[(t + 1) * nx + i]);
-        if (t)
-            for (i = 0; i < ng; ++i)
-                add_g(v, g[i]);
+        for (l = 0; l < L && t + l < N; ++l) {
+            const int k = t + l;
+            *cost += s->lane_cost[l];
+            for (i = 0; i < nx; ++i)
+                add_gap(v, s->lane_f[l * nx + i] - s->Xt[(k + 1) * nx + i]);
+            if (k)
+                for (i = 0; i < ng; ++i)
+                    add_g(v, s->gt[(k - 1) * ng + i]);
+        }
     }
     g = s->gt + (N - 1) * ng;
     s->arg[0] = s->Xt + N * nx, s->arg[1] = s->p;

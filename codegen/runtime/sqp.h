@@ -19,6 +19,15 @@ typedef struct {
     csqp_work_fn work;
 } csqp_fn;
 
+/* A node function batched over SIMD lanes (codegen/lanes.py): eval(arg, res) evaluates width()
+ * nodes, arg[l * n_in + i] / res[l * n_out + o] being lane l's input i / output o. */
+#define CSQP_MAX_LANES 4
+typedef int (*csqp_lanes_eval_fn)(const double *const *arg, double *const *res);
+typedef struct {
+    csqp_lanes_eval_fn eval;
+    int (*width)(void);
+} csqp_lanes_fn;
+
 /* What a generated OCP provides; see codegen/functions.py for the functions. */
 typedef struct {
     int N, nx, nu, ng, np, n_obstacles;
@@ -27,6 +36,7 @@ typedef struct {
     const double *u_lb, *u_ub;               /* nu each, NULL: no control bounds */
     const double *p_default;                 /* np */
     csqp_fn run_qp, term_qp, run_merit, term_merit, gravity;
+    csqp_lanes_fn run_qp_lanes, run_merit_lanes; /* the sweeps over running nodes 1..N-1 / 0..N-1 */
 } csqp_model;
 
 /* Status (>= 0) and error codes (< 0); NAME.h repeats them under its prefix. */

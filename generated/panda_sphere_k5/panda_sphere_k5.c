@@ -12,6 +12,8 @@
 #include "panda_sphere_k5_term_merit.h"
 #include "panda_sphere_k5_gravity.h"
 #include "panda_sphere_k5_ee.h"
+#include "panda_sphere_k5_run_qp_lanes.h"
+#include "panda_sphere_k5_run_merit_lanes.h"
 
 
 static const double p_default[75] = {
@@ -47,6 +49,8 @@ static const csqp_model model = {
     {panda_sphere_k5_run_merit, panda_sphere_k5_run_merit_work},
     {panda_sphere_k5_term_merit, panda_sphere_k5_term_merit_work},
     {panda_sphere_k5_gravity, panda_sphere_k5_gravity_work},
+    {panda_sphere_k5_run_qp_lanes, panda_sphere_k5_run_qp_lanes_width},
+    {panda_sphere_k5_run_merit_lanes, panda_sphere_k5_run_merit_lanes_width},
 };
 
 #define S(solver) ((csqp_sqp *)(solver))

@@ -1,0 +1,126 @@
+"""The batched ("lanes") node functions against CasADi's scalar C of the same Function, at every lane
+width the preprocessor can pick (4 with AVX, 2 with SSE2, 1 without the vector extension)."""
+
+from __future__ import annotations
+
+import ctypes
+import subprocess
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from codegen.generate import _write_function
+from codegen.lanes import lanes_name, write_lanes
+from csqp.cbuild import find_compiler
+
+WIDTHS = {"-mavx2 -mfma": 4, "": 2, "-DCSQP_SCALAR_LANES": 1}
+
+
+def _have_avx2() -> bool:
+    cpuinfo = Path("/proc/cpuinfo")
+    return cpuinfo.exists() and " avx2" in cpuinfo.read_text()
+
+
+def _build(function: ca.Function, directory: Path, flags: str) -> ctypes.CDLL:
+    directory.mkdir(parents=True, exist_ok=True)
+    _write_function(function, directory)
+    write_lanes(function, directory)
+    library = directory / f"lib{function.name()}.so"
+    sources = [str(directory / f"{function.name()}.c"), str(directory / f"{lanes_name(function)}.c")]
+    command = [find_compiler(), "-O2", "-ffp-contract=off", "-std=c99", "-Wall", "-Wextra", "-Werror", "-Wno-unused-parameter",
+               "-Wno-unused-variable", "-Wno-unused-but-set-variable", "-Wno-maybe-uninitialized",
+               *flags.split(), "-shared", "-fPIC", "-o", str(library), *sources, "-lm"]  # fmt: skip
+    subprocess.run(command, check=True, capture_output=True, text=True)
+    return ctypes.CDLL(str(library))
+
+
+def _scalar(lib: ctypes.CDLL, function: ca.Function, inputs: list[np.ndarray]) -> list[np.ndarray]:
+    outputs = [np.zeros(function.nnz_out(i)) for i in range(function.n_out())]
+    arg = (ctypes.c_void_p * max(function.sz_arg(), 1))(*[x.ctypes.data for x in inputs])
+    res = (ctypes.c_void_p * max(function.sz_res(), 1))(*[y.ctypes.data for y in outputs])
+    iw = (ctypes.c_int * (function.sz_iw() + 1))()
+    w = (ctypes.c_double * (function.sz_w() + 1))()
+    assert getattr(lib, function.name())(arg, res, iw, w, 0) == 0
+    return outputs
+
+
+def _lanes(lib: ctypes.CDLL, function: ca.Function, lane_inputs: list[list[np.ndarray]]) -> list[list[np.ndarray]]:
+    name = lanes_name(function)
+    width = getattr(lib, f"{name}_width")()
+    assert len(lane_inputs) == width
+    lane_outputs = [[np.full(function.nnz_out(i), np.nan) for i in range(function.n_out())] for _ in range(width)]
+    arg = (ctypes.c_void_p * (width * function.n_in()))(*[x.ctypes.data for lane in lane_inputs for x in lane])
+    res = (ctypes.c_void_p * (width * function.n_out()))(*[y.ctypes.data for lane in lane_outputs for y in lane])
+    assert getattr(lib, name)(arg, res) == 0
+    return lane_outputs
+
+
+def _check(function: ca.Function, tmp_path: Path, flags: str, draw, rtol: float) -> None:
+    if "avx" in flags and not _have_avx2():
+        pytest.skip("no AVX2 on this machine")
+    lib = _build(function, tmp_path / (flags.strip("-").replace(" ", "_") or "sse2"), flags)
+    width = lib[f"{lanes_name(function)}_width"]()
+    assert width == WIDTHS[flags]
+    for _ in range(5):
+        lane_inputs = [draw() for _ in range(width)]
+        got = _lanes(lib, function, lane_inputs)
+        for inputs, outputs in zip(lane_inputs, got):
+            for value, expected in zip(outputs, _scalar(lib, function, inputs)):
+                np.testing.assert_allclose(value, expected, rtol=rtol, atol=rtol, equal_nan=True)
+
+
+def _every_operation() -> ca.Function:
+    """One SX Function that uses every instruction the emitter translates."""
+    x = ca.SX.sym("x", 4)
+    a, b, c, d = x[0], x[1], x[2], x[3]
+    exprs = [
+        a + b, a - b, a * b, a / b, -a, a**2, 2 * a, 1 / a, ca.sqrt(ca.fabs(a)), ca.sin(a), ca.cos(a), ca.tan(a),
+        ca.asin(ca.tanh(a)), ca.acos(ca.tanh(b)), ca.atan(a), ca.exp(ca.tanh(a)), ca.log(ca.fabs(b) + 1), ca.floor(a),
+        ca.ceil(b), ca.atan2(a, b), ca.fabs(a) ** b, a**3, ca.fmin(a, b), ca.fmax(a, b), ca.fmod(a, b),
+        a < b, a <= b, a == c, a != b, ca.logic_not(a), ca.logic_and(a, d), ca.logic_or(c, d),
+        ca.if_else(a < b, c, d), ca.if_else(a < b, c, d, True), ca.SX(np.inf), ca.SX(-np.inf),
+    ]  # fmt: skip
+    return ca.Function("every_op", [x], [ca.vertcat(*exprs)])
+
+
+@pytest.mark.parametrize("flags", list(WIDTHS))
+def test_every_operation_matches_the_scalar_function(tmp_path, flags):
+    rng = np.random.default_rng(7)
+    specials = np.array([0.0, -0.0, 1.0, -1.0, 0.5, 3.0])
+
+    def draw() -> list[np.ndarray]:
+        x = rng.normal(size=4) * 2
+        if rng.random() < 0.5:  # ties, zeros and exact integers exercise the comparisons and logic
+            x[rng.integers(4)] = rng.choice(specials)
+            x[2] = x[0] if rng.random() < 0.5 else x[2]
+        return [x]
+
+    _check(_every_operation(), tmp_path, flags, draw, rtol=1e-15)
+
+
+@pytest.mark.parametrize("flags", list(WIDTHS))
+def test_merit_node_function_matches_the_scalar_function(tmp_path, flags, scenario, robot):
+    from codegen.functions import node_functions
+    from csqp.ocp import OCP, OcpOptions
+
+    ocp = OCP(scenario, robot, OcpOptions(K=5))
+    run_merit = node_functions(ocp, "lanes_test")[2]
+    params = ocp.params(scenario.open_loop.target_goal).vector(ocp.layout)
+    rng = np.random.default_rng(3)
+
+    def draw() -> list[np.ndarray]:
+        q = robot.position_lower + (robot.position_upper - robot.position_lower) * rng.random(robot.nq)
+        return [np.concatenate([q, rng.normal(size=ocp.nx - ocp.nq)]), rng.normal(size=ocp.nu) * 5, params.copy()]
+
+    _check(run_merit, tmp_path, flags, draw, rtol=1e-12)
+
+
+def test_a_function_without_vector_form_evaluates_one_node_per_call(tmp_path):
+    x = ca.MX.sym("x", 3)
+    function = ca.Function("mx_fn", [x], [ca.sin(x) * ca.sumsqr(x)])
+    lib = _build(function, tmp_path, "")
+    assert lib[f"{lanes_name(function)}_width"]() == 1
+    x0 = np.array([0.3, -1.0, 2.0])
+    np.testing.assert_allclose(_lanes(lib, function, [[x0]])[0][0], np.sin(x0) * (x0 @ x0), rtol=1e-15)
