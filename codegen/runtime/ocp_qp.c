@@ -6,6 +6,7 @@
 #include "dense.h"
 
 #include <math.h>
+#include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -46,13 +47,10 @@ struct csqp_qp_ws {
     double *H;   /* N+1 blocks np x np: full symmetric [R_t S_t; S_t' Q_t], zero padded */
     double *XT;  /* N blocks np x nx: [B_t A_t]' (zero padded), copied per solve */
     double *CT;  /* sum(ng) columns of nxp: rows of C_t, zero padded, copied per solve */
-    double *CP;  /* C_t with rows padded to 4 (ld PAD4(ng_t)), at nx * cpoff[t] */
-    double *XP;  /* N blocks nxp x np: [B_t A_t] zero padded, copied per solve */
     double *LPT; /* N+1 blocks nxp x nxp: transposed factors of P_t */
-    int *cpoff;  /* N+2 offsets of the padded C_t blocks */
     double *pp;  /* N+1 vectors nxp: Riccati p_t, zero padded */
-    double *vb;  /* 5 np scratch for padded stage vectors */
-    double *hc;  /* PAD4(ngmax) scratch for C_t x_t */
+    double *vb;  /* 4 np scratch for padded stage vectors */
+    double *hc;  /* nxp scratch: a zero-padded x_t for C_t x_t */
     double *Y;   /* np x (nxp + ngmax) scratch: XT L_P and sqrt(W) C' columns */
     double *tmp; /* np scratch */
     int has_iterate; /* a solve has left a primal-dual iterate (for the feedback gain) */
@@ -128,13 +126,10 @@ static size_t layout(const csqp_qp_dims *dims, struct csqp_qp_ws *ws, char *mem)
     CARVE(H, double, (size_t)(N + 1) * np * np);
     CARVE(XT, double, (size_t)N * np * nx);
     CARVE(CT, double, (size_t)ngt * nxp);
-    CARVE(CP, double, (size_t)(ngt + 3 * N) * nx);
-    CARVE(XP, double, (size_t)N * nxp * np);
     CARVE(LPT, double, (size_t)(N + 1) * nxp * nxp);
-    CARVE(cpoff, int, N + 2);
     CARVE(pp, double, (size_t)(N + 1) * nxp);
-    CARVE(vb, double, (size_t)5 * np);
-    CARVE(hc, double, CSQP_PAD4(ngmax));
+    CARVE(vb, double, (size_t)4 * np);
+    CARVE(hc, double, nxp);
     CARVE(Y, double, (size_t)np * (nxp + ngmax));
     CARVE(tmp, double, np);
 #define CARVE_POINT(pt)                                                                 \
@@ -190,11 +185,9 @@ static size_t layout(const csqp_qp_dims *dims, struct csqp_qp_ws *ws, char *mem)
         ws->m = m;
         memcpy(ws->seg, seg, sizeof(seg));
         ws->ngoff[0] = 0;
-        ws->cpoff[0] = 0;
         for (t = 0; t <= N; ++t) {
             ws->ng[t] = dims->ng[t];
             ws->ngoff[t + 1] = ws->ngoff[t] + dims->ng[t];
-            ws->cpoff[t + 1] = ws->cpoff[t] + CSQP_PAD4(dims->ng[t]);
         }
         ws->owns_memory = 0;
     }
@@ -247,21 +240,18 @@ void csqp_qp_default_settings(csqp_qp_settings *set)
 
 /* ------------------------------------------------------------ validation */
 
-/* x * 0 is 0 for finite x and NaN for inf / NaN: four branch-free sums instead of a test per
- * entry (this check reads every QP entry on every solve). */
+/* An entry is inf or NaN iff its exponent bits are all ones; adding one to the exponent field
+ * then carries into the sign bit. One OR over those sums tests every entry without a branch, and
+ * integer OR, being associative, vectorises (this check reads every QP entry on every solve). */
 static int all_finite(const double *v, int n)
 {
-    double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;
+    uint64_t acc = 0, bits;
     int i;
-    for (i = 0; i + 3 < n; i += 4) {
-        s0 += v[i] * 0.0;
-        s1 += v[i + 1] * 0.0;
-        s2 += v[i + 2] * 0.0;
-        s3 += v[i + 3] * 0.0;
+    for (i = 0; i < n; ++i) {
+        memcpy(&bits, v + i, sizeof bits);
+        acc |= (bits & UINT64_C(0x7ff0000000000000)) + UINT64_C(0x0010000000000000);
     }
-    for (; i < n; ++i)
-        s0 += v[i] * 0.0;
-    return (s0 + s1) + (s2 + s3) == 0.0;
+    return !(acc >> 63);
 }
 
 static int lower_finite(const double *a, int n)
@@ -370,24 +360,20 @@ static int load_data(struct csqp_qp_ws *ws, const csqp_qp_data *dt)
         const int ng = ws->ng[t], o = ws->ngoff[t], nxp = ws->np - ws->nup;
         const double *C = dt->C + (size_t)nx * o;
         int j;
-        const int ngp = CSQP_PAD4(ng);
-        double *CP = ws->CP + (size_t)nx * ws->cpoff[t];
-        for (i = 0; i < ng; ++i)
-            for (j = 0; j < nx; ++j)
-                ws->CT[(size_t)(o + i) * nxp + j] = CP[i + j * ngp] = C[i + j * ng];
+        for (j = 0; j < nx; ++j) /* column by column: contiguous reads */
+            for (i = 0; i < ng; ++i)
+                ws->CT[(size_t)(o + i) * nxp + j] = C[i + j * ng];
     }
     for (t = 0; t < N; ++t) { /* XT_t = [B_t A_t]', the padding rows stay zero */
         const double *A = dt->A + (size_t)t * nx * nx, *B = dt->B + (size_t)t * nx * nu;
         double *X = ws->XT + (size_t)t * ws->np * nx;
         int p;
-        double *XP = ws->XP + (size_t)t * (ws->np - ws->nup) * ws->np;
-        const int nxp = ws->np - ws->nup;
         for (i = 0; i < nu; ++i) /* column by column: contiguous reads */
             for (p = 0; p < nx; ++p)
-                X[i + p * ws->np] = XP[p + i * nxp] = B[p + i * nx];
+                X[i + p * ws->np] = B[p + i * nx];
         for (i = 0; i < nx; ++i)
             for (p = 0; p < nx; ++p)
-                X[ws->nup + i + p * ws->np] = XP[p + (ws->nup + i) * nxp] = A[p + i * nx];
+                X[ws->nup + i + p * ws->np] = A[p + i * nx];
     }
     return (infeasible && !(f & CSQP_QP_ELASTIC)) ? CSQP_QP_INFEASIBLE : 0;
 }
@@ -417,18 +403,20 @@ static void stage_vec(const struct csqp_qp_ws *ws, const double *u, const double
         memcpy(zu + ws->nup, x, sizeof(double) * (size_t)ws->nx);
 }
 
-/* out = C_t x_t stacked over t = 1..N (sum(ng) entries). */
+/* out = C_t x_t stacked over t = 1..N (sum(ng) entries), as CT_t' x_t with x_t zero padded. */
 static void eval_c(const struct csqp_qp_ws *ws, const double *x, double *out)
 {
-    double *h = ws->hc;
+    const int nxp = ws->np - ws->nup;
+    double *xp = ws->hc;
     int t, i;
+    for (i = ws->nx; i < nxp; ++i)
+        xp[i] = 0.0;
     for (t = 1; t <= ws->N; ++t) {
-        const int ng = ws->ng[t], ngp = CSQP_PAD4(ng);
-        for (i = 0; i < ngp; ++i)
-            h[i] = 0.0;
-        csqp_gemv_na(ngp, ws->nx, 1.0, ws->CP + (size_t)ws->nx * ws->cpoff[t], ngp,
-                     x + t * ws->nx, h);
-        memcpy(out + ws->ngoff[t], h, sizeof(double) * (size_t)ng);
+        const int ng = ws->ng[t], o = ws->ngoff[t];
+        memcpy(xp, x + t * ws->nx, sizeof(double) * (size_t)ws->nx);
+        for (i = 0; i < ng; ++i)
+            out[o + i] = 0.0;
+        csqp_gemv_tp(nxp, ng, 1.0, ws->CT + (size_t)o * nxp, nxp, xp, out + o);
     }
 }
 
@@ -457,17 +445,10 @@ static void ineq_eval(const struct csqp_qp_ws *ws, const double *u,
     }
 }
 
-/* y += [B_t A_t] zu for a padded stage vector zu (axpy form over XP). */
+/* y += [B_t A_t] zu = XT_t' zu for a zero-padded stage vector zu. */
 static void xdyn(const struct csqp_qp_ws *ws, int t, const double *zu, double *y)
 {
-    const int np = ws->np, nxp = np - ws->nup;
-    double *h = ws->vb + 4 * np;
-    int i;
-    for (i = 0; i < nxp; ++i)
-        h[i] = 0.0;
-    csqp_gemv_na(nxp, np, 1.0, ws->XP + (size_t)t * nxp * np, nxp, zu, h);
-    for (i = 0; i < ws->nx; ++i)
-        y[i] += h[i];
+    csqp_gemv_tp(ws->np, ws->nx, 1.0, ws->XT + (size_t)t * ws->np * ws->nx, ws->np, zu, y);
 }
 
 /* Gradient of the Lagrangian at z: H z + G'pi - D'lam (+ the linear cost

@@ -5,6 +5,7 @@
 
 #include "sqp.h"
 
+#include "dense.h"
 #include "ocp_qp.h"
 
 #include <math.h>
@@ -76,6 +77,15 @@ static int finite_vec(const double *v, int n)
         if (!isfinite(v[i]))
             return 0;
     return 1;
+}
+
+static double norm_inf(const double *v, int n)
+{
+    double r = 0;
+    int i;
+    for (i = 0; i < n; ++i)
+        r = fabs(v[i]) > r ? fabs(v[i]) : r;
+    return r;
 }
 
 static double *dalloc(size_t n, int *fail)
@@ -409,45 +419,45 @@ static void dynamics_gap(csqp_sqp *s, int t, const double *f)
         s->b[t * nx + i] = f[i] - s->X[(t + 1) * nx + i];
 }
 
-/* QP blocks of running node 0 at (x0, U_0, p); returns its cost (NaN on an evaluation error). */
-static double eval_node0(csqp_sqp *s)
-{
-    double node_cost;
-    running_qp_io(s, 0, s->arg, s->res, s->scratch, &node_cost);
-    if (call(s, &s->m->run_qp))
-        return NAN;
-    dynamics_gap(s, 0, s->scratch);
-    return node_cost;
-}
-
-/* Nodes 1..N (everything that does not depend on x0), the running ones in lane batches; returns
- * their cost, summed in node order (NaN on an error). */
-static double eval_after_x0(csqp_sqp *s)
+/* QP blocks of running nodes first..last-1 in lane batches. Returns the cost of nodes >= 1 summed
+ * in node order (node 0's goes to *cost0, so that the total is summed alike whether or not nodes
+ * 1..N were prepared); NaN on an evaluation error. */
+static double eval_running(csqp_sqp *s, int first, int last, double *cost0)
 {
     const csqp_model *m = s->m;
-    const int N = m->N, nx = m->nx, ng = m->ng, L = s->lanes_qp;
-    double cost = 0, node_cost;
+    const int nx = m->nx, L = s->lanes_qp;
+    double cost = 0;
     int t, l;
-    for (t = 1; t < N; t += L) {
+    for (t = first; t < last; t += L) {
         for (l = 0; l < L; ++l)
-            if (t + l < N)
+            if (t + l < last)
                 running_qp_io(s, t + l, s->lane_arg + l * LANE_IN, s->lane_res + l * LANE_OUT, s->lane_f + l * nx,
                               s->lane_cost + l);
             else
                 padding_lane(s, l, LANE_OUT);
         if (m->run_qp_lanes.eval(s->lane_arg, s->lane_res))
             return NAN;
-        for (l = 0; l < L && t + l < N; ++l) {
+        for (l = 0; l < L && t + l < last; ++l) {
             dynamics_gap(s, t + l, s->lane_f + l * nx);
-            cost += s->lane_cost[l];
+            if (t + l)
+                cost += s->lane_cost[l];
+            else
+                *cost0 = s->lane_cost[l];
         }
     }
+    return cost;
+}
+
+/* QP blocks of the terminal node; returns its cost (NaN on an evaluation error). */
+static double eval_terminal(csqp_sqp *s)
+{
+    const csqp_model *m = s->m;
+    const int N = m->N, nx = m->nx, ng = m->ng;
+    double node_cost;
     s->arg[0] = s->X + N * nx, s->arg[1] = s->p;
     s->res[0] = s->Q + N * nx * nx, s->res[1] = s->q + N * nx;
     s->res[2] = s->g + (N - 1) * ng, s->res[3] = s->C + (N - 1) * ng * nx, s->res[4] = &node_cost;
-    if (call(s, &m->term_qp))
-        return NAN;
-    return cost + node_cost;
+    return call(s, &m->term_qp) ? NAN : node_cost;
 }
 
 /* Every node's QP blocks at the current iterate (nodes 1..N reused when prepared), the
@@ -456,8 +466,13 @@ static double eval_qp(csqp_sqp *s)
 {
     const csqp_model *m = s->m;
     const int N = m->N, nx = m->nx, nu = m->nu, ng = m->ng;
-    double cost = eval_node0(s) + (s->prepared ? s->prepared_cost : eval_after_x0(s));
+    double cost0 = 0, after;
     int t, i;
+    /* nodes 1..N do not depend on x0: prepared ahead, or evaluated with node 0 in one sweep */
+    if (s->prepared)
+        after = eval_running(s, 0, 1, &cost0) + s->prepared_cost;
+    else
+        after = eval_running(s, 0, N, &cost0) + eval_terminal(s);
     s->prepared = 0; /* the iterate moves on from here */
     for (i = 0; i < N * ng; ++i)
         s->lg[i] = -s->g[i];
@@ -473,12 +488,12 @@ static double eval_qp(csqp_sqp *s)
                 s->lbx[t * nx + i] = m->x_lb[i] - s->X[t * nx + i];
                 s->ubx[t * nx + i] = m->x_ub[i] - s->X[t * nx + i];
             }
-    return cost;
+    return cost0 + after;
 }
 
 int csqp_sqp_prepare(csqp_sqp *s)
 {
-    double start, cost;
+    double start, cost, node0_cost = 0; /* node 0 is not in the sweep */
     int err;
     if (!s)
         return CSQP_ERR_NULL;
@@ -491,7 +506,7 @@ int csqp_sqp_prepare(csqp_sqp *s)
     }
     start = now();
     s->prepared = 0;
-    cost = eval_after_x0(s);
+    cost = eval_running(s, 1, s->m->N, &node0_cost) + eval_terminal(s);
     if (isnan(cost))
         return CSQP_ERR_EVAL;
     s->prepared = 1, s->prepared_cost = cost;
@@ -573,46 +588,34 @@ static int eval_merit(csqp_sqp *s, double *cost, violation *v)
 }
 
 /* max(stationarity, violation, complementarity) at the current point with s->duals. */
-static double kkt(const csqp_sqp *s, double violation_inf)
+static double kkt(csqp_sqp *s, double violation_inf)
 {
     const csqp_model *m = s->m;
     const int N = m->N, nx = m->nx, nu = m->nu, ng = m->ng;
     const double *pi = s->duals, *lam = s->duals + off_lam(m);
     const double *nu_u = m->u_lb ? s->duals + off_nu_u(m) : NULL;
     const double *nu_x = m->x_lb ? s->duals + off_nu_x(m) : NULL;
-    double worst = violation_inf, v;
-    int t, i, k;
-    for (t = 0; t < N; ++t) {
-        const double *B = s->B + t * nx * nu, *A = s->A + t * nx * nx, *pn = pi + t * nx;
-        for (i = 0; i < nu; ++i) { /* d/du_t: r_t + B_t' pi_{t+1} */
-            v = s->r[t * nu + i] + (nu_u ? nu_u[t * nu + i] : 0);
-            for (k = 0; k < nx; ++k)
-                v += B[k + i * nx] * pn[k];
-            worst = fabs(v) > worst ? fabs(v) : worst;
+    double worst = violation_inf, *gu = s->scratch, *gx = s->scratch + nu;
+    int t, i;
+    for (t = 0; t <= N; ++t) {
+        if (t < N) { /* d/du_t: r_t + B_t' pi_{t+1} */
+            for (i = 0; i < nu; ++i)
+                gu[i] = s->r[t * nu + i] + (nu_u ? nu_u[t * nu + i] : 0);
+            csqp_gemv_t(nx, nu, 1.0, s->B + t * nx * nu, nx, pi + t * nx, gu);
+            worst = fmax(worst, norm_inf(gu, nu));
         }
         if (t == 0)
             continue;
-        for (i = 0; i < nx; ++i) { /* d/dx_t: q_t + A_t' pi_{t+1} - pi_t - C_t' lam_t */
-            const double *Ct = s->C + (t - 1) * ng * nx;
-            v = s->q[t * nx + i] - pi[(t - 1) * nx + i] + (nu_x ? nu_x[(t - 1) * nx + i] : 0);
-            for (k = 0; k < nx; ++k)
-                v += A[k + i * nx] * pn[k];
-            for (k = 0; k < ng; ++k)
-                v -= Ct[k + i * ng] * lam[(t - 1) * ng + k];
-            worst = fabs(v) > worst ? fabs(v) : worst;
-        }
+        /* d/dx_t: q_t + A_t' pi_{t+1} - pi_t - C_t' lam_t (no A term at t = N) */
+        for (i = 0; i < nx; ++i)
+            gx[i] = s->q[t * nx + i] - pi[(t - 1) * nx + i] + (nu_x ? nu_x[(t - 1) * nx + i] : 0);
+        if (t < N)
+            csqp_gemv_t(nx, nx, 1.0, s->A + t * nx * nx, nx, pi + t * nx, gx);
+        csqp_gemv_t(ng, nx, -1.0, s->C + (t - 1) * ng * nx, ng, lam + (t - 1) * ng, gx);
+        worst = fmax(worst, norm_inf(gx, nx));
     }
-    for (i = 0; i < nx; ++i) { /* d/dx_N: q_N - pi_N - C_N' lam_N */
-        const double *Ct = s->C + (N - 1) * ng * nx;
-        v = s->q[N * nx + i] - pi[(N - 1) * nx + i] + (nu_x ? nu_x[(N - 1) * nx + i] : 0);
-        for (k = 0; k < ng; ++k)
-            v -= Ct[k + i * ng] * lam[(N - 1) * ng + k];
-        worst = fabs(v) > worst ? fabs(v) : worst;
-    }
-    for (i = 0; i < N * ng; ++i) {
-        v = fabs(lam[i] * s->g[i]);
-        worst = v > worst ? v : worst;
-    }
+    for (i = 0; i < N * ng; ++i)
+        worst = fmax(worst, fabs(lam[i] * s->g[i]));
     return worst;
 }
 
