@@ -240,27 +240,29 @@ void csqp_qp_default_settings(csqp_qp_settings *set)
 
 /* ------------------------------------------------------------ validation */
 
-/* An entry is inf or NaN iff its exponent bits are all ones; adding one to the exponent field
- * then carries into the sign bit. One OR over those sums tests every entry without a branch, and
- * integer OR, being associative, vectorises (this check reads every QP entry on every solve). */
-static int all_finite(const double *v, int n)
+/* The exponent bits of x plus one exponent unit: the sign bit of the sum is set iff x is inf or
+ * NaN (all exponent bits set), so OR-ing these over many entries tests them all without a branch. */
+static uint64_t nonfinite_bits(double x)
 {
-    uint64_t acc = 0, bits;
-    int i;
-    for (i = 0; i < n; ++i) {
-        memcpy(&bits, v + i, sizeof bits);
-        acc |= (bits & UINT64_C(0x7ff0000000000000)) + UINT64_C(0x0010000000000000);
-    }
-    return !(acc >> 63);
+    uint64_t bits;
+    memcpy(&bits, &x, sizeof bits);
+    return (bits & UINT64_C(0x7ff0000000000000)) + UINT64_C(0x0010000000000000);
 }
 
-static int lower_finite(const double *a, int n)
+/* Every entry finite; four independent accumulators (this check reads QP vectors every solve). */
+static int all_finite(const double *v, int n)
 {
-    int j;
-    for (j = 0; j < n; ++j)
-        if (!all_finite(a + j * n + j, n - j))
-            return 0;
-    return 1;
+    uint64_t acc0 = 0, acc1 = 0, acc2 = 0, acc3 = 0;
+    int i;
+    for (i = 0; i + 3 < n; i += 4) {
+        acc0 |= nonfinite_bits(v[i]);
+        acc1 |= nonfinite_bits(v[i + 1]);
+        acc2 |= nonfinite_bits(v[i + 2]);
+        acc3 |= nonfinite_bits(v[i + 3]);
+    }
+    for (; i < n; ++i)
+        acc0 |= nonfinite_bits(v[i]);
+    return !((acc0 | acc1 | acc2 | acc3) >> 63);
 }
 
 /* Bound value -> (d, mask). Returns 0 for NaN or a bound that forbids
@@ -286,6 +288,7 @@ static int load_data(struct csqp_qp_ws *ws, const csqp_qp_data *dt)
     const int N = ws->N, nx = ws->nx, nu = ws->nu, f = ws->flags, ngt = ws->ngt;
     const int *seg = ws->seg;
     int t, i, infeasible = 0;
+    uint64_t bad = 0;
     if (!dt->A || !dt->B || !dt->b || !dt->Q || !dt->S || !dt->R || !dt->q || !dt->r)
         return CSQP_QP_ERR_INPUT;
     if (ngt > 0 && (!dt->C || !dt->lg))
@@ -293,21 +296,6 @@ static int load_data(struct csqp_qp_ws *ws, const csqp_qp_data *dt)
     if (((f & CSQP_QP_UG) && ngt > 0 && !dt->ug) || ((f & CSQP_QP_ELASTIC) && ngt > 0 && !dt->w) ||
         ((f & CSQP_QP_BOXU) && (!dt->lbu || !dt->ubu)) ||
         ((f & CSQP_QP_BOXX) && (!dt->lbx || !dt->ubx)))
-        return CSQP_QP_ERR_INPUT;
-
-    for (t = 0; t < N; ++t) {
-        if (!all_finite(dt->A + (size_t)t * nx * nx, nx * nx) ||
-            !all_finite(dt->B + (size_t)t * nx * nu, nx * nu) ||
-            !all_finite(dt->b + (size_t)t * nx, nx) || !lower_finite(dt->R + (size_t)t * nu * nu, nu) ||
-            !all_finite(dt->r + (size_t)t * nu, nu))
-            return CSQP_QP_ERR_INPUT;
-        if (t > 0 && !all_finite(dt->S + (size_t)t * nu * nx, nu * nx))
-            return CSQP_QP_ERR_INPUT;
-    }
-    for (t = 1; t <= N; ++t)
-        if (!lower_finite(dt->Q + (size_t)t * nx * nx, nx) || !all_finite(dt->q + (size_t)t * nx, nx))
-            return CSQP_QP_ERR_INPUT;
-    if (ngt > 0 && !all_finite(dt->C + (size_t)nx * ws->ngoff[1], nx * ngt))
         return CSQP_QP_ERR_INPUT;
 
     for (i = 0; i < ngt; ++i) {
@@ -340,6 +328,8 @@ static int load_data(struct csqp_qp_ws *ws, const csqp_qp_data *dt)
                 lo > hi)
                 return CSQP_QP_ERR_INPUT;
         }
+    /* the copies below read every entry the solver uses (lower triangles of R and Q, S_t for
+     * t > 0, A, B, C) once: their finiteness is tested on the way (into bad) */
     for (t = 0; t <= N; ++t) { /* H_t, mirrored; the R part for t = N and S_0, Q_0 stay zero */
         const int np = ws->np, nup = ws->nup;
         const double *R = dt->R + (size_t)t * nu * nu, *S = dt->S + (size_t)t * nu * nx;
@@ -347,13 +337,19 @@ static int load_data(struct csqp_qp_ws *ws, const csqp_qp_data *dt)
         double *H = ws->H + (size_t)t * np * np;
         int j;
         for (j = 0; j < nu && t < N; ++j)
-            for (i = j; i < nu; ++i)
+            for (i = j; i < nu; ++i) {
                 H[i + j * np] = H[j + i * np] = R[i + j * nu];
+                bad |= nonfinite_bits(R[i + j * nu]);
+            }
         for (j = 0; j < nx && t > 0; ++j) {
-            for (i = 0; i < nu && t < N; ++i)
+            for (i = 0; i < nu && t < N; ++i) {
                 H[nup + j + i * np] = H[i + (nup + j) * np] = S[i + j * nu];
-            for (i = j; i < nx; ++i)
+                bad |= nonfinite_bits(S[i + j * nu]);
+            }
+            for (i = j; i < nx; ++i) {
                 H[nup + i + (nup + j) * np] = H[nup + j + (nup + i) * np] = Q[i + j * nx];
+                bad |= nonfinite_bits(Q[i + j * nx]);
+            }
         }
     }
     for (t = 1; t <= N; ++t) { /* CT: rows of C_t as padded columns */
@@ -361,20 +357,28 @@ static int load_data(struct csqp_qp_ws *ws, const csqp_qp_data *dt)
         const double *C = dt->C + (size_t)nx * o;
         int j;
         for (j = 0; j < nx; ++j) /* column by column: contiguous reads */
-            for (i = 0; i < ng; ++i)
+            for (i = 0; i < ng; ++i) {
                 ws->CT[(size_t)(o + i) * nxp + j] = C[i + j * ng];
+                bad |= nonfinite_bits(C[i + j * ng]);
+            }
     }
     for (t = 0; t < N; ++t) { /* XT_t = [B_t A_t]', the padding rows stay zero */
         const double *A = dt->A + (size_t)t * nx * nx, *B = dt->B + (size_t)t * nx * nu;
         double *X = ws->XT + (size_t)t * ws->np * nx;
         int p;
         for (i = 0; i < nu; ++i) /* column by column: contiguous reads */
-            for (p = 0; p < nx; ++p)
+            for (p = 0; p < nx; ++p) {
                 X[i + p * ws->np] = B[p + i * nx];
+                bad |= nonfinite_bits(B[p + i * nx]);
+            }
         for (i = 0; i < nx; ++i)
-            for (p = 0; p < nx; ++p)
+            for (p = 0; p < nx; ++p) {
                 X[ws->nup + i + p * ws->np] = A[p + i * nx];
+                bad |= nonfinite_bits(A[p + i * nx]);
+            }
     }
+    if ((bad >> 63) || !all_finite(dt->b, N * nx) || !all_finite(dt->r, N * nu) || !all_finite(dt->q + nx, N * nx))
+        return CSQP_QP_ERR_INPUT;
     return (infeasible && !(f & CSQP_QP_ELASTIC)) ? CSQP_QP_INFEASIBLE : 0;
 }
 
