@@ -4,8 +4,9 @@ pin 4 ships no `pinocchio.casadi`, so frame placements, RNEA, CRBA, ABA, the SE(
 semi-implicit Euler step are written here over (R, p) pairs and 6-vectors in Pinocchio's
 [linear; angular] order. Every function is checked against Pinocchio in tests/test_symbolic.py.
 
-The forward-dynamics Jacobian is assembled as M^-1 [-dRNEA/dq, -dRNEA/dv, I] (M from CRBA, its
-inverse from a symbolic Cholesky factor, RNEA derivatives by reverse-mode AD at a = M^-1 (tau - h));
+The forward-dynamics Jacobian is assembled as M^-1 [-dRNEA/dq, -dRNEA/dv, I]: M, the bias and
+the RNEA Jacobians from one world-frame pass with the analytic derivatives of Carpentier & Mansard
+(as pinocchio's computeRNEADerivatives), M^-1 from a symbolic Cholesky factor;
 scripts/bench_dynamics.py measures it against plain `jacobian(aba)`.
 """
 
@@ -79,6 +80,37 @@ def force_cross(m: SX, f: SX) -> SX:
 def spatial_inertia(inertia: pin.Inertia) -> SX:
     """6x6 spatial inertia in Pinocchio's [linear; angular] order, about the body frame origin."""
     return _const(inertia.matrix())
+
+
+def _motion_cross_matrix(m: SX) -> SX:
+    """crm(m): crm(m) n = m x n for motions."""
+    v, w = m[:3], m[3:]
+    return ca.vertcat(ca.horzcat(skew(w), skew(v)), ca.horzcat(SX(3, 3), skew(w)))
+
+
+def _force_cross_matrix(m: SX) -> SX:
+    """crf(m): crf(m) f = m x* f for forces, = -crm(m)'."""
+    v, w = m[:3], m[3:]
+    return ca.vertcat(ca.horzcat(skew(w), SX(3, 3)), ca.horzcat(skew(v), skew(w)))
+
+
+def _momentum_matrix(h: SX) -> SX:
+    """The matrix of m -> m x* h (h a force or momentum)."""
+    f, n = h[:3], h[3:]
+    return ca.vertcat(ca.horzcat(SX(3, 3), -skew(f)), ca.horzcat(-skew(f), -skew(n)))
+
+
+def _world_inertia(placement: Placement, inertia: pin.Inertia) -> SX:
+    """6x6 spatial inertia of a body at `placement`, about the world origin in world axes, built
+    from mass, world centre of mass and rotated central inertia (cheaper than X^-T Y X^-1)."""
+    mass = float(inertia.mass)
+    c = placement.R @ _const(inertia.lever.reshape(3, 1)) + placement.p
+    central = placement.R @ _const(inertia.inertia) @ placement.R.T
+    C = skew(c)
+    return ca.vertcat(
+        ca.horzcat(mass * SX.eye(3), -mass * C),
+        ca.horzcat(mass * C, central - mass * (C @ C)),
+    )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -386,20 +418,77 @@ class SymbolicRobot:
             acc[i] = a_prime + S * qdd[idx]
         return ca.vertcat(*qdd)
 
+    def rnea_derivatives_expr(self, q: SX, v: SX, a: SX) -> tuple[SX, SX, SX, SX]:
+        """(tau, M, dtau/dq, dtau/dv) of RNEA in one world-frame forward / backward pass.
+
+        The analytic derivatives of Carpentier & Mansard (RSS 2018), as pinocchio's
+        computeRNEADerivatives: in world axes the joint columns J_j do not move with q_j's
+        descendants, so d/dq_j of a body's velocity, acceleration and force are cross products
+        with J_j, and each entry of the Jacobians is one dot product of a joint column with a
+        composite (subtree) quantity. M is a by-product (composite inertias times J). About a
+        third of the instructions of reverse-mode AD through RNEA plus CRBA.
+        """
+        n, nv = self.model.njoints, self.nv
+        world = self.joint_world_placements(q)
+        idx = [None] + [self.model.joints[i].idx_v for i in range(1, n)]
+        subtree = [[j for j in range(i, n) if self._is_ancestor(i, j)] for i in range(n)]
+        J, ov, oa = [None] * n, [SX(6, 1)] * n, [self.base_acceleration] + [None] * (n - 1)
+        dVdq, dAdq, dAdv = [None] * n, [None] * n, [None] * n
+        Y, dY, f = [SX(6, 6)] * n, [SX(6, 6)] * n, [SX(6, 1)] * n
+        for i in range(1, n):
+            lam, k = self.parents[i], idx[i]
+            J[i] = world[i].action() @ self.kinds[i - 1].subspace
+            ov[i] = ov[lam] + J[i] * v[k]
+            dJ = motion_cross(ov[i], J[i])
+            oa[i] = oa[lam] + J[i] * a[k] + dJ * v[k]  # with -gravity carried from the base
+            dVdq[i] = motion_cross(ov[lam], J[i])
+            dAdq[i] = motion_cross(oa[lam], J[i]) + motion_cross(ov[lam], dVdq[i])
+            dAdv[i] = dJ + dVdq[i]
+            Y[i] = _world_inertia(world[i], self.model.inertias[i])
+            h = Y[i] @ ov[i]
+            f[i] = Y[i] @ oa[i] + force_cross(ov[i], h)
+            # d(Y v)/dq-type variation of the inertia moving with ov, plus the momentum cross term
+            dY[i] = _force_cross_matrix(ov[i]) @ Y[i] - Y[i] @ _motion_cross_matrix(ov[i]) + _momentum_matrix(h)
+        tau, M = [None] * nv, SX(nv, nv)
+        dq, dv = SX(nv, nv), SX(nv, nv)
+        dFda, dFdq, dFdv, dYtJ = [None] * n, [None] * n, [None] * n, [None] * n
+        for i in range(n - 1, 0, -1):  # Y, dY, f are the subtree (composite) sums from here on
+            lam, k = self.parents[i], idx[i]
+            tau[k] = ca.dot(J[i], f[i]) + self.armature[k] * a[k]
+            dFda[i] = Y[i] @ J[i]
+            dFdq[i] = dY[i] @ dVdq[i] + Y[i] @ dAdq[i]
+            dFdv[i] = dY[i] @ J[i] + Y[i] @ dAdv[i]
+            dYtJ[i] = dY[i].T @ J[i]
+            for j in subtree[i]:
+                kj = idx[j]
+                M[k, kj] = M[kj, k] = ca.dot(J[i], dFda[j]) + (self.armature[k] if j == i else 0)
+                dq[k, kj] = ca.dot(J[i], dFdq[j])
+                dv[k, kj] = ca.dot(J[i], dFdv[j])
+                if j != i:
+                    dq[kj, k] = ca.dot(dFda[j], dAdq[i]) + ca.dot(dYtJ[j], dVdq[i])
+                    dv[kj, k] = ca.dot(dFda[j], dAdv[i]) + ca.dot(dYtJ[j], J[i])
+            dFdq[i] = dFdq[i] + force_cross(J[i], f[i])  # seen by the ancestors' rows
+            if lam > 0:
+                Y[lam], dY[lam], f[lam] = Y[lam] + Y[i], dY[lam] + dY[i], f[lam] + f[i]
+        return ca.vertcat(*tau), M, dq, dv
+
+    def _is_ancestor(self, i: int, j: int) -> bool:
+        while j > i:
+            j = self.parents[j]
+        return j == i
+
     def aba_derivatives_expr(self, q: SX, v: SX, tau: SX) -> tuple[SX, SX, SX, SX]:
         """(a, da/dq, da/dv, da/dtau) of the forward dynamics, with da/d(q, v) = -M^-1 dRNEA/d(q, v).
 
-        The Jacobians need M^-1 anyway, so a = M^-1 (tau - h(q, v)) reuses it instead of running
-        ABA (the same accelerations to rounding, checked against pinocchio.aba): M from CRBA and
-        M^-1 from its symbolic Cholesky factor, 4k fewer instructions than jacobian(ABA, tau) plus
-        ABA. The RNEA gradients are taken in reverse mode, one sweep per joint torque (13 % fewer
-        instructions than CasADi's forward choice).
+        One world-frame pass (rnea_derivatives_expr) gives M, the bias h = RNEA(q, v, 0) (the
+        pass at a = 0) and the RNEA Jacobians at a = M^-1 (tau - h), the ABA accelerations (to
+        rounding, checked against pinocchio.aba); M^-1 comes from its symbolic Cholesky factor.
+        40 % fewer instructions than CRBA plus reverse-mode AD through RNEA.
         """
-        minv = spd_inverse(self.crba_expr(q))
-        a = minv @ (tau - self.rnea_expr(q, v, SX.zeros(self.nv)))
-        rnea = self.rnea_expr(q, v, self.a)
-        qv = ca.vertcat(q, v)
-        drnea = ca.substitute(ca.vertcat(*[ca.gradient(rnea[i], qv).T for i in range(self.nv)]), self.a, a)
+        rnea, M, drnea_dq, drnea_dv = self.rnea_derivatives_expr(q, v, self.a)
+        minv = spd_inverse(M)
+        a = minv @ (tau - ca.substitute(rnea, self.a, SX.zeros(self.nv)))
+        drnea = ca.substitute(ca.horzcat(drnea_dq, drnea_dv), self.a, a)
         return a, -minv @ drnea[:, : self.nq], -minv @ drnea[:, self.nq :], minv
 
     # -- Functions (built on first use) ------------------------------------------------------------

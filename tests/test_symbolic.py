@@ -67,6 +67,25 @@ def test_crba_matches_pinocchio(robot, symbolic, samples):
         assert _relative_error(M[:, 7 * k : 7 * k + 7], reference) < 1e-9
 
 
+def test_world_frame_rnea_derivatives_match_pinocchio(robot, symbolic, samples):
+    """tau, M, dtau/dq, dtau/dv of the one-pass analytic algorithm = computeRNEADerivatives / crba."""
+    s = symbolic
+    tau, M, dq, dv = s.rnea_derivatives_expr(s.q, s.v, s.a)
+    function = ca.Function("rnea_derivatives", [s.q, s.v, s.a], [tau, M, dq, dv])
+    q, v, _, a = samples
+    tau, M, dq, dv = _batched(function, q, v, a)
+    model, data = robot.model, robot.model.createData()
+    n = robot.nv
+    for k in range(0, SAMPLES, 2):
+        block = slice(n * k, n * k + n)
+        pin.computeRNEADerivatives(model, data, q[k], v[k], a[k])
+        assert _relative_error(dq[:, block], data.dtau_dq) < 1e-9
+        assert _relative_error(dv[:, block], data.dtau_dv) < 1e-9
+        reference = np.triu(data.M) + np.triu(data.M, 1).T
+        assert _relative_error(M[:, block], reference) < 1e-9
+        assert _relative_error(tau[:, k], pin.rnea(model, data, q[k], v[k], a[k])) < 1e-9
+
+
 def test_aba_derivatives_match_pinocchio(robot, symbolic, samples):
     q, v, tau, _ = samples
     data = robot.model.createData()
