@@ -94,6 +94,11 @@ def _residual_weights(terms: CostTerms, scale: float, nq: int) -> tuple[float, n
     return goal, state, control
 
 
+def _diagonal(weights: np.ndarray) -> ca.SX:
+    """diag(weights) with zero weights as structural zeros."""
+    return ca.SX(ca.diag(ca.sparsify(ca.DM(weights))))
+
+
 class OCP:
     """The OCP of one scenario: sizes, parameter layout, and node Functions with their derivatives."""
 
@@ -144,12 +149,21 @@ class OCP:
         return log6_jacobian(*self._goal_error(q, p)) @ self.symbolic.frame_jacobian_expr(q, self.robot.ee_frame_id)
 
     def _residual_jacobians(self, x, u, p, terminal: bool):
-        """(r, dr/dx, dr/du) of _residual: the goal rows (first 6) analytic, the rest by AD."""
+        """(r, dr/dx, dr/du) of _residual, every block analytic: the goal rows, the diagonal state
+        rows, and the control rows u - g(q) with dg/dq from the world-frame RNEA pass at v = a = 0
+        (which shares its kinematics with the dynamics derivatives)."""
         r = self._residual(x, u, p, terminal)
-        w_goal = _residual_weights(self.scenario.ocp.terminal if terminal else self.scenario.ocp.running, 1.0 if terminal else self.dt, self.nq)[0]
-        goal_rows = ca.horzcat(w_goal * self._goal_residual_jacobian(x[: self.nq], p), ca.SX(6, self.nx - self.nq))
-        Jx = ca.vertcat(goal_rows, ca.jacobian(r[6:], x))
-        return r, Jx, (None if terminal else ca.jacobian(r, u))
+        terms = self.scenario.ocp.terminal if terminal else self.scenario.ocp.running
+        w_goal, w_state, w_control = _residual_weights(terms, 1.0 if terminal else self.dt, self.nq)
+        q, nv = x[: self.nq], self.nx - self.nq
+        rows = [ca.horzcat(w_goal * self._goal_residual_jacobian(q, p), ca.SX(6, nv)), _diagonal(w_state)]
+        if terminal:
+            return r, ca.vertcat(*rows), None
+        zero = ca.SX.zeros(self.nq)
+        dg_dq = self.symbolic.rnea_derivatives_expr(q, zero, zero)[2]
+        rows.append(ca.horzcat(-_diagonal(w_control) @ dg_dq, ca.SX(self.nq, nv)))
+        Ju = ca.vertcat(ca.SX(6 + self.nx, self.nu), _diagonal(w_control))
+        return r, ca.vertcat(*rows), Ju
 
     def _residual(self, x, u, p, terminal: bool):
         terms = self.scenario.ocp.terminal if terminal else self.scenario.ocp.running
@@ -158,7 +172,7 @@ class OCP:
         q = x[: self.nq]
         parts = [w_goal * self._goal_residual(q, p), w_state * (x - p[self.layout.x_ref])]
         if not terminal:
-            parts.append(w_control * (u - self.symbolic.rnea_expr(q, ca.SX.zeros(self.nq), ca.SX.zeros(self.nq))))
+            parts.append(w_control * (u - self.symbolic.rnea_derivatives_expr(q, ca.SX.zeros(self.nq), ca.SX.zeros(self.nq))[0]))
         return ca.vertcat(*parts)
 
     def _distance_expr(self, x, p):
