@@ -35,7 +35,7 @@ struct csqp_sqp {
     double *lbu, *ubu, *lbx, *ubx;
     double *g;               /* N x ng: g at nodes 1..N */
     double *gt;              /* N x ng: g at the line-search trial point */
-    double *scratch;         /* one node's f / g / C where the QP has no slot */
+    double *scratch;         /* node 0's g / C (not constraints), the KKT gradients, or K */
     int *ng;                 /* N+1 */
     csqp_qp_dims dims, dims_elastic;
     csqp_qp_ws *qp, *qp_elastic;
@@ -170,7 +170,7 @@ csqp_sqp *csqp_sqp_create(const csqp_model *m)
     s->w = dalloc(ngt, &fail);
     s->g = dalloc(ngt, &fail);
     s->gt = dalloc(ngt, &fail);
-    node_scratch = (size_t)nx + ng + (size_t)ng * nx; /* one node's f, g, C */
+    node_scratch = (size_t)ng + (size_t)ng * nx + nu + nx; /* room for node 0's g and C, and the KKT's */
     s->scratch = dalloc(node_scratch > (size_t)nu * nx ? node_scratch : (size_t)nu * nx, &fail); /* or K */
     s->filter_cost = dalloc(CSQP_MAX_ITER_CAP + 2, &fail);
     s->filter_h = dalloc(CSQP_MAX_ITER_CAP + 2, &fail);
@@ -395,8 +395,8 @@ static void running_qp_io(csqp_sqp *s, int t, const double **arg, double **res, 
     res[1] = s->A + t * nx * nx, res[2] = s->B + t * nx * nu;
     res[3] = s->Q + t * nx * nx, res[4] = s->S + t * nu * nx, res[5] = s->R + t * nu * nu;
     res[6] = s->q + t * nx, res[7] = s->r + t * nu;
-    res[8] = t ? s->g + (t - 1) * ng : s->scratch + nx;
-    res[9] = t ? s->C + (t - 1) * ng * nx : s->scratch + nx + ng;
+    res[8] = t ? s->g + (t - 1) * ng : s->scratch;
+    res[9] = t ? s->C + (t - 1) * ng * nx : s->scratch + ng;
     res[10] = cost;
 }
 
@@ -562,7 +562,7 @@ static int eval_merit(csqp_sqp *s, double *cost, violation *v)
             }
             arg[0] = s->Xt + k * nx, arg[1] = s->Ut + k * nu, arg[2] = s->p;
             res[0] = s->lane_f + l * nx, res[1] = s->lane_cost + l;
-            res[2] = k ? s->gt + (k - 1) * ng : s->scratch + nx; /* node 0's rows are not constraints */
+            res[2] = k ? s->gt + (k - 1) * ng : s->scratch; /* node 0's rows are not constraints */
         }
         if (m->run_merit_lanes.eval(s->lane_arg, s->lane_res))
             return CSQP_ERR_EVAL;
