@@ -4,6 +4,7 @@ width the preprocessor can pick (4 with AVX, 2 with SSE2, 1 without the vector e
 from __future__ import annotations
 
 import ctypes
+import shutil
 import subprocess
 from pathlib import Path
 
@@ -23,14 +24,16 @@ def _have_avx2() -> bool:
     return cpuinfo.exists() and " avx2" in cpuinfo.read_text()
 
 
-def _build(function: ca.Function, directory: Path, flags: str) -> ctypes.CDLL:
+def _build(function: ca.Function, directory: Path, flags: str, compiler: str | None = None) -> ctypes.CDLL:
     directory.mkdir(parents=True, exist_ok=True)
     _write_function(function, directory)
     write_lanes(function, directory)
     library = directory / f"lib{function.name()}.so"
     sources = [str(directory / f"{function.name()}.c"), str(directory / f"{lanes_name(function)}.c")]
-    command = [find_compiler(), "-O2", "-ffp-contract=off", "-std=c99", "-Wall", "-Wextra", "-Werror", "-Wno-unused-parameter",
-               "-Wno-unused-variable", "-Wno-unused-but-set-variable", "-Wno-maybe-uninitialized",
+    compiler = compiler or find_compiler()
+    quiet = ["-Wno-unknown-warning-option"] if "clang" in Path(compiler).name else ["-Wno-maybe-uninitialized"]
+    command = [compiler, "-O2", "-ffp-contract=off", "-std=c99", "-Wall", "-Wextra", "-Werror", "-Wno-unused-parameter",
+               "-Wno-unused-variable", "-Wno-unused-but-set-variable", *quiet,
                *flags.split(), "-shared", "-fPIC", "-o", str(library), *sources, "-lm"]  # fmt: skip
     subprocess.run(command, check=True, capture_output=True, text=True)
     return ctypes.CDLL(str(library))
@@ -57,10 +60,10 @@ def _lanes(lib: ctypes.CDLL, function: ca.Function, lane_inputs: list[list[np.nd
     return lane_outputs
 
 
-def _check(function: ca.Function, tmp_path: Path, flags: str, draw, rtol: float) -> None:
+def _check(function: ca.Function, tmp_path: Path, flags: str, draw, rtol: float, compiler: str | None = None) -> None:
     if "avx" in flags and not _have_avx2():
         pytest.skip("no AVX2 on this machine")
-    lib = _build(function, tmp_path / (flags.strip("-").replace(" ", "_") or "sse2"), flags)
+    lib = _build(function, tmp_path / (flags.strip("-").replace(" ", "_") or "sse2"), flags, compiler)
     width = lib[f"{lanes_name(function)}_width"]()
     assert width == WIDTHS[flags]
     for _ in range(5):
@@ -85,9 +88,7 @@ def _every_operation() -> ca.Function:
     return ca.Function("every_op", [x], [ca.vertcat(*exprs)])
 
 
-@pytest.mark.parametrize("flags", list(WIDTHS))
-def test_every_operation_matches_the_scalar_function(tmp_path, flags):
-    rng = np.random.default_rng(7)
+def _draw_every_operation_inputs(rng: np.random.Generator):
     specials = np.array([0.0, -0.0, 1.0, -1.0, 0.5, 3.0])
 
     def draw() -> list[np.ndarray]:
@@ -97,7 +98,20 @@ def test_every_operation_matches_the_scalar_function(tmp_path, flags):
             x[2] = x[0] if rng.random() < 0.5 else x[2]
         return [x]
 
-    _check(_every_operation(), tmp_path, flags, draw, rtol=1e-15)
+    return draw
+
+
+@pytest.mark.parametrize("flags", list(WIDTHS))
+def test_every_operation_matches_the_scalar_function(tmp_path, flags):
+    _check(_every_operation(), tmp_path, flags, _draw_every_operation_inputs(np.random.default_rng(7)), rtol=1e-15)
+
+
+@pytest.mark.skipif(shutil.which("clang") is None, reason="clang is not installed")
+@pytest.mark.parametrize("flags", list(WIDTHS))
+def test_every_operation_with_clang(tmp_path, flags):
+    """The emitted vector code is the GCC extension subset Clang accepts too."""
+    _check(_every_operation(), tmp_path, flags, _draw_every_operation_inputs(np.random.default_rng(8)), rtol=1e-15,
+           compiler=shutil.which("clang"))  # fmt: skip
 
 
 @pytest.mark.parametrize("flags", list(WIDTHS))
