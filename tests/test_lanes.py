@@ -138,3 +138,12 @@ def test_a_function_without_vector_form_evaluates_one_node_per_call(tmp_path):
     assert lib[f"{lanes_name(function)}_width"]() == 1
     x0 = np.array([0.3, -1.0, 2.0])
     np.testing.assert_allclose(_lanes(lib, function, [[x0]])[0][0], np.sin(x0) * (x0 @ x0), rtol=1e-15)
+
+
+def test_an_instruction_without_vector_form_falls_back_to_one_node_per_call(tmp_path):
+    x = ca.SX.sym("x", 2)
+    function = ca.Function("erf_fn", [x], [ca.erf(x[0]) * x[1]])  # erf has no lane translation
+    lib = _build(function, tmp_path, "")
+    assert lib[f"{lanes_name(function)}_width"]() == 1
+    x0 = np.array([0.4, -2.0])
+    np.testing.assert_allclose(_lanes(lib, function, [[x0]])[0][0], _scalar(lib, function, [x0])[0], rtol=1e-15)
