@@ -675,9 +675,12 @@ static int qp_solve(csqp_sqp *s, int elastic, int *iterations)
 {
     csqp_qp_data d;
     csqp_qp_stats st;
+    csqp_qp_settings settings;
     int ret;
     memset(&st, 0, sizeof st); /* hist = NULL: no per-iteration history */
     qp_data(s, elastic, &d);
+    csqp_qp_default_settings(&settings);
+    settings.objective = 0; /* the SQP measures its own cost */
     ret = -1;
     if (!elastic && s->qp_guess) {
         /* Warm start: the last hard QP's multipliers with a zero primal step (the QPs of
@@ -685,15 +688,14 @@ static int qp_solve(csqp_sqp *s, int elastic, int *iterations)
          * 1e-3 rather than the QP's default 1e-2. Measured on the closed loop: 1.6x (RTI
          * 1.8x) faster than cold QPs; a failed warm start is retried cold. */
         csqp_qp_sol guess = s->sol;
-        csqp_qp_settings settings;
-        csqp_qp_default_settings(&settings);
-        settings.warm_thr = 1e-3;
+        csqp_qp_settings warm = settings;
+        warm.warm_thr = 1e-3;
         guess.u = guess.x = guess.s = NULL;
-        ret = csqp_qp_solve(s->qp, &d, &settings, &guess, &s->sol, &st);
+        ret = csqp_qp_solve(s->qp, &d, &warm, &guess, &s->sol, &st);
         *iterations += ret >= 0 ? st.iter : 0;
     }
     if (ret != CSQP_QP_SOLVED) {
-        ret = csqp_qp_solve(elastic ? s->qp_elastic : s->qp, &d, NULL, NULL, &s->sol, &st);
+        ret = csqp_qp_solve(elastic ? s->qp_elastic : s->qp, &d, &settings, NULL, &s->sol, &st);
         *iterations += ret >= 0 ? st.iter : 0;
     }
     s->last_qp = elastic;

@@ -236,6 +236,7 @@ void csqp_qp_default_settings(csqp_qp_settings *set)
     set->tol_comp = 1e-8;
     set->mu0 = 1.0;
     set->warm_thr = 1e-2;
+    set->objective = 1;
 }
 
 /* ------------------------------------------------------------ validation */
@@ -1158,7 +1159,7 @@ int csqp_qp_solve(csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_settin
         stats->res_stat = res_stat;
         stats->res_eq = res_eq;
         stats->res_comp = res_comp;
-        stats->obj = objective(ws, data);
+        stats->obj = set.objective ? objective(ws, data) : NAN;
     }
     return status;
 }

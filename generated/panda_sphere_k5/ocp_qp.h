@@ -88,11 +88,12 @@ typedef struct {
     double tol_comp; /* max_k t_k lam_k, default 1e-8 */
     double mu0;      /* cold start: slack t = max(residual, 1), lam = mu0 / t; default 1 */
     double warm_thr; /* warm start: t, lam clipped from below to this; default 1e-2 */
+    int objective;   /* compute stats->obj (a pass over the data); default 1 */
 } csqp_qp_settings;
 
 typedef struct {
     int status, iter;
-    double res_stat, res_eq, res_comp, obj;
+    double res_stat, res_eq, res_comp, obj; /* obj: NaN unless settings.objective */
     /* optional per-iteration history, caller-owned: hist_cap rows of
      * CSQP_QP_HIST_COLS doubles (res_stat, res_eq, res_comp, alpha, sigma) */
     double *hist;
