@@ -159,8 +159,7 @@ class OCP:
         rows = [ca.horzcat(w_goal * self._goal_residual_jacobian(q, p), ca.SX(6, nv)), _diagonal(w_state)]
         if terminal:
             return r, ca.vertcat(*rows), None
-        zero = ca.SX.zeros(self.nq)
-        dg_dq = self.symbolic.rnea_derivatives_expr(q, zero, zero)[2]
+        dg_dq = self.symbolic.gravity_expr(q)[1]
         rows.append(ca.horzcat(-_diagonal(w_control) @ dg_dq, ca.SX(self.nq, nv)))
         Ju = ca.vertcat(ca.SX(6 + self.nx, self.nu), _diagonal(w_control))
         return r, ca.vertcat(*rows), Ju
@@ -172,7 +171,7 @@ class OCP:
         q = x[: self.nq]
         parts = [w_goal * self._goal_residual(q, p), w_state * (x - p[self.layout.x_ref])]
         if not terminal:
-            parts.append(w_control * (u - self.symbolic.rnea_derivatives_expr(q, ca.SX.zeros(self.nq), ca.SX.zeros(self.nq))[0]))
+            parts.append(w_control * (u - self.symbolic.gravity_expr(q)[0]))
         return ca.vertcat(*parts)
 
     def _distance_expr(self, x, p):

@@ -1,7 +1,8 @@
 """Rigid-body algorithms in CasADi SX, written from the pinocchio.Model data.
 
-pin 4 ships no `pinocchio.casadi`, so frame placements, RNEA, CRBA, ABA, the SE(3) log and the
-semi-implicit Euler step are written here over (R, p) pairs and 6-vectors in Pinocchio's
+pin 4 ships no `pinocchio.casadi`, so frame placements, RNEA with its analytic derivatives (one
+world-frame pass that also gives M and g(q)), ABA, the SE(3) log and the semi-implicit Euler step
+are written here over (R, p) pairs and 6-vectors in Pinocchio's
 [linear; angular] order. Every function is checked against Pinocchio in tests/test_symbolic.py.
 
 The forward-dynamics Jacobian is assembled as M^-1 [-dRNEA/dq, -dRNEA/dv, I]: M, the bias and
@@ -338,51 +339,6 @@ class SymbolicRobot:
         return ca.vertcat(placement.R.T @ jacobian[:3, :], placement.R.T @ jacobian[3:, :])
 
     # -- dynamics -------------------------------------------------------------------------------
-    def rnea_expr(self, q: SX, v: SX, a: SX) -> SX:
-        """Recursive Newton-Euler with armature: tau = M(q) a + C(q, v) v + g(q)."""
-        n = self.model.njoints
-        local = self.parent_from_joint(q)
-        vel = [SX(6, 1)] * n
-        acc = [self.base_acceleration] + [None] * (n - 1)
-        force = [SX(6, 1)] * n
-        for i, kind in enumerate(self.kinds, start=1):
-            S, lam, idx = kind.subspace, self.parents[i], self.model.joints[i].idx_v
-            X = local[i].inverse_action()
-            vJ = S * v[idx]
-            vel[i] = X @ vel[lam] + vJ
-            acc[i] = X @ acc[lam] + S * a[idx] + motion_cross(vel[i], vJ)
-            force[i] = self.inertias[i] @ acc[i] + force_cross(vel[i], self.inertias[i] @ vel[i])
-        tau = [None] * self.nv
-        for i in range(n - 1, 0, -1):
-            S, lam, idx = self.kinds[i - 1].subspace, self.parents[i], self.model.joints[i].idx_v
-            tau[idx] = ca.dot(S, force[i]) + self.armature[idx] * a[idx]
-            if lam > 0:
-                force[lam] = force[lam] + local[i].inverse_action().T @ force[i]
-        return ca.vertcat(*tau)
-
-    def crba_expr(self, q: SX) -> SX:
-        """Joint-space inertia M(q) with armature, by composite rigid bodies."""
-        n = self.model.njoints
-        local = self.parent_from_joint(q)
-        composite = list(self.inertias)
-        M = SX(self.nv, self.nv)
-        for i in range(n - 1, 0, -1):
-            lam = self.parents[i]
-            if lam > 0:
-                X = local[i].inverse_action()
-                composite[lam] = composite[lam] + X.T @ composite[i] @ X
-        for i in range(1, n):
-            idx = self.model.joints[i].idx_v
-            F = composite[i] @ self.kinds[i - 1].subspace
-            M[idx, idx] = ca.dot(self.kinds[i - 1].subspace, F) + self.armature[idx]
-            j = i
-            while self.parents[j] > 0:
-                F = local[j].inverse_action().T @ F
-                j = self.parents[j]
-                jdx = self.model.joints[j].idx_v
-                M[idx, jdx] = M[jdx, idx] = ca.dot(self.kinds[j - 1].subspace, F)
-        return M
-
     def aba_expr(self, q: SX, v: SX, tau: SX) -> SX:
         """Articulated-body algorithm (Featherstone) with armature added to each joint's D_i."""
         n = self.model.njoints
@@ -472,6 +428,13 @@ class SymbolicRobot:
                 Y[lam], dY[lam], f[lam] = Y[lam] + Y[i], dY[lam] + dY[i], f[lam] + f[i]
         return ca.vertcat(*tau), M, dq, dv
 
+    def gravity_expr(self, q: SX) -> tuple[SX, SX]:
+        """(g(q), dg/dq): the world-frame pass at v = a = 0, sharing its kinematics with the
+        dynamics derivatives of the same node."""
+        zero = SX.zeros(self.nv)
+        tau, _, dtau_dq, _ = self.rnea_derivatives_expr(q, zero, zero)
+        return tau, dtau_dq
+
     def _is_ancestor(self, i: int, j: int) -> bool:
         while j > i:
             j = self.parents[j]
@@ -494,16 +457,18 @@ class SymbolicRobot:
     # -- Functions (built on first use) ------------------------------------------------------------
     @cached_property
     def rnea(self) -> ca.Function:
-        return ca.Function("rnea", [self.q, self.v, self.a], [self.rnea_expr(self.q, self.v, self.a)], ["q", "v", "a"], ["tau"])
+        tau = self.rnea_derivatives_expr(self.q, self.v, self.a)[0]
+        return ca.Function("rnea", [self.q, self.v, self.a], [tau], ["q", "v", "a"], ["tau"])
 
     @cached_property
     def gravity(self) -> ca.Function:
-        zero = SX.zeros(self.nv)
-        return ca.Function("gravity", [self.q], [self.rnea_expr(self.q, zero, zero)], ["q"], ["g"])
+        return ca.Function("gravity", [self.q], [self.gravity_expr(self.q)[0]], ["q"], ["g"])
 
     @cached_property
     def crba(self) -> ca.Function:
-        return ca.Function("crba", [self.q], [self.crba_expr(self.q)], ["q"], ["M"])
+        """Joint-space inertia M(q) with armature (the composite inertias of the world-frame pass)."""
+        zero = SX.zeros(self.nv)
+        return ca.Function("crba", [self.q], [self.rnea_derivatives_expr(self.q, zero, zero)[1]], ["q"], ["M"])
 
     @cached_property
     def aba(self) -> ca.Function:

@@ -13,8 +13,9 @@
 #include <string.h>
 #include <time.h>
 
-#define LANE_IN 3   /* run_qp and run_merit: (x, u, p) */
-#define LANE_OUT 11 /* run_qp: f, A, B, Q, S, R, q, r, g, C, cost (run_merit: f, cost, g) */
+#define LANE_IN 3        /* run_qp and run_merit: (x, u, p) */
+#define LANE_OUT 11       /* run_qp: f, A, B, Q, S, R, q, r, g, C, cost */
+#define LANE_OUT_MERIT 3  /* run_merit: f, cost, g */
 
 struct csqp_sqp {
     const csqp_model *m;
@@ -555,9 +556,9 @@ static int eval_merit(csqp_sqp *s, double *cost, violation *v)
         for (l = 0; l < L; ++l) {
             const int k = t + l;
             const double **arg = s->lane_arg + l * LANE_IN;
-            double **res = s->lane_res + l * 3;
+            double **res = s->lane_res + l * LANE_OUT_MERIT;
             if (k >= N) {
-                padding_lane(s, l, 3);
+                padding_lane(s, l, LANE_OUT_MERIT);
                 continue;
             }
             arg[0] = s->Xt + k * nx, arg[1] = s->Ut + k * nu, arg[2] = s->p;
