@@ -35,8 +35,8 @@ typedef struct {
     const double *x_lb, *x_ub;               /* nx each, NULL: no state bounds */
     const double *u_lb, *u_ub;               /* nu each, NULL: no control bounds */
     const double *p_default;                 /* np */
-    csqp_fn run_qp, term_qp, run_merit, term_merit, gravity;
-    csqp_lanes_fn run_qp_lanes, run_merit_lanes; /* the sweeps over running nodes 1..N-1 / 0..N-1 */
+    csqp_fn term_qp, term_merit, gravity;
+    csqp_lanes_fn run_qp_lanes, run_merit_lanes; /* the running nodes, in lane batches */
 } csqp_model;
 
 /* Status (>= 0) and error codes (< 0); NAME.h repeats them under its prefix. */

@@ -44,7 +44,7 @@ struct csqp_sqp {
     int qp_guess; /* s->sol holds hard-QP multipliers to warm-start the next hard QP */
     csqp_qp_sol sol;
 
-    /* CasADi work memory, sized for the largest function */
+    /* CasADi work memory of the scalar calls (terminal node, gravity), sized for the largest */
     const double **arg;
     double **res;
     int *iw;
@@ -112,7 +112,7 @@ static int off_nu_x(const csqp_model *m) { return off_nu_u(m) + (m->u_lb ? m->N 
 csqp_sqp *csqp_sqp_create(const csqp_model *m)
 {
     csqp_sqp *s;
-    const csqp_fn *fns[5];
+    const csqp_fn *fns[3];
     int sz_arg = 0, sz_res = 0, sz_iw = 0, sz_w = 0, i, t, fail = 0;
     int N, nx, nu, ng, ngt, flags = 0;
     size_t node_scratch;
@@ -130,9 +130,9 @@ csqp_sqp *csqp_sqp_create(const csqp_model *m)
     s->status = CSQP_MAX_ITER;
     s->n_duals = off_nu_x(m) + (m->x_lb ? N * nx : 0);
 
-    fns[0] = &m->run_qp, fns[1] = &m->term_qp, fns[2] = &m->run_merit;
-    fns[3] = &m->term_merit, fns[4] = &m->gravity;
-    for (i = 0; i < 5; ++i) {
+    /* CasADi work memory of the scalar calls (the lane functions carry their own) */
+    fns[0] = &m->term_qp, fns[1] = &m->term_merit, fns[2] = &m->gravity;
+    for (i = 0; i < 3; ++i) {
         int a, r, iw, w;
         fns[i]->work(&a, &r, &iw, &w);
         sz_arg = a > sz_arg ? a : sz_arg, sz_res = r > sz_res ? r : sz_res;
