@@ -62,6 +62,8 @@ class Simulator:
             for j, og in enumerate(self._geometries[1])
         ]
         self._request = coal.DistanceRequest()
+        # One result, cleared before every query: coal keeps the minimum over calls, so a result
+        # reused without clear() would report the closest pair seen so far for every later pair.
         self._result = coal.DistanceResult()
         self._distances = np.zeros((len(robot.capsules), len(self._obstacles)))
         self.reset(scenario.q0, scenario.v0)
@@ -154,4 +156,5 @@ class Simulator:
             tf.setTransform(placement.rotation, placement.translation)
         capsule_tf, obstacle_tf, request, result = self._capsule_tf, self._obstacle_tf, self._request, self._result
         for i, j, compute in self._pairs:
+            result.clear()
             self._distances[i, j] = compute(capsule_tf[i], obstacle_tf[j], request, result)

@@ -165,3 +165,49 @@ def test_bad_reset_and_variant(robot, scenario):
         sim.reset(scenario.q0, np.full(7, np.nan))
     with pytest.raises(KeyError, match="variant"):
         Simulator(robot, scenario, "no_such_variant")
+
+
+def _fresh_coal_distances(robot, obstacles, q, poses) -> np.ndarray:
+    """Every capsule-obstacle distance from a new coal request and result per query."""
+    data = robot.model.createData()
+    pin.forwardKinematics(robot.model, data, q)
+    out = np.zeros((len(robot.capsules), len(obstacles)))
+    for i, (capsule, placement) in enumerate(zip(robot.capsules, capsule_placements(robot, data))):
+        for j, (obstacle, pose) in enumerate(zip(obstacles, poses)):
+            out[i, j] = coal.distance(
+                capsule.spec.shape.to_coal(),
+                coal.Transform3s(placement.rotation, placement.translation),
+                obstacle.shape.to_coal(),
+                coal.Transform3s(pose[3:].reshape(3, 3, order="F"), pose[:3]),
+                coal.DistanceRequest(),
+                coal.DistanceResult(),
+            )
+    return out
+
+
+def test_gjk_pair_distances_are_fresh_at_every_sample(robot, scenario):
+    """Regression: coal keeps the minimum over calls in a reused DistanceResult, so one
+    penetrating GJK/EPA pair used to leak its distance into every later query."""
+    import dataclasses
+
+    from csqp.scenario import Obstacle
+    from csqp.shapes import Box, Cylinder, Ellipsoid
+
+    data = robot.model.createData()
+    pin.forwardKinematics(robot.model, data, scenario.q0)
+    hand = data.oMi[robot.capsules[-1].joint_id] * robot.capsules[-1].placement_in_joint
+    sweep = Motion(type="sinusoid", axis=np.array([1.0, 0.0, 0.0]), amplitude=0.3, period=0.2)
+    obstacles = (
+        Obstacle("inside", Box((0.2, 0.2, 0.2)), hand.translation.copy(), np.zeros(3), Motion()),
+        Obstacle("far", Box((0.2, 0.1, 0.3)), np.array([1.5, 0.0, 0.5]), np.zeros(3), Motion()),
+        Obstacle("moving", Cylinder(0.05, 0.2), hand.translation + [0.0, 0.3, 0.0], np.array([0.3, 0.0, 0.0]), sweep),
+        Obstacle("ellipsoid", Ellipsoid((0.1, 0.05, 0.08)), np.array([0.0, 0.7, 0.6]), np.zeros(3), Motion()),
+    )
+    scene = dataclasses.replace(scenario, obstacles=obstacles)
+    sim = Simulator(robot, scene)
+    assert sim.true_distances()[-1, 0] < 0  # the hand's capsule is inside the first box
+    for k in range(60):
+        expected = _fresh_coal_distances(robot, obstacles, sim.q, sim.obstacle_poses())
+        np.testing.assert_allclose(sim.true_distances(), expected, atol=1e-9, err_msg=f"sample {k}")
+        sim.step(compensation(robot, sim.q, sim.v) + 2.0 * np.sin(0.1 * k))
+    assert sim.true_distances()[:, 1].min() > 0.5  # the far box stays far, whatever came before
