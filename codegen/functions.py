@@ -78,7 +78,7 @@ def node_functions(ocp: OCP, name: str, coal_external: CoalExternals | None = No
     )
 
     r_run, r_term = ocp.cost_residuals
-    distance = ocp.distances(x[: ocp.nq], p[ocp.layout.obstacles]) - p[ocp.layout.eps] if ocp.ng else ca.SX(0, 1)
+    distance = ocp.constraint.value(x, p, ocp.distance_source) if ocp.ng else ca.SX(0, 1)
     run_merit = ca.Function(
         f"{name}_run_merit",
         [x, u, p],
@@ -168,7 +168,6 @@ def _coal_node_functions(ocp: OCP, name: str, external: CoalExternals | None) ->
     from codegen.coal_external import signature_external
 
     external = external or signature_external()
-    nq, nv = ocp.nq, ocp.nx - ocp.nq
     x, u, p = ca.SX.sym("x", ocp.nx), ca.SX.sym("u", ocp.nu), ca.SX.sym("p", ocp.layout.size)
     run_jacobians, term_jacobians = ocp.residual_jacobians
     (f, A), B = ocp.dynamics_jacobians(x, u)
@@ -186,13 +185,16 @@ def _coal_node_functions(ocp: OCP, name: str, external: CoalExternals | None) ->
     geometry, geometry_jac = _geometry(ocp, name)
 
     X, U, P = ca.MX.sym("x", ocp.nx), ca.MX.sym("u", ocp.nu), ca.MX.sym("p", ocp.layout.size)
-    q, po, eps = X[:nq], P[ocp.layout.obstacles], P[ocp.layout.eps]
+
+    def source(q, po, with_jacobian: bool):
+        return _distances(ocp, geometry_jac if with_jacobian else geometry, external, q, po, with_jacobian)
 
     def constraint_terms(with_jacobian: bool, scale: float):
         """(g, C) of the hard form, or (penalty cost, Q and q increments) of the penalty form."""
-        d, D = _distances(ocp, geometry_jac if with_jacobian else geometry, external, q, po, with_jacobian)
-        g = d - eps
-        C = ca.horzcat(D, ca.MX.zeros(ocp.K, nv)) if with_jacobian else None
+        if with_jacobian:
+            g, C = ocp.constraint.value_and_jacobian(X, P, source)
+        else:
+            g, C = ocp.constraint.value(X, P, source), None
         if ocp.hard:
             return g, C, None
         # sqrt(W scale) min(g, 0), as OCP._penalty_residual; its x-Jacobian is C on the active rows.
@@ -233,7 +235,7 @@ def _coal_node_functions(ocp: OCP, name: str, external: CoalExternals | None) ->
         cost, g = cost + penalty, ca.MX(0, 1)
     term_merit = ca.Function(f"{name}_term_merit", [X, P], [_dense(cost), _dense(g)], ["x", "p"], ["cost", "g"])
 
-    qs = ca.SX.sym("q", nq)
+    qs = ca.SX.sym("q", ocp.nq)
     gravity = ca.Function(f"{name}_gravity", [qs], [_dense(ocp.gravity(qs))], ["q"], ["u"], _OPTIONS)
     ee = ocp.symbolic.frame_world_placement(qs, ocp.robot.ee_frame_id).p
     ee_position = ca.Function(f"{name}_ee", [qs], [_dense(ee)], ["q"], ["position"], _OPTIONS)

@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+from csqp.constraints import SAFETY_FORMS
+from csqp.prediction import PREDICTORS
 from csqp.scenario import DEFAULT_SCENARIO, ScenarioError
 
 
@@ -50,6 +52,7 @@ def _simulate(args: argparse.Namespace) -> int:
         scenario=args.scenario, variant=args.variant, solver=args.solver, K=args.pairs, eps=args.eps,
         profile=args.profile, penalty=args.penalty, duration=args.duration, time_budget=args.budget, out=out,
         animation=not args.no_animation, feedback=args.feedback, prepare_ahead=args.prepare_ahead,
+        safety=args.safety, safety_samples=args.safety_samples, predictor=args.predictor,
     )  # fmt: skip
     _print_summary(simulate(request), out)
     return 0
@@ -91,6 +94,13 @@ def _generate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_safety_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--safety", default="nodes", choices=SAFETY_FORMS,
+                        help="collision rows: at the nodes only (the paper, CSQP), swept (d >= eps guaranteed on the "
+                             "planned path between nodes) or sampled (denser samples, no bound)")
+    parser.add_argument("--safety-samples", type=int, default=1, help="pieces per interval of the swept / sampled forms")
+
+
 def _add_simulate_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO)
     parser.add_argument("--variant", default="static", help="static, moving_obstacle or ee_push (scenario variants)")
@@ -106,6 +116,10 @@ def _add_simulate_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-animation", action="store_true")
     parser.add_argument("--feedback", action="store_true",
                         help="between MPC updates, correct the torque at 1 kHz with the solver's gain (native)")
+    _add_safety_arguments(parser)
+    parser.add_argument("--predictor", default="velocity", choices=PREDICTORS,
+                        help="obstacle poses over the horizon: constant velocity fitted to the measured poses "
+                             "(default), held as measured (static), or the scenario's own law (oracle, comparison only)")
     parser.add_argument("--prepare-ahead", action="store_true",
                         help="evaluate the next step's nodes 1..N between MPC updates (native): the solve "
                              "times are then the feedback latency, the preparation is not in them")

@@ -9,6 +9,7 @@ from pathlib import Path
 from csqp import report
 from csqp.mpc import MpcController, run_closed_loop, stderr_progress
 from csqp.ocp import OCP, OcpOptions
+from csqp.prediction import make_predictor
 from csqp.robot import load_panda
 from csqp.scenario import load
 from csqp.solver import Solver
@@ -32,6 +33,9 @@ class SimulationRequest:
     animation: bool = True
     feedback: bool = False  # 1 kHz feedback with the solver's gain between MPC updates (native)
     prepare_ahead: bool = False  # run the solver's preparation phase between steps (native): solve time = latency
+    safety: str = "nodes"  # collision rows: csqp.constraints.SAFETY_FORMS
+    safety_samples: int = 1
+    predictor: str = "velocity"  # obstacle prediction over the horizon: csqp.prediction.PREDICTORS
 
 
 def make_solver(ocp: OCP, kind: str, tolerance: float) -> Solver:
@@ -54,11 +58,13 @@ def simulate(request: SimulationRequest, progress=stderr_progress) -> dict:
     profile = request.profile or scenario.solver.default_profile
     if profile not in scenario.solver.profiles:
         raise ValueError(f"unknown profile {profile!r}; valid: {sorted(scenario.solver.profiles)}")
-    ocp = OCP(scenario, robot, OcpOptions(K=request.K, penalty_weight=request.penalty))
+    options = OcpOptions(K=request.K, penalty_weight=request.penalty, safety=request.safety, safety_samples=request.safety_samples)
+    ocp = OCP(scenario, robot, options)
     eps = scenario.ocp.eps if request.eps is None else request.eps
     solver = make_solver(ocp, request.solver, scenario.solver.sqp_termination_tolerance)
     controller = MpcController(ocp, solver, scenario.solver.profiles[profile], request.time_budget, eps, request.feedback,
-                               prepare_ahead=request.prepare_ahead)  # fmt: skip
+                               prepare_ahead=request.prepare_ahead,
+                               predictor=make_predictor(request.predictor, scenario.with_variant(request.variant).obstacles))  # fmt: skip
     log = run_closed_loop(scenario, robot, controller, request.variant, request.duration, progress)
     out = Path(request.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -69,6 +75,7 @@ def simulate(request: SimulationRequest, progress=stderr_progress) -> dict:
         "scenario": scenario.name, "variant": request.variant, "solver": request.solver, "pairs": len(pairs),
         "eps": eps, "profile": profile, "penalty": request.penalty, "time_budget": request.time_budget,
         "feedback": request.feedback, "prepare_ahead": request.prepare_ahead, "fallbacks": controller.fallbacks,
+        "safety": request.safety, "safety_samples": request.safety_samples, "predictor": request.predictor,
     }  # fmt: skip
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float))
     report.plot_all(log, scenario.with_variant(request.variant), robot, pairs, eps, out)

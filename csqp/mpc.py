@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from csqp.ocp import OCP
+from csqp.prediction import ObstaclePredictor, StaticPredictor
 from csqp.robot import Robot
 from csqp.scenario import Scenario
 from csqp.sim import Simulator
@@ -66,6 +67,9 @@ class MpcController:
     plan_age: int = 0  # MPC periods since `plan` was computed
     fallbacks: dict[str, int] = field(default_factory=lambda: {"previous_plan": 0, "gravity_hold": 0})
     gain: np.ndarray | None = None  # (nu, nx) feedback of the current plan, None when holding
+    # obstacle poses over the horizon from the measured ones; default: held as measured
+    predictor: ObstaclePredictor = field(default_factory=StaticPredictor)
+    _observed_at: float = field(default=float("nan"), repr=False)
 
     def __post_init__(self) -> None:
         if self.feedback and not hasattr(self.solver, "feedback_gain"):
@@ -77,18 +81,27 @@ class MpcController:
     def period_fraction(self) -> float:
         return self.ocp.scenario.simulation.mpc_period / self.ocp.dt
 
-    def _params(self, t: float, obstacle_poses: np.ndarray):
+    def _params(self, t: float):
+        """The parameters of the OCP starting at t: node k's obstacles as predicted for t + k dt."""
         goal = self.ocp.scenario.goals[goal_index(self.ocp.scenario, t)]
-        return self.ocp.params(goal.name, obstacle_poses=obstacle_poses, eps=self.eps)
+        poses, velocities = self.predictor.predict(t + self.ocp.dt * np.arange(self.ocp.N + 1))
+        return self.ocp.params(goal.name, obstacle_poses=poses, eps=self.eps, obstacle_velocities=velocities)
 
     def initial_solve(self, x0: np.ndarray, obstacle_poses: np.ndarray) -> Result:
         """One cold solve at t = 0 from the quasi-static guess (not part of the MPC statistics)."""
         max_iter = self.ocp.scenario.solver.initial_solve_max_iters
-        result = self.solver.solve(x0, self._params(0.0, obstacle_poses), None, max_iter=max_iter)
+        self._observe(0.0, obstacle_poses)
+        result = self.solver.solve(x0, self._params(0.0), None, max_iter=max_iter)
         if result.status != Status.BAD_INPUT and np.all(np.isfinite(result.us)):
             self.plan, self.plan_age = result, 0
-        self._prepare_next(0.0, x0, obstacle_poses)  # the first MPC step is at t = 0 too
+        self._prepare_next(0.0, x0)  # the first MPC step is at t = 0 too
         return result
+
+    def _observe(self, t: float, obstacle_poses: np.ndarray) -> None:
+        """Hand a measurement to the predictor once per time (initial_solve and step share t = 0)."""
+        if t != self._observed_at:
+            self.predictor.observe(t, obstacle_poses)
+            self._observed_at = t
 
     def _warm_start(self, x: np.ndarray) -> WarmStart | None:
         if self.plan is None:
@@ -107,7 +120,8 @@ class MpcController:
 
     def step(self, t: float, x: np.ndarray, obstacle_poses: np.ndarray) -> tuple[np.ndarray, StepRecord]:
         """Torque to apply from t until the next update, and what happened."""
-        params = self._params(t, obstacle_poses)
+        self._observe(t, obstacle_poses)
+        params = self._params(t)
         warm = self._warm_start(x)
         tic = time.perf_counter()
         result = self.solver.solve(x, params, warm, max_iter=self.max_iter, time_budget=self.time_budget)
@@ -123,15 +137,15 @@ class MpcController:
             self.gain = None
         record = StepRecord(t, solve_time, result.status.value, result.iterations, result.qp_iterations, result.kkt,
                             goal_index(self.ocp.scenario, t), fallback)  # fmt: skip
-        self._prepare_next(t + self.ocp.scenario.simulation.mpc_period, x, obstacle_poses)
+        self._prepare_next(t + self.ocp.scenario.simulation.mpc_period, x)
         return tau, record
 
-    def _prepare_next(self, t_next: float, x: np.ndarray, obstacle_poses: np.ndarray) -> None:
+    def _prepare_next(self, t_next: float, x: np.ndarray) -> None:
         """With prepare_ahead: the solver's preparation for the step at t_next, from the warm start
-        and parameters as far as known now (obstacles as measured now). If they hold, that step's
+        and parameters as far as known now (obstacles as predicted now). If they hold, that step's
         solve only evaluates node 0 before its first QP; otherwise it is solved as usual."""
         if self.prepare_ahead and self.plan is not None:
-            self.solver.prepare(self._params(t_next, obstacle_poses), self._warm_start(x))
+            self.solver.prepare(self._params(t_next), self._warm_start(x))
 
     def _checked_gain(self) -> np.ndarray | None:
         gain = self.solver.feedback_gain()

@@ -50,7 +50,8 @@ _SIGNATURES = {  # name: (restype, argtypes); handle arguments are c_void_p
     "get_options": (ctypes.c_int, [ctypes.c_void_p, ctypes.POINTER(_Options)]),
     "set_options": (ctypes.c_int, [ctypes.c_void_p, ctypes.POINTER(_Options)]),
     "set_x0": (ctypes.c_int, [ctypes.c_void_p, _P]),
-    "set_params": (ctypes.c_int, [ctypes.c_void_p, _P]),
+    "set_params_horizon": (ctypes.c_int, [ctypes.c_void_p, _P]),
+    "get_node_params": (ctypes.c_int, [ctypes.c_void_p, ctypes.c_int, _P]),
     "set_warm_start": (ctypes.c_int, [ctypes.c_void_p, _P, _P, _P]),
     "reset_warm_start": (ctypes.c_int, [ctypes.c_void_p]),
     "shift_warm_start": (ctypes.c_int, [ctypes.c_void_p]),
@@ -177,7 +178,7 @@ class NativeSolver:
         if not 0 <= max_iter <= MAX_ITER_CAP or not budget > 0:
             raise ValueError(f"need 0 <= max_iter <= {MAX_ITER_CAP} and time_budget > 0, got {max_iter}, {budget}")
         try:
-            p = _doubles(params.vector(o.layout), (o.layout.size,))
+            p = self._param_matrix(params)
         except ValueError as error:
             return self._bad_input(warm_start, str(error))
         x0 = np.asarray(x0, dtype=float)
@@ -189,7 +190,7 @@ class NativeSolver:
         prepared, self._prepared = self._prepared, None
         # what prepare() evaluated is kept as it is: setting it again would discard the preparation
         reuse = prepared is not None and np.array_equal(p, prepared[0]) and _same_guess(warm_start, prepared[1])
-        inputs = [(lib.set_x0, x0, "x0")] + ([] if reuse else [(lib.set_params, p, "the parameter vector")])
+        inputs = [(lib.set_x0, x0, "x0")] + ([] if reuse else [(lib.set_params_horizon, p, "the parameters")])
         for setter, values, what in inputs:
             code = setter(h, _ptr(values))
             if code == ERR_NONFINITE:
@@ -230,14 +231,27 @@ class NativeSolver:
         self._prepared = None
         if problem := self._warm_start_shape_problem(warm_start):
             raise ValueError(problem)
-        p = _doubles(params.vector(o.layout), (o.layout.size,))
+        p = self._param_matrix(params)
         xs, us, duals = self._guess_arrays(warm_start)
-        for code in (lib.set_params(h, _ptr(p)), lib.set_warm_start(h, _ptr(xs), _ptr(us), _ptr(duals))):
+        for code in (lib.set_params_horizon(h, _ptr(p)), lib.set_warm_start(h, _ptr(xs), _ptr(us), _ptr(duals))):
             if code == ERR_NONFINITE:
                 raise ValueError("prepare: parameters or warm start contain NaN or inf")
             self._check(code)
         self._check(lib.prepare(h))
         self._prepared = (p, WarmStart(xs.copy(), us.copy(), None if duals is None else duals.copy()))
+
+    def _param_matrix(self, params: Params) -> np.ndarray:
+        """(N+1, np) node-major, as set_params_horizon reads it."""
+        o = self.ocp
+        return _doubles(params.matrix(o.layout, o.N), (o.N + 1, o.layout.size))
+
+    def node_params(self) -> np.ndarray:
+        """(N+1, np): the parameters the solver holds, node by node (read back from C)."""
+        o = self.ocp
+        out = np.empty((o.N + 1, o.layout.size))
+        for t in range(o.N + 1):
+            self._check(self.lib.get_node_params(self._handle, t, _ptr(out[t])))
+        return out
 
     def feedback_gain(self) -> np.ndarray:
         """(nu, nx) K of the last solve: u0 + K (x - x0) is its first-order policy around x0."""

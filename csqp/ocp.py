@@ -5,8 +5,10 @@ constraints cannot be acted upon, so they are not in the problem). Costs are squ
 cost = 0.5 |r|^2, with the crocoddyl weights folded into r (sqrt(w * dt * diag) for running
 terms), so the Gauss-Newton Hessian J^T J is PSD by construction.
 
-Runtime parameter vector p (layout in `ParamLayout`): goal pose, state-regularisation
-reference, margin eps, obstacle poses (12 each). Changing any of them needs no regeneration.
+Runtime parameters, one vector p per node (layout in `ParamLayout`): goal pose,
+state-regularisation reference, margin eps, obstacle poses (12 each) and linear velocities (3
+each) at the node's time, so obstacles predicted to move are placed per node. Changing any of them
+needs no regeneration.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from functools import cached_property
 import casadi as ca
 import numpy as np
 
+from csqp.constraints import CollisionConstraint, ParamSlices, make_constraint
 from csqp.geometry.pairs import POSE_SIZE, Pair, collision_pairs, pair_distance_jacobians_from_pairs, pair_distances_from_pairs
 from csqp.robot import Robot
 from csqp.scenario import CostTerms, Scenario
@@ -48,33 +51,64 @@ class ParamLayout:
         return slice(13 + self.nx, 13 + self.nx + POSE_SIZE * self.n_obstacles)
 
     @property
+    def obstacle_velocities(self) -> slice:
+        start = self.obstacles.stop
+        return slice(start, start + 3 * self.n_obstacles)
+
+    @property
     def size(self) -> int:
-        return 13 + self.nx + POSE_SIZE * self.n_obstacles
+        return self.obstacle_velocities.stop
 
 
 @dataclass
 class Params:
-    """Runtime parameters of one OCP instance (what changes between MPC steps)."""
+    """Runtime parameters of one OCP instance (what changes between MPC steps).
+
+    Obstacle poses are (n_obstacles, 12), the same at every node, or (N+1, n_obstacles, 12), one
+    set per node (a prediction over the horizon); velocities likewise with 3 numbers (default 0).
+    """
 
     goal_position: np.ndarray
     goal_rotation: np.ndarray
     x_ref: np.ndarray
     eps: float
-    obstacle_poses: np.ndarray  # (n_obstacles, 12)
+    obstacle_poses: np.ndarray
+    obstacle_velocities: np.ndarray | None = None
+
+    def matrix(self, layout: ParamLayout, N: int) -> np.ndarray:
+        """(N+1, np): node t's parameter vector in row t."""
+        P = np.empty((N + 1, layout.size))
+        P[:, 0:3] = self.goal_position  # pose_vector's layout, written in place (this runs every MPC step)
+        P[:, 3:12] = np.asarray(self.goal_rotation, dtype=float).reshape(3, 3).ravel(order="F")
+        P[:, layout.x_ref] = self.x_ref
+        P[:, layout.eps] = self.eps
+        P[:, layout.obstacles] = _per_node(self.obstacle_poses, "obstacle_poses", (layout.n_obstacles, POSE_SIZE), N)
+        velocities = np.zeros((layout.n_obstacles, 3)) if self.obstacle_velocities is None else self.obstacle_velocities
+        P[:, layout.obstacle_velocities] = _per_node(velocities, "obstacle_velocities", (layout.n_obstacles, 3), N)
+        if not np.isfinite(P).all():
+            raise ValueError("parameters contain NaN or inf")
+        return P
 
     def vector(self, layout: ParamLayout) -> np.ndarray:
-        p = np.empty(layout.size)
-        p[0:3] = self.goal_position  # pose_vector's layout, written in place (this runs every MPC step)
-        p[3:12] = np.asarray(self.goal_rotation, dtype=float).reshape(3, 3).ravel(order="F")
-        p[layout.x_ref] = self.x_ref
-        p[layout.eps] = self.eps
-        poses = np.asarray(self.obstacle_poses, dtype=float)
-        if poses.shape != (layout.n_obstacles, POSE_SIZE):
-            raise ValueError(f"obstacle_poses must have shape ({layout.n_obstacles}, {POSE_SIZE}), got {poses.shape}")
-        p[layout.obstacles] = poses.ravel()
-        if not np.isfinite(p).all():
-            raise ValueError("parameters contain NaN or inf")
-        return p
+        """The one parameter vector of every node (parameters given per node have none)."""
+        if self.per_node:
+            raise ValueError("parameters given per node have no single vector; use matrix()")
+        return self.matrix(layout, 0)[0]
+
+    @property
+    def per_node(self) -> bool:
+        """Whether any obstacle entry differs between nodes (given per node)."""
+        return any(v is not None and np.ndim(v) == 3 for v in (self.obstacle_poses, self.obstacle_velocities))
+
+
+def _per_node(values, name: str, shape: tuple[int, int], N: int) -> np.ndarray:
+    """values of `shape` (all nodes alike) or (N+1, *shape), as (N+1, prod(shape))."""
+    array = np.asarray(values, dtype=float)
+    if array.shape == shape:
+        return np.broadcast_to(array.ravel(), (N + 1, array.size))
+    if array.shape == (N + 1, *shape):
+        return array.reshape(N + 1, -1)
+    raise ValueError(f"{name} must have shape {shape} or {(N + 1, *shape)}, got {array.shape}")
 
 
 @dataclass(frozen=True)
@@ -84,6 +118,8 @@ class OcpOptions:
     penalty_weight: float | None = None  # None: hard constraints; W: quadratic barrier W/2 min(d - eps, 0)^2
     joint_limits: bool | None = None  # None: the scenario's flags
     torque_limits: bool | None = None
+    safety: str = "nodes"  # collision rows: 'nodes', 'swept' (guaranteed between nodes) or 'sampled'
+    safety_samples: int = 1  # pieces per interval of the swept / sampled forms
 
 
 def _residual_weights(terms: CostTerms, scale: float, nq: int) -> tuple[float, np.ndarray, np.ndarray]:
@@ -111,8 +147,12 @@ class OCP:
         self.pairs: list[Pair] = collision_pairs(robot, scenario, options.K, options.distance_backend)
         self.K = len(self.pairs)
         self.hard = options.penalty_weight is None
-        self.ng = self.K if self.hard else 0
         self.layout = ParamLayout(self.nx, len(scenario.obstacles))
+        slices = ParamSlices(self.layout.eps, self.layout.obstacles, self.layout.obstacle_velocities)
+        self.constraint: CollisionConstraint = make_constraint(
+            options.safety, options.safety_samples, self.symbolic, self.pairs, slices, self.dt
+        )
+        self.ng = self.constraint.size(self.K) if self.hard else 0
         self.joint_limits = scenario.robot.joint_limits_used_in_ocp if options.joint_limits is None else options.joint_limits
         self.torque_limits = scenario.robot.torque_limits_used_in_ocp if options.torque_limits is None else options.torque_limits
         self._x = ca.SX.sym("x", self.nx)
@@ -174,20 +214,33 @@ class OCP:
             parts.append(w_control * (u - self.symbolic.gravity_expr(q)[0]))
         return ca.vertcat(*parts)
 
+    def distance_source(self, q, obstacle_poses, with_jacobian: bool):
+        """The pairs' (d, dd/dq) at any q: the analytic Jacobian for closed-form pairs; through the
+        coal callback (MX) only the value, which the caller differentiates with CasADi."""
+        if with_jacobian:
+            return self.distance_jacobians(q, obstacle_poses)
+        return self.distances(q, obstacle_poses), None
+
     def _distance_expr(self, x, p):
-        """d(q) - eps for the pairs, as an expression of the node's symbols (SX or MX)."""
-        return self.distances(x[: self.nq], p[self.layout.obstacles]) - p[self.layout.eps]
+        """The constraint model's rows g (>= 0 wanted) as an expression of the node's symbols."""
+        return self.constraint.value(x, p, self.distance_source)
 
     def _constraint_rows(self, x, p):
         """(g, dg/dx) of the hard constraints: the analytic Jacobian for closed-form pairs, CasADi's
-        chain rule through the coal external otherwise (also n^T (J_wB - J_wA), from coal's witnesses)."""
+        chain rule through the coal callback otherwise (also n^T (J_wB - J_wA), from coal's witnesses)."""
         if not self.hard:
             return type(x)(0, 1), type(x)(0, self.nx)
         if not self.symbolic_distances:
             g = self._distance_expr(x, p)
             return g, ca.jacobian(g, x)
-        d, dd_dq = self.distance_jacobians(x[: self.nq], p[self.layout.obstacles])
-        return d - p[self.layout.eps], ca.horzcat(dd_dq, ca.SX(self.K, self.nx - self.nq))
+        return self.constraint.value_and_jacobian(x, p, self.distance_source)
+
+    @cached_property
+    def constraint_values(self) -> ca.Function:
+        """(x, p) -> g of one node, without derivatives (the line search's rows)."""
+        x, _, p = self._symbols()
+        g = self._distance_expr(x, p) if self.hard else type(x)(0, 1)
+        return ca.Function("constraint_values", [x, p], [g], ["x", "p"], ["g"])
 
     def _penalty_residual(self, x, p, scale: float):
         """sqrt(W scale) min(d - eps, 0): the paper's quadratic barrier as a residual."""
@@ -291,7 +344,14 @@ class OCP:
         """Obstacle poses (n, 12) at time t from the scenario's motions."""
         return obstacle_poses_at(self.scenario.obstacles, t)
 
-    def params(self, goal_name: str, obstacle_poses: np.ndarray | None = None, eps: float | None = None) -> Params:
+    def params(
+        self,
+        goal_name: str,
+        obstacle_poses: np.ndarray | None = None,
+        eps: float | None = None,
+        obstacle_velocities: np.ndarray | None = None,
+    ) -> Params:
+        """Parameters for a goal; obstacle poses / velocities (n, 12) / (n, 3), or per node."""
         goal = self.scenario.goal(goal_name)
         return Params(
             goal_position=goal.translation,
@@ -299,6 +359,7 @@ class OCP:
             x_ref=self.x_init(),
             eps=self.scenario.ocp.eps if eps is None else eps,
             obstacle_poses=self.obstacle_poses_at(0.0) if obstacle_poses is None else obstacle_poses,
+            obstacle_velocities=obstacle_velocities,
         )
 
     # -- bounds -----------------------------------------------------------------------------------------

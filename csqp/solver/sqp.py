@@ -150,7 +150,7 @@ class SQPSolver:
         start = time.perf_counter()
         o, L, opts = self.ocp, self.layout, self.options
         try:
-            p = params.vector(o.layout)
+            p = params.matrix(o.layout, o.N).T  # (np, N+1): node t's parameters in column t
         except ValueError as error:
             return self._bad_input(x0, warm_start, str(error))
         message = self._check_inputs(x0, warm_start)

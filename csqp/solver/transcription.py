@@ -66,15 +66,15 @@ class Transcription:
     # -- the CasADi graph ------------------------------------------------------------------------
     def _symbols(self):
         o = self.ocp
-        return ca.MX.sym("X", o.nx, o.N + 1), ca.MX.sym("U", o.nu, o.N), ca.MX.sym("p", o.layout.size)
+        return ca.MX.sym("X", o.nx, o.N + 1), ca.MX.sym("U", o.nu, o.N), ca.MX.sym("p", o.layout.size, o.N + 1)
 
     def _qp_expressions(self):
         o, L = self.ocp, self.layout
         N, nx, nu, K = o.N, o.nx, o.nu, L.K
         X, U, p = self._symbols()
-        run = o.running_node.map(N)(X[:, :N], U, ca.repmat(p, 1, N))
+        run = o.running_node.map(N)(X[:, :N], U, p[:, :N])
         f, A, B, r, Jx, Ju, g, Gx = run
-        r_T, Jx_T, g_T, Gx_T = o.terminal_node(X[:, N], p)
+        r_T, Jx_T, g_T, Gx_T = o.terminal_node(X[:, N], p[:, N])
         A_blocks, B_blocks = ca.horzsplit(A, nx), ca.horzsplit(B, nu)
         Jx_blocks, Ju_blocks = ca.horzsplit(Jx, nx), ca.horzsplit(Ju, nu)
 
@@ -143,9 +143,9 @@ class Transcription:
         o = self.ocp
         r_run, r_term = o.cost_residuals
         f = o.step.map(o.N)(X2[:, : o.N], U2)
-        r = r_run.map(o.N)(X2[:, : o.N], U2, ca.repmat(p2, 1, o.N))
-        cost = 0.5 * ca.sumsqr(r) + 0.5 * ca.sumsqr(r_term(X2[:, o.N], p2))
-        distances = o.distances.map(o.N)(X2[: o.nq, 1:], ca.repmat(p2[o.layout.obstacles], 1, o.N)) - p2[o.layout.eps] if o.ng else ca.MX(0, o.N)
+        r = r_run.map(o.N)(X2[:, : o.N], U2, p2[:, : o.N])
+        cost = 0.5 * ca.sumsqr(r) + 0.5 * ca.sumsqr(r_term(X2[:, o.N], p2[:, o.N]))
+        distances = o.constraint_values.map(o.N)(X2[:, 1:], p2[:, 1:]) if o.ng else ca.MX(0, o.N)
         merit = ca.Function("merit_terms", [X2, U2, p2], [cost, f - X2[:, 1:], distances], ["X", "U", "p"], ["cost", "gaps", "g"])
         if not self.compiled:
             return qp, merit

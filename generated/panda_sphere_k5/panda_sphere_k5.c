@@ -16,7 +16,7 @@
 #include "panda_sphere_k5_run_merit_lanes.h"
 
 
-static const double p_default[75] = {
+static const double p_default[87] = {
     0.5, 0.35, 0.22, 1.0,
     0.0, 0.0, 0.0, -1.0,
     0.0, 0.0, 0.0, -1.0,
@@ -35,12 +35,15 @@ static const double p_default[75] = {
     0.0, 0.0, 1.0, 0.0,
     0.0, 1.45, 1.0, 0.0,
     0.0, 0.0, 1.0, 0.0,
-    0.0, 0.0, 1.0
+    0.0, 0.0, 1.0, 0.0,
+    0.0, 0.0, 0.0, 0.0,
+    0.0, 0.0, 0.0, 0.0,
+    0.0, 0.0, 0.0
 };
 
 static const csqp_model model = {
-    20, 14, 7, 5, 75, 4,
-    0, 12, 26, 27,
+    20, 14, 7, 5, 87, 4,
+    0, 12, 26, 27, 75,
     NULL, NULL,
     NULL, NULL,
     p_default,
@@ -82,12 +85,39 @@ int panda_sphere_k5_set_options(panda_sphere_k5_solver *solver, const panda_sphe
 
 int panda_sphere_k5_set_x0(panda_sphere_k5_solver *solver, const double *x0) { return csqp_sqp_set_x0(S(solver), x0); }
 int panda_sphere_k5_set_params(panda_sphere_k5_solver *solver, const double *p) { return csqp_sqp_set_params(S(solver), p); }
-int panda_sphere_k5_get_params(const panda_sphere_k5_solver *solver, double *p) { return csqp_sqp_get_params(CS(solver), p); }
+
+int panda_sphere_k5_set_node_params(panda_sphere_k5_solver *solver, int node, const double *p)
+{
+    return csqp_sqp_set_node_params(S(solver), node, p);
+}
+
+int panda_sphere_k5_set_params_horizon(panda_sphere_k5_solver *solver, const double *p)
+{
+    return csqp_sqp_set_params_horizon(S(solver), p);
+}
+
+int panda_sphere_k5_get_params(const panda_sphere_k5_solver *solver, double *p) { return csqp_sqp_get_params(CS(solver), 0, p); }
+
+int panda_sphere_k5_get_node_params(const panda_sphere_k5_solver *solver, int node, double *p)
+{
+    return csqp_sqp_get_params(CS(solver), node, p);
+}
+
 int panda_sphere_k5_set_goal(panda_sphere_k5_solver *solver, const double *pose) { return csqp_sqp_set_goal(S(solver), pose); }
 
 int panda_sphere_k5_set_obstacle_pose(panda_sphere_k5_solver *solver, int index, const double *pose)
 {
-    return csqp_sqp_set_obstacle_pose(S(solver), index, pose);
+    return csqp_sqp_set_obstacle_pose(S(solver), CSQP_ALL_NODES, index, pose);
+}
+
+int panda_sphere_k5_set_obstacle_pose_node(panda_sphere_k5_solver *solver, int node, int index, const double *pose)
+{
+    return csqp_sqp_set_obstacle_pose(S(solver), node, index, pose);
+}
+
+int panda_sphere_k5_set_obstacle_velocity(panda_sphere_k5_solver *solver, int index, const double *velocity)
+{
+    return csqp_sqp_set_obstacle_velocity(S(solver), CSQP_ALL_NODES, index, velocity);
 }
 
 int panda_sphere_k5_set_eps(panda_sphere_k5_solver *solver, double eps) { return csqp_sqp_set_eps(S(solver), eps); }
@@ -138,7 +168,7 @@ int panda_sphere_k5_dimensions(int *dims)
 {
     if (!dims)
         return PANDA_SPHERE_K5_ERR_NULL;
-    dims[0] = 20, dims[1] = 14, dims[2] = 7, dims[3] = 5, dims[4] = 75, dims[5] = PANDA_SPHERE_K5_N_DUALS;
+    dims[0] = 20, dims[1] = 14, dims[2] = 7, dims[3] = 5, dims[4] = 87, dims[5] = PANDA_SPHERE_K5_N_DUALS;
     return 0;
 }
 

@@ -29,7 +29,7 @@ extern "C" {
 #define PANDA_SPHERE_K5_NU 7           /* joint torques */
 #define PANDA_SPHERE_K5_NQ 7
 #define PANDA_SPHERE_K5_NG 5           /* collision pairs per node */
-#define PANDA_SPHERE_K5_NP 75           /* runtime parameters */
+#define PANDA_SPHERE_K5_NP 87           /* runtime parameters */
 #define PANDA_SPHERE_K5_N_OBSTACLES 4
 #define PANDA_SPHERE_K5_N_DUALS 380 /* pi (N*NX) | lam (N*NG) */
 #define PANDA_SPHERE_K5_DT 0.05
@@ -80,10 +80,19 @@ PANDA_SPHERE_K5_API int panda_sphere_k5_get_options(const panda_sphere_k5_solver
 PANDA_SPHERE_K5_API int panda_sphere_k5_set_options(panda_sphere_k5_solver *solver, const panda_sphere_k5_options *options);
 
 PANDA_SPHERE_K5_API int panda_sphere_k5_set_x0(panda_sphere_k5_solver *solver, const double *x0);
+/* Parameters are per node: N+1 vectors of NP numbers (layout: goal pose 12 | x_ref NX | eps |
+ * obstacle poses 12 each | obstacle velocities 3 each, world frame, m/s). The setters without
+ * _node write every node (the convenience of a static scene); _node / horizon ones write one node
+ * / all N+1 at once (node-major), e.g. obstacle poses predicted over the horizon. */
 PANDA_SPHERE_K5_API int panda_sphere_k5_set_params(panda_sphere_k5_solver *solver, const double *p);
-PANDA_SPHERE_K5_API int panda_sphere_k5_get_params(const panda_sphere_k5_solver *solver, double *p);
+PANDA_SPHERE_K5_API int panda_sphere_k5_set_node_params(panda_sphere_k5_solver *solver, int node, const double *p);
+PANDA_SPHERE_K5_API int panda_sphere_k5_set_params_horizon(panda_sphere_k5_solver *solver, const double *p);
+PANDA_SPHERE_K5_API int panda_sphere_k5_get_params(const panda_sphere_k5_solver *solver, double *p); /* node 0's */
+PANDA_SPHERE_K5_API int panda_sphere_k5_get_node_params(const panda_sphere_k5_solver *solver, int node, double *p);
 PANDA_SPHERE_K5_API int panda_sphere_k5_set_goal(panda_sphere_k5_solver *solver, const double *pose);
 PANDA_SPHERE_K5_API int panda_sphere_k5_set_obstacle_pose(panda_sphere_k5_solver *solver, int index, const double *pose);
+PANDA_SPHERE_K5_API int panda_sphere_k5_set_obstacle_pose_node(panda_sphere_k5_solver *solver, int node, int index, const double *pose);
+PANDA_SPHERE_K5_API int panda_sphere_k5_set_obstacle_velocity(panda_sphere_k5_solver *solver, int index, const double *velocity);
 PANDA_SPHERE_K5_API int panda_sphere_k5_set_eps(panda_sphere_k5_solver *solver, double eps);
 PANDA_SPHERE_K5_API int panda_sphere_k5_set_x_ref(panda_sphere_k5_solver *solver, const double *x_ref);
 

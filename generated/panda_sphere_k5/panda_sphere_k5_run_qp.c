@@ -90,7 +90,7 @@ CASADI_SYMBOL_EXPORT int panda_sphere_k5_run_qp_casadi_real_size(void) { return 
 
 static const casadi_int casadi_s0[3] = {14, 1, 1};
 static const casadi_int casadi_s1[3] = {7, 1, 1};
-static const casadi_int casadi_s2[3] = {75, 1, 1};
+static const casadi_int casadi_s2[3] = {87, 1, 1};
 static const casadi_int casadi_s3[3] = {14, 14, 1};
 static const casadi_int casadi_s4[3] = {14, 7, 1};
 static const casadi_int casadi_s5[3] = {7, 14, 1};
@@ -99,7 +99,7 @@ static const casadi_int casadi_s7[3] = {5, 1, 1};
 static const casadi_int casadi_s8[3] = {5, 14, 1};
 static const casadi_int casadi_s9[3] = {1, 1, 1};
 
-/* panda_sphere_k5_run_qp:(x[14],u[7],p[75])->(f[14],A[14x14],B[14x7],Q[14x14],S[7x14],R[7x7],q[14],r[7],g[5],C[5x14],cost) */
+/* panda_sphere_k5_run_qp:(x[14],u[7],p[87])->(f[14],A[14x14],B[14x7],Q[14x14],S[7x14],R[7x7],q[14],r[7],g[5],C[5x14],cost) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;

@@ -83,11 +83,11 @@ CASADI_SYMBOL_EXPORT int panda_sphere_k5_term_merit_casadi_int_size(void) { retu
 CASADI_SYMBOL_EXPORT int panda_sphere_k5_term_merit_casadi_real_size(void) { return (int) sizeof(casadi_real); }
 
 static const casadi_int casadi_s0[3] = {14, 1, 1};
-static const casadi_int casadi_s1[3] = {75, 1, 1};
+static const casadi_int casadi_s1[3] = {87, 1, 1};
 static const casadi_int casadi_s2[3] = {1, 1, 1};
 static const casadi_int casadi_s3[3] = {5, 1, 1};
 
-/* panda_sphere_k5_term_merit:(x[14],p[75])->(cost,g[5]) */
+/* panda_sphere_k5_term_merit:(x[14],p[87])->(cost,g[5]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;

@@ -27,7 +27,8 @@ struct csqp_sqp {
     int prepared;
     double prepared_cost, t_prepare;
 
-    double *p, *x0;
+    double *p; /* (N+1) x np: node t's parameters at p + t * np */
+    double *x0;
     double *X, *U, *duals; /* iterate ((N+1) x nx, N x nu) and its multipliers */
     double *Xt, *Ut, *duals_qp; /* line-search trial, multipliers of the last QP */
 
@@ -150,7 +151,7 @@ csqp_sqp *csqp_sqp_create(const csqp_model *m)
     s->lane_f = dalloc((size_t)CSQP_MAX_LANES * nx, &fail);
     s->sink = dalloc((size_t)nx * (size_t)(nx > ng ? nx : ng), &fail); /* the largest output, A or C (nu <= nx) */
 
-    s->p = dalloc(m->np, &fail);
+    s->p = dalloc((size_t)(N + 1) * m->np, &fail);
     s->x0 = dalloc(nx, &fail);
     s->X = dalloc((size_t)(N + 1) * nx, &fail);
     s->U = dalloc((size_t)N * nu, &fail);
@@ -211,7 +212,8 @@ csqp_sqp *csqp_sqp_create(const csqp_model *m)
         csqp_sqp_free(s);
         return NULL;
     }
-    memcpy(s->p, m->p_default, sizeof(double) * (size_t)m->np);
+    for (t = 0; t <= N; ++t)
+        memcpy(s->p + t * m->np, m->p_default, sizeof(double) * (size_t)m->np);
     for (i = 0; i < ngt; ++i)
         s->w[i] = s->opt.elastic_weight;
     return s;
@@ -274,38 +276,75 @@ int csqp_sqp_set_x0(csqp_sqp *s, const double *x0)
     return 0;
 }
 
-static int set_block(csqp_sqp *s, int offset, const double *v, int n)
+/* Writes v (n numbers) at `offset` of the parameters of node `node`, or of every node when
+ * node == CSQP_ALL_NODES; nothing changes on an error. */
+static int set_block(csqp_sqp *s, int node, int offset, const double *v, int n)
 {
+    int t;
     if (!s || !v)
         return CSQP_ERR_NULL;
+    if (node != CSQP_ALL_NODES && (node < 0 || node > s->m->N))
+        return CSQP_ERR_ARGUMENT;
     if (!finite_vec(v, n))
         return CSQP_ERR_NONFINITE;
-    memcpy(s->p + offset, v, sizeof(double) * (size_t)n);
+    for (t = 0; t <= s->m->N; ++t)
+        if (node == CSQP_ALL_NODES || node == t)
+            memcpy(s->p + t * s->m->np + offset, v, sizeof(double) * (size_t)n);
     s->prepared = 0;
     return 0;
 }
 
-int csqp_sqp_set_params(csqp_sqp *s, const double *p) { return set_block(s, 0, p, s ? s->m->np : 0); }
-int csqp_sqp_set_goal(csqp_sqp *s, const double *pose) { return set_block(s, s ? s->m->p_goal : 0, pose, 12); }
-int csqp_sqp_set_eps(csqp_sqp *s, double eps) { return set_block(s, s ? s->m->p_eps : 0, &eps, 1); }
+int csqp_sqp_set_params(csqp_sqp *s, const double *p) { return set_block(s, CSQP_ALL_NODES, 0, p, s ? s->m->np : 0); }
 
-int csqp_sqp_set_x_ref(csqp_sqp *s, const double *x_ref)
+int csqp_sqp_set_node_params(csqp_sqp *s, int node, const double *p)
 {
-    return set_block(s, s ? s->m->p_x_ref : 0, x_ref, s ? s->m->nx : 0);
+    return set_block(s, node, 0, p, s ? s->m->np : 0);
 }
 
-int csqp_sqp_set_obstacle_pose(csqp_sqp *s, int index, const double *pose)
-{
-    if (s && (index < 0 || index >= s->m->n_obstacles))
-        return CSQP_ERR_ARGUMENT;
-    return set_block(s, s ? s->m->p_obstacles + 12 * index : 0, pose, 12);
-}
-
-int csqp_sqp_get_params(const csqp_sqp *s, double *p)
+int csqp_sqp_set_params_horizon(csqp_sqp *s, const double *p)
 {
     if (!s || !p)
         return CSQP_ERR_NULL;
-    memcpy(p, s->p, sizeof(double) * (size_t)s->m->np);
+    if (!finite_vec(p, (s->m->N + 1) * s->m->np))
+        return CSQP_ERR_NONFINITE;
+    memcpy(s->p, p, sizeof(double) * (size_t)((s->m->N + 1) * s->m->np));
+    s->prepared = 0;
+    return 0;
+}
+
+int csqp_sqp_set_goal(csqp_sqp *s, const double *pose)
+{
+    return set_block(s, CSQP_ALL_NODES, s ? s->m->p_goal : 0, pose, 12);
+}
+
+int csqp_sqp_set_eps(csqp_sqp *s, double eps) { return set_block(s, CSQP_ALL_NODES, s ? s->m->p_eps : 0, &eps, 1); }
+
+int csqp_sqp_set_x_ref(csqp_sqp *s, const double *x_ref)
+{
+    return set_block(s, CSQP_ALL_NODES, s ? s->m->p_x_ref : 0, x_ref, s ? s->m->nx : 0);
+}
+
+int csqp_sqp_set_obstacle_pose(csqp_sqp *s, int node, int index, const double *pose)
+{
+    if (s && (index < 0 || index >= s->m->n_obstacles))
+        return CSQP_ERR_ARGUMENT;
+    return set_block(s, node, s ? s->m->p_obstacles + 12 * index : 0, pose, 12);
+}
+
+int csqp_sqp_set_obstacle_velocity(csqp_sqp *s, int node, int index, const double *velocity)
+{
+    if (s && (index < 0 || index >= s->m->n_obstacles))
+        return CSQP_ERR_ARGUMENT;
+    return set_block(s, node, s ? s->m->p_obstacle_velocities + 3 * index : 0, velocity, 3);
+}
+
+int csqp_sqp_get_params(const csqp_sqp *s, int node, double *p)
+{
+    if (!s || !p)
+        return CSQP_ERR_NULL;
+    if (node < 0 || node > s->m->N)
+        return CSQP_ERR_ARGUMENT;
+    memcpy(p, s->p + node * s->m->np, sizeof(double) * (size_t)s->m->np);
     return 0;
 }
 
@@ -391,7 +430,7 @@ static void running_qp_io(csqp_sqp *s, int t, const double **arg, double **res, 
 {
     const csqp_model *m = s->m;
     const int nx = m->nx, nu = m->nu, ng = m->ng;
-    arg[0] = s->X + t * nx, arg[1] = s->U + t * nu, arg[2] = s->p;
+    arg[0] = s->X + t * nx, arg[1] = s->U + t * nu, arg[2] = s->p + t * m->np;
     res[0] = f;
     res[1] = s->A + t * nx * nx, res[2] = s->B + t * nx * nu;
     res[3] = s->Q + t * nx * nx, res[4] = s->S + t * nu * nx, res[5] = s->R + t * nu * nu;
@@ -455,7 +494,7 @@ static double eval_terminal(csqp_sqp *s)
     const csqp_model *m = s->m;
     const int N = m->N, nx = m->nx, ng = m->ng;
     double node_cost;
-    s->arg[0] = s->X + N * nx, s->arg[1] = s->p;
+    s->arg[0] = s->X + N * nx, s->arg[1] = s->p + N * m->np;
     s->res[0] = s->Q + N * nx * nx, s->res[1] = s->q + N * nx;
     s->res[2] = s->g + (N - 1) * ng, s->res[3] = s->C + (N - 1) * ng * nx, s->res[4] = &node_cost;
     return call(s, &m->term_qp) ? NAN : node_cost;
@@ -561,7 +600,7 @@ static int eval_merit(csqp_sqp *s, double *cost, violation *v)
                 padding_lane(s, l, LANE_OUT_MERIT);
                 continue;
             }
-            arg[0] = s->Xt + k * nx, arg[1] = s->Ut + k * nu, arg[2] = s->p;
+            arg[0] = s->Xt + k * nx, arg[1] = s->Ut + k * nu, arg[2] = s->p + k * m->np;
             res[0] = s->lane_f + l * nx, res[1] = s->lane_cost + l;
             res[2] = k ? s->gt + (k - 1) * ng : s->scratch; /* node 0's rows are not constraints */
         }
@@ -578,7 +617,7 @@ static int eval_merit(csqp_sqp *s, double *cost, violation *v)
         }
     }
     g = s->gt + (N - 1) * ng;
-    s->arg[0] = s->Xt + N * nx, s->arg[1] = s->p;
+    s->arg[0] = s->Xt + N * nx, s->arg[1] = s->p + N * m->np;
     s->res[0] = &node_cost, s->res[1] = g;
     if (call(s, &m->term_merit))
         return CSQP_ERR_EVAL;

@@ -31,7 +31,7 @@ typedef struct {
 /* What a generated OCP provides; see codegen/functions.py for the functions. */
 typedef struct {
     int N, nx, nu, ng, np, n_obstacles;
-    int p_goal, p_x_ref, p_eps, p_obstacles; /* offsets inside p */
+    int p_goal, p_x_ref, p_eps, p_obstacles, p_obstacle_velocities; /* offsets inside p */
     const double *x_lb, *x_ub;               /* nx each, NULL: no state bounds */
     const double *u_lb, *u_ub;               /* nu each, NULL: no control bounds */
     const double *p_default;                 /* np */
@@ -76,11 +76,16 @@ void csqp_sqp_free(csqp_sqp *s);
 int csqp_sqp_get_options(const csqp_sqp *s, csqp_sqp_options *options);
 int csqp_sqp_set_options(csqp_sqp *s, const csqp_sqp_options *options);
 
+/* Parameters are per node (N+1 vectors of np); `node` selects one, CSQP_ALL_NODES every one. */
+#define CSQP_ALL_NODES -1
 int csqp_sqp_set_x0(csqp_sqp *s, const double *x0);
 int csqp_sqp_set_params(csqp_sqp *s, const double *p);
-int csqp_sqp_get_params(const csqp_sqp *s, double *p);
+int csqp_sqp_set_node_params(csqp_sqp *s, int node, const double *p);
+int csqp_sqp_set_params_horizon(csqp_sqp *s, const double *p); /* (N+1) x np, node-major */
+int csqp_sqp_get_params(const csqp_sqp *s, int node, double *p);
 int csqp_sqp_set_goal(csqp_sqp *s, const double *pose);
-int csqp_sqp_set_obstacle_pose(csqp_sqp *s, int index, const double *pose);
+int csqp_sqp_set_obstacle_pose(csqp_sqp *s, int node, int index, const double *pose);
+int csqp_sqp_set_obstacle_velocity(csqp_sqp *s, int node, int index, const double *velocity);
 int csqp_sqp_set_eps(csqp_sqp *s, double eps);
 int csqp_sqp_set_x_ref(csqp_sqp *s, const double *x_ref);
 
