@@ -14,9 +14,9 @@ or MX symbols) and is read by the Python reference (csqp.ocp) and by the C gener
   * closed-form pairs, directional bound: with n the witness normal at c, the separation along
     the fixed n (n.b(t) - max_i n.e_i(t) - radii, e_i the capsule segment's endpoints, b the
     obstacle's core) is a lower bound of d(t) for convex shapes and equals d(c) at c. Expanding
-    e_i(t) to second order at c (exact velocity and acceleration of the constant-velocity path)
-    with a third-order remainder S^3 R (S: sum of |v_j| along the chain, R: its link lengths),
-    T = max_i(n.e_i + |n.(de_i - w)| h + max(n.dde_i, 0) h^2/2) - max_i n.e_i + S^3 R h^3/6.
+    e_i(t) to first order at c (exact velocity of the constant-velocity path) with a second-order
+    remainder |dde| <= S^2 R (S: sum of |v_j| along the chain, R: its link lengths),
+    T = max_i(n.e_i + |n.(de_i - w)| h) - max_i n.e_i + S^2 R h^2/2.
     Moving along an obstacle costs almost nothing; moving towards it costs its rate.
   * coal pairs, isotropic bound (no derivative of coal's normal): T = h (max_i |de_i| + |w|)
     + S^2 R h^2/2, since |d'| is at most the fastest point's speed plus the obstacle's.
@@ -39,7 +39,10 @@ from csqp.geometry.pairs import POSE_SIZE, Pair, capsule_pose_expr, obstacle_pos
 # (q, obstacle poses, with_jacobian) -> (d (K), dd/dq (K x nq) or None), on SX or MX symbols
 DistanceSource = Callable[[object, object, bool], tuple[object, object]]
 
-SMOOTHING = 1e-6  # m/s and rad/s: |z| <= sqrt(z^2 + SMOOTHING^2), smooth and conservative
+# |z| <= sqrt(z^2 + s^2) and max(a, b) <= (a + b)/2 + sqrt((a - b)^2/4 + s^2): smooth upper bounds
+# (the SQP's Newton steps need them smooth); each costs at most s h of margin.
+SMOOTHING = 1e-2  # m/s, rad/s
+SMOOTHING_LENGTH = 5e-4  # m, for maxima of lengths
 
 
 def _smooth_abs(z):
@@ -48,6 +51,11 @@ def _smooth_abs(z):
 
 def _smooth_norm(v):
     return ca.sqrt(ca.sumsqr(v) + SMOOTHING**2)
+
+
+def _smooth_max(a, b, s: float):
+    """>= max(a, b), within s."""
+    return 0.5 * (a + b) + ca.sqrt(0.25 * (a - b) ** 2 + s * s)
 
 
 def _smooth_positive(z):
@@ -156,20 +164,17 @@ class SweptClearance(CollisionConstraint):
         return value, jacobian
 
     def _endpoint_motion(self, q, v, capsule: int) -> list[tuple]:
-        """(e, e', e'') of the capsule segment's endpoints along q(t) = q + t v."""
+        """(e, e') of the capsule segment's endpoints at q moving with joint velocity v."""
         c = self.symbolic.robot.capsules[capsule]
-        qs = ca.SX.sym("qs", self.nq)
-        world = self.symbolic.joint_world_placements(qs)[c.joint_id]
+        world = self.symbolic.joint_world_placements(q)[c.joint_id]
         out = []
         for local in self._endpoints_in_joint(capsule):
             point = world.p + world.R @ ca.DM(local)
-            velocity = self.symbolic.point_jacobian_expr(qs, c.joint_id, point) @ v
-            acceleration = ca.jacobian(velocity, qs) @ v
-            out.append(tuple(ca.substitute([point, velocity, acceleration], [qs], [q])))
+            out.append((point, self.symbolic.point_jacobian_expr(q, c.joint_id, point) @ v))
         return out
 
     def _directional(self, q_c, v, po_c, w, pair: Pair):
-        """max_i(n.e_i + |n.(e_i' - w)| h + max(n.e_i'', 0) h^2/2) - max_i n.e_i + S^3 R h^3/6."""
+        """max_i(n.e_i + |n.(de_i - w)| h) - max_i n.e_i + S^2 R h^2/2."""
         from csqp.geometry.closed_form import core_points, distance_and_normal
 
         position, rotation = capsule_pose_expr(self.symbolic, q_c, pair.capsule)
@@ -177,17 +182,19 @@ class SweptClearance(CollisionConstraint):
         _, normal = distance_and_normal(pair.shape_a, point_a, pair.shape_b, point_b)
         h = self.half_width
         reach, grown = [], []
-        for e, de, dde in self._endpoint_motion(q_c, v, pair.capsule):
+        for e, de in self._endpoint_motion(q_c, v, pair.capsule):
             along = ca.dot(normal, e)
             reach.append(along)
-            grown.append(along + _smooth_abs(ca.dot(normal, de - w)) * h + _smooth_positive(ca.dot(normal, dde)) * h * h / 2)
-        return ca.fmax(*grown) - ca.fmax(*reach) + self._derivative_bound(v, pair.capsule, 3) * h**3 / 6
+            grown.append(along + _smooth_abs(ca.dot(normal, de - w)) * h)
+        # an upper bound of the first max minus a lower one of the second (smooth max - s)
+        spread = _smooth_max(*grown, SMOOTHING_LENGTH) - _smooth_max(*reach, SMOOTHING_LENGTH) + SMOOTHING_LENGTH
+        return spread + self._derivative_bound(v, pair.capsule, 2) * h * h / 2
 
     def _isotropic(self, q_c, v, w, pair: Pair):
         """h (max_i |e_i'| + |w|) + S^2 R h^2 / 2."""
         h = self.half_width
-        speeds = [_smooth_norm(de) for _, de, _ in self._endpoint_motion(q_c, v, pair.capsule)]
-        return h * (ca.fmax(*speeds) + _smooth_norm(w)) + self._derivative_bound(v, pair.capsule, 2) * h * h / 2
+        speeds = [_smooth_norm(de) for _, de in self._endpoint_motion(q_c, v, pair.capsule)]
+        return h * (_smooth_max(*speeds, SMOOTHING) + _smooth_norm(w)) + self._derivative_bound(v, pair.capsule, 2) * h * h / 2
 
     def _endpoints_in_joint(self, capsule: int) -> list[np.ndarray]:
         c = self.symbolic.robot.capsules[capsule]

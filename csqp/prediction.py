@@ -91,7 +91,8 @@ class ConstantVelocityPredictor:
         if len(times) < 2:
             return np.zeros(positions.shape[1:])
         dt = times - times.mean()
-        return np.tensordot(dt, positions - positions.mean(axis=0), axes=(0, 0)) / dt.dot(dt)
+        # relative to the last position: bitwise zero for an obstacle that did not move
+        return np.tensordot(dt, positions - positions[-1], axes=(0, 0)) / dt.dot(dt)
 
     def predict(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         t_last, last = self._history[-1] if self._history else (None, None)

@@ -281,3 +281,66 @@ def test_start_in_collision_is_escaped_by_the_next_node(native, ocp, robot, scen
     node_distances = [coal_pair_distances(robot, scenario, x[: ocp.nq], poses, ocp.K).min() for x in result.xs[1:]]
     assert min(node_distances) >= params.eps - 1e-6
     assert native.solve(x0, ocp.params("B"), max_iter=200).status == Status.CONVERGED
+
+
+def test_per_node_obstacles_parity_and_readback(native, reference, ocp, x0):
+    """Obstacles predicted over the horizon (the sphere moving 0.3 m/s towards the arm): the C
+    solver holds exactly the per-node parameters given, and solves like the Python reference."""
+    times = ocp.dt * np.arange(ocp.N + 1)
+    poses = np.repeat(ocp.obstacle_poses_at(0.0)[None], ocp.N + 1, axis=0)
+    velocity = np.zeros((ocp.layout.n_obstacles, 3))
+    velocity[0] = [0.0, 0.0, 0.3]
+    poses[:, :, :3] += times[:, None, None] * velocity[None]
+    params = ocp.params("B", obstacle_poses=poses, obstacle_velocities=np.repeat(velocity[None], ocp.N + 1, axis=0))
+    ours, theirs = native.solve(x0, params), reference.solve(x0, params)
+    np.testing.assert_array_equal(native.node_params(), params.matrix(ocp.layout, ocp.N))
+    assert ours.status == theirs.status == Status.CONVERGED
+    assert ours.cost == pytest.approx(theirs.cost, rel=1e-8)
+    assert np.abs(ours.xs - theirs.xs).max() < X_TOL
+    static = native.solve(x0, ocp.params("B"))
+    assert abs(static.cost - ours.cost) > 1e-6  # the per-node poses do reach the nodes
+
+
+def test_per_node_params_reject_bad_shapes(native, ocp, x0):
+    params = ocp.params("B", obstacle_poses=np.zeros((ocp.N, ocp.layout.n_obstacles, 12)))
+    result = native.solve(x0, params)
+    assert result.status == Status.BAD_INPUT and "obstacle_poses" in result.message
+    assert np.isfinite(result.us).all()
+
+
+def test_c_per_node_setters(library, ocp):
+    """The C API's per-node and all-node obstacle setters write where they say, and reject a bad
+    node, index or value without changing anything."""
+    import ctypes
+
+    dll, name, np_ = library._dll, library.name, ocp.layout.size
+    P, I, H = ctypes.c_void_p, ctypes.c_int, ctypes.c_void_p
+    signatures = {"create": (H, []), "free": (None, [H]), "get_node_params": (I, [H, I, P]),
+                  "set_obstacle_pose_node": (I, [H, I, I, P]), "set_obstacle_velocity": (I, [H, I, P])}  # fmt: skip
+    for function, (restype, argtypes) in signatures.items():
+        getattr(dll, f"{name}_{function}").restype = restype
+        getattr(dll, f"{name}_{function}").argtypes = argtypes
+    handle = getattr(dll, f"{name}_create")()
+    try:
+        def node(t):
+            out = np.empty(np_)
+            assert getattr(dll, f"{name}_get_node_params")(handle, t, out.ctypes.data) == 0
+            return out
+
+        before = [node(t) for t in range(ocp.N + 1)]
+        pose = np.arange(12.0)
+        assert getattr(dll, f"{name}_set_obstacle_pose_node")(handle, 3, 0, pose.ctypes.data) == 0
+        np.testing.assert_array_equal(node(3)[ocp.layout.obstacles][:12], pose)
+        np.testing.assert_array_equal(node(2), before[2])
+        velocity = np.array([0.1, -0.2, 0.3])
+        assert getattr(dll, f"{name}_set_obstacle_velocity")(handle, 0, velocity.ctypes.data) == 0
+        assert all(np.array_equal(node(t)[ocp.layout.obstacle_velocities][:3], velocity) for t in range(ocp.N + 1))
+        snapshot = [node(t) for t in range(ocp.N + 1)]
+        bad = np.full(12, np.nan)
+        assert getattr(dll, f"{name}_set_obstacle_pose_node")(handle, ocp.N + 1, 0, pose.ctypes.data) == -3
+        assert getattr(dll, f"{name}_set_obstacle_pose_node")(handle, 0, ocp.layout.n_obstacles, pose.ctypes.data) == -3
+        assert getattr(dll, f"{name}_set_obstacle_pose_node")(handle, 1, 0, bad.ctypes.data) == -2
+        assert getattr(dll, f"{name}_get_node_params")(handle, -1, snapshot[0].ctypes.data) == -3
+        assert all(np.array_equal(node(t), snapshot[t]) for t in range(ocp.N + 1))
+    finally:
+        getattr(dll, f"{name}_free")(handle)

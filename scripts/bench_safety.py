@@ -1,0 +1,88 @@
+"""Safety forms side by side: node-only (the paper / CSQP), sampled and swept rows, each with the
+obstacle predictor, on the public variants. One run, one machine, generated C solver.
+
+Reports per run the true minimum distance (coal, 1 kHz), the time below eps and below eps - 1 mm,
+collisions, the time to reach each goal, and the solve time per MPC step (mean / p99, as the
+harness sees it); writes docs/results/safety/safety.json and safety.md.
+
+    scripts/run python scripts/bench_safety.py [--variants static,moving_obstacle,ee_push]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from reproduce_paper import time_to_reach  # noqa: E402
+
+from csqp.closed_loop import SimulationRequest, simulate  # noqa: E402
+from csqp.report import load_log  # noqa: E402
+from csqp.robot import load_panda  # noqa: E402
+from csqp.scenario import load  # noqa: E402
+
+FORMS = {  # label: (safety, samples, predictor)
+    "nodes, held obstacles (today)": ("nodes", 1, "static"),
+    "nodes, predicted": ("nodes", 1, "velocity"),
+    "sampled x2, predicted": ("sampled", 2, "velocity"),
+    "swept, predicted": ("swept", 1, "velocity"),
+}
+
+
+def run_one(scenario: str, variant: str, label: str, out: Path) -> dict:
+    safety, samples, predictor = FORMS[label]
+    directory = out / f"{safety}{samples}_{predictor}_{variant}"
+    request = SimulationRequest(scenario=scenario, variant=variant, safety=safety, safety_samples=samples,
+                                predictor=predictor, out=directory, animation=False)  # fmt: skip
+    summary = simulate(request, progress=None)
+    log = load_log(directory / "log.npz")
+    sc = load(scenario)
+    eps = summary["eps"]
+    d = log["true_distances"].min(axis=(1, 2))
+    ms = 1e3 * sc.simulation.sim_dt
+    timing = summary["solve_time_ms"]
+    return {
+        "form": label, "variant": variant, "min_true_distance": float(d.min()),
+        "ms_below_eps": float(ms * np.sum(d < eps)), "ms_below_eps_minus_1mm": float(ms * np.sum(d < eps - 1e-3)),
+        "collided": bool(summary["collided"]), "success": bool(summary["success"]),
+        "time_to_reach_s": time_to_reach(log, sc.with_variant(variant), load_panda(sc), sc.simulation.success_position_tol),
+        "solve_mean_ms": timing["mean"], "solve_p99_ms": timing["p99"], "statuses": summary["status_counts"],
+    }  # fmt: skip
+
+
+def table(rows: list[dict]) -> str:
+    lines = ["| variant | form | min true d [cm] | below eps [ms] | below eps-1mm [ms] | collided | reach [s] | solve mean / p99 [ms] |",
+             "|---|---|---:|---:|---:|---|---|---|"]  # fmt: skip
+    for r in rows:
+        reach = ", ".join("-" if v is None else f"{v:.2f}" for v in r["time_to_reach_s"])
+        lines.append(f"| {r['variant']} | {r['form']} | {100 * r['min_true_distance']:.2f} | {r['ms_below_eps']:.0f} | "
+                     f"{r['ms_below_eps_minus_1mm']:.0f} | {'yes' if r['collided'] else 'no'} | {reach} | "
+                     f"{r['solve_mean_ms']:.2f} / {r['solve_p99_ms']:.2f} |")  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--scenario", default="panda_sphere")
+    parser.add_argument("--variants", default="static,moving_obstacle,ee_push")
+    parser.add_argument("--out", type=Path, default=Path("docs/results/safety"))
+    args = parser.parse_args()
+    rows = []
+    for variant in args.variants.split(","):
+        for label in FORMS:
+            print(f"{variant}: {label} ...", flush=True)
+            rows.append(run_one(args.scenario, variant, label, Path("out/safety")))
+            print(table(rows[-1:]).splitlines()[-1], flush=True)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "safety.json").write_text(json.dumps(rows, indent=1))
+    (args.out / "safety.md").write_text(table(rows))
+    print(table(rows))
+
+
+if __name__ == "__main__":
+    main()
