@@ -131,14 +131,17 @@ def generate(
     out_dir: Path | str | None,
     name: str | None = None,
     progress: Progress | None = None,
+    safety: str = "nodes",
+    safety_samples: int = 1,
 ) -> Generated:
-    """Write the solver for `scenario` with K pairs (None: its default) into out_dir (None: generated/NAME)."""
+    """Write the solver for `scenario` with K pairs (None: its default) into out_dir (None: generated/NAME);
+    `safety` selects the collision rows (csqp.constraints), named in NAME unless they are 'nodes'."""
     say = progress or (lambda message: None)
     scenario_arg = scenario if not isinstance(scenario, Scenario) else scenario.source
     scenario = scenario if isinstance(scenario, Scenario) else load(resolve(scenario))
     say(f"building the OCP of {scenario.name}")
-    ocp = OCP(scenario, load_panda(scenario), OcpOptions(K=K))
-    name = name or default_name(scenario_arg, ocp.K)
+    ocp = OCP(scenario, load_panda(scenario), OcpOptions(K=K, safety=safety, safety_samples=safety_samples))
+    name = name or default_name(scenario_arg, ocp.K) + ("" if safety == "nodes" else f"_{ocp.constraint.name}")
     return generate_ocp(ocp, Path("generated") / name if out_dir is None else out_dir, name, progress)
 
 

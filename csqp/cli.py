@@ -85,7 +85,8 @@ def _generate(args: argparse.Namespace) -> int:
     def say(message: str) -> None:
         print(message, flush=True)
 
-    generated = generate(args.scenario, args.pairs, args.out, args.name, progress=say)
+    generated = generate(args.scenario, args.pairs, args.out, args.name, progress=say, safety=args.safety,
+                         safety_samples=args.safety_samples)
     print(f"generation: {generated.seconds:.1f} s")
     if not args.no_build:
         cflags = args.cflags or PORTABLE_CFLAGS
@@ -157,6 +158,7 @@ def build_parser() -> argparse.ArgumentParser:
     generate.add_argument("-o", "--out", default=None, help="output directory (default generated/NAME)")
     generate.add_argument("--name", default=None, help="C prefix and library name (default <scenario>_k<K>)")
     generate.add_argument("--no-build", action="store_true", help="only write the sources")
+    _add_safety_arguments(generate)
     generate.add_argument("--cflags", default=None,
                           help='build flags (default "-O2 -ffp-contract=fast"); adding "-march=native -mprefer-vector-width=256" is '
                                "1.25x faster on AVX2 machines (not portable)")

@@ -162,3 +162,24 @@ def test_simulate_with_feedback_logs_torques_that_vary_between_updates(tmp_path)
     tau = load_log(tmp_path / "log.npz")["tau"]
     assert np.all(np.isfinite(tau))
     assert np.abs(np.diff(tau[1:10], axis=0)).max() > 0  # corrected at 1 kHz, not held for 10 ms
+
+
+@pytest.mark.parametrize("variant", ["static", "moving_obstacle"])
+def test_swept_rows_keep_the_true_arm_above_eps_through_a_crossing(scenario, robot, build_cache, variant):
+    """Through the crossing after the first goal switch (t = 4-5.5 s) the node-only loop dips
+    below eps between nodes; swept rows with predicted obstacles keep the true (coal, 1 kHz)
+    distance at eps - 1 mm or more. Generated C solver."""
+    from csqp.native import native_solver
+    from csqp.prediction import ConstantVelocityPredictor
+
+    eps = scenario.ocp.eps
+    minima = {}
+    for safety in ("nodes", "swept"):
+        ocp = OCP(scenario, robot, OcpOptions(K=5, safety=safety))
+        solver = native_solver(ocp, tolerance=scenario.solver.sqp_termination_tolerance, cache_dir=build_cache, progress=None)
+        controller = MpcController(ocp, solver, max_iter=10, predictor=ConstantVelocityPredictor())
+        log = run_closed_loop(scenario, robot, controller, variant, duration=5.5)
+        crossing = log["t"] >= 4.0
+        minima[safety] = log["true_distances"][crossing].min()
+        assert not np.any(log["fallback"] != "")
+    assert minima["nodes"] < eps - 1e-3 < minima["swept"], minima
