@@ -78,7 +78,7 @@ def node_functions(ocp: OCP, name: str, coal_external: CoalExternals | None = No
     )
 
     r_run, r_term = ocp.cost_residuals
-    distance = ocp.constraint.value(x, p, ocp.distance_source) if ocp.ng else ca.SX(0, 1)
+    distance = ocp.constraint_values(x, p) if ocp.ng else ca.SX(0, 1)
     run_merit = ca.Function(
         f"{name}_run_merit",
         [x, u, p],

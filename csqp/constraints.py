@@ -58,11 +58,6 @@ def _smooth_max(a, b, s: float):
     return 0.5 * (a + b) + ca.sqrt(0.25 * (a - b) ** 2 + s * s)
 
 
-def _smooth_positive(z):
-    """>= max(z, 0), smooth."""
-    return 0.5 * (z + _smooth_abs(z))
-
-
 @dataclass(frozen=True)
 class ParamSlices:
     """Where a constraint reads eps, obstacle poses and velocities in the node's parameter vector."""
@@ -120,8 +115,7 @@ class SweptClearance(CollisionConstraint):
         self.dt, self.samples, self.bound = float(dt), int(samples), bound
         self.nq = symbolic.nq
         self.nx = 2 * self.nq
-        self.n_obstacles = slices.obstacles.stop - slices.obstacles.start
-        self.n_obstacles //= POSE_SIZE
+        self.n_obstacles = (slices.obstacles.stop - slices.obstacles.start) // POSE_SIZE
         self.name = f"{'swept' if bound else 'sampled'}{samples}"
         # the directional bound needs the witness normal as an expression: closed-form pairs only
         self.directional = all(pair.backend == "closed_form" for pair in pairs)
@@ -150,6 +144,7 @@ class SweptClearance(CollisionConstraint):
 
     def _tightening_functions(self) -> tuple[ca.Function, ca.Function]:
         """SX (x, p) -> T per row (module docstring), and with its x-Jacobian."""
+        # p is the whole node vector: the obstacle velocities are its last block
         x, p = ca.SX.sym("x", self.nx), ca.SX.sym("p", self.slices.obstacle_velocities.stop)
         q, v = x[: self.nq], x[self.nq :]
         rows = []
@@ -226,7 +221,7 @@ class SweptClearance(CollisionConstraint):
         parts = [source(q - tau * v, self._obstacles_at(p, tau), False)[0] for tau in self._offsets()]
         g = ca.vertcat(*parts) - p[self.slices.eps]
         if self.bound:
-            g = g - self._tightening[0](x, p[: self.slices.obstacle_velocities.stop])
+            g = g - self._tightening[0](x, p)
         return g
 
     def value_and_jacobian(self, x, p, source):
@@ -238,7 +233,7 @@ class SweptClearance(CollisionConstraint):
             rows.append(ca.horzcat(D, -tau * D))
         g, G = ca.vertcat(*values) - p[self.slices.eps], ca.vertcat(*rows)
         if self.bound:
-            t, T = self._tightening[1](x, p[: self.slices.obstacle_velocities.stop])
+            t, T = self._tightening[1](x, p)
             g, G = g - t, G - T
         return g, G
 

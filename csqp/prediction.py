@@ -95,10 +95,8 @@ class ConstantVelocityPredictor:
         return np.tensordot(dt, positions - positions[-1], axes=(0, 0)) / dt.dot(dt)
 
     def predict(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        t_last, last = self._history[-1] if self._history else (None, None)
-        if last is None:
-            raise RuntimeError("predict before any observation")
-        velocity = self.velocities()
+        velocity = self.velocities()  # raises before any observation
+        t_last, last = self._history[-1]
         ahead = np.asarray(times, dtype=float) - t_last
         poses = np.broadcast_to(last, (len(ahead), *last.shape)).copy()
         poses[:, :, :3] += ahead[:, None, None] * velocity[None]

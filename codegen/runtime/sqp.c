@@ -280,16 +280,17 @@ int csqp_sqp_set_x0(csqp_sqp *s, const double *x0)
  * node == CSQP_ALL_NODES; nothing changes on an error. */
 static int set_block(csqp_sqp *s, int node, int offset, const double *v, int n)
 {
-    int t;
+    int t, first, last;
     if (!s || !v)
         return CSQP_ERR_NULL;
     if (node != CSQP_ALL_NODES && (node < 0 || node > s->m->N))
         return CSQP_ERR_ARGUMENT;
     if (!finite_vec(v, n))
         return CSQP_ERR_NONFINITE;
-    for (t = 0; t <= s->m->N; ++t)
-        if (node == CSQP_ALL_NODES || node == t)
-            memcpy(s->p + t * s->m->np + offset, v, sizeof(double) * (size_t)n);
+    first = node == CSQP_ALL_NODES ? 0 : node;
+    last = node == CSQP_ALL_NODES ? s->m->N : node;
+    for (t = first; t <= last; ++t)
+        memcpy(s->p + t * s->m->np + offset, v, sizeof(double) * (size_t)n);
     s->prepared = 0;
     return 0;
 }
