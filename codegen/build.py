@@ -80,12 +80,15 @@ PORTABLE_CFLAGS = "-O2 -ffp-contract=fast"
 LOCAL_CFLAGS = "-O2 -ffp-contract=fast -march=native -mprefer-vector-width=256"
 
 
+BUILD_JOBS_VARIABLE = "CSQP_BUILD_JOBS"  # make -j for the generated solver (default: all cores); csqp.campaign sets 1
+
+
 def make(directory: Path, target: str, cflags: str = PORTABLE_CFLAGS, progress: Callable[[str], None] | None = None) -> float:
     """Run the generated Makefile (with COAL_PREFIX when it has coal pairs); return the wall time."""
     cc = find_compiler()
     if shutil.which("make") is None:
         raise CompilerNotFoundError("`make` was not found on PATH: install it (Debian: apt install make) to build the generated solver")
-    jobs = str(os.cpu_count() or 1)
+    jobs = os.environ.get(BUILD_JOBS_VARIABLE) or str(os.cpu_count() or 1)
     command = ["make", "-C", str(directory), f"-j{jobs}", f"CC={cc}", f"CFLAGS={cflags}", *coal_make_variables(directory), target]
     return run_with_progress(command, f"make {target}", progress)
 

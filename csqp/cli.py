@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from csqp.campaign.methods import DEFAULT_METHODS
 from csqp.constraints import SAFETY_FORMS
 from csqp.prediction import PREDICTORS
 from csqp.scenario import DEFAULT_SCENARIO, ScenarioError
@@ -95,6 +96,62 @@ def _generate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _campaign_generate(args: argparse.Namespace) -> int:
+    from csqp.campaign.scenes import generate
+    from csqp.campaign.spec import load_spec
+
+    out = Path(args.out)
+    draws = generate(load_spec(args.spec), args.n, args.seed, out, progress=lambda text: print(text, end="", file=sys.stderr, flush=True))
+    rejected = ", ".join(f"{reason} {count}" for reason, count in sorted(draws.rejected.items())) or "none"
+    print(f"wrote {len(draws.scenes)} scenes to {out}/scenes ({draws.draws} draws; rejected: {rejected}); manifest {out}/manifest.json")
+    return 0
+
+
+def _campaign_run(args: argparse.Namespace) -> int:
+    from csqp.campaign.methods import methods
+    from csqp.campaign.runner import run_campaign
+
+    eps = [float(v) for v in args.eps.split(",")] if args.eps else None
+    tally = run_campaign(Path(args.directory), methods(args.methods), eps, args.duration, args.workers, args.address,
+                         progress=lambda text: print(text, end="", file=sys.stderr, flush=True), scenes=args.scenes)  # fmt: skip
+    print(f"{tally.done} tasks run ({tally.failed} failed), {tally.skipped_finished} already finished; results in "
+          f"{args.directory}/results.jsonl; next: csqp campaign report {args.directory}")  # fmt: skip
+    return 1 if tally.failed else 0
+
+
+def _campaign_report(args: argparse.Namespace) -> int:
+    from csqp.campaign.report import write_report
+
+    path = write_report(Path(args.directory), Path(args.out) if args.out else None)
+    print(path.read_text())
+    print(f"report in {path} (plots beside it)")
+    return 0
+
+
+def _add_campaign_commands(commands) -> None:
+    campaign = commands.add_parser("campaign", help="randomized safety campaigns: generate scenes, run them on Ray, report")
+    sub = campaign.add_subparsers(dest="campaign_command", required=True)
+    generate = sub.add_parser("generate", help="draw N scenario files from a spec, deterministic per seed")
+    generate.add_argument("--n", type=int, default=20, help="number of scenes")
+    generate.add_argument("--seed", type=int, default=0)
+    generate.add_argument("--spec", default=None, help="JSON/YAML overriding csqp.campaign.spec.DEFAULT_SPEC")
+    generate.add_argument("-o", "--out", required=True, help="campaign directory (scenes/ and manifest.json)")
+    generate.set_defaults(run=_campaign_generate)
+    run = sub.add_parser("run", help="run every unfinished (scene, method, eps) task on Ray")
+    run.add_argument("directory")
+    run.add_argument("--methods", default=",".join(DEFAULT_METHODS), help="comma-separated, see csqp.campaign.methods")
+    run.add_argument("--eps", default=None, help="comma-separated margins in m (default: each scene's own)")
+    run.add_argument("--duration", type=float, default=None, help="simulated s per scene (default: the scene's)")
+    run.add_argument("--scenes", type=int, default=None, help="only the first N scenes (in file name order)")
+    run.add_argument("--workers", type=int, default=None, help="CPUs of the local Ray (default: all cores)")
+    run.add_argument("--address", default=None, help="join a running Ray cluster: auto or HOST:PORT")
+    run.set_defaults(run=_campaign_run)
+    report = sub.add_parser("report", help="tables and plots of a campaign's results")
+    report.add_argument("directory")
+    report.add_argument("--out", default=None, help="report directory (default DIR/report)")
+    report.set_defaults(run=_campaign_report)
+
+
 def _add_safety_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--safety", default="nodes", choices=SAFETY_FORMS,
                         help="collision rows: at the nodes only (the paper, CSQP), swept (d >= eps guaranteed on the "
@@ -173,6 +230,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--python-duration", type=float, default=1.0, help="simulated s for the Python reference")
     bench.add_argument("--passes", type=int, default=2)
     bench.set_defaults(run=_bench)
+    _add_campaign_commands(commands)
     return parser
 
 

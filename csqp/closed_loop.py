@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -10,12 +11,13 @@ from csqp import report
 from csqp.mpc import MpcController, run_closed_loop, stderr_progress
 from csqp.ocp import OCP, OcpOptions
 from csqp.prediction import make_predictor
-from csqp.robot import load_panda
-from csqp.scenario import load
+from csqp.robot import Robot, load_panda
+from csqp.scenario import Scenario, load
 from csqp.solver import Solver
 from csqp.solver.sqp import SQPSolver, SqpOptions
 
 SOLVERS = ("native", "python")
+SolverFactory = Callable[[OCP, Scenario, Robot], Solver]
 
 
 @dataclass(frozen=True)
@@ -49,8 +51,32 @@ def make_solver(ocp: OCP, kind: str, tolerance: float) -> Solver:
     raise ValueError(f"solver {kind!r} is not one of {SOLVERS}")
 
 
-def simulate(request: SimulationRequest, progress=stderr_progress) -> dict:
-    """Run one closed-loop simulation; return the summary (also written to OUT/summary.json)."""
+@dataclass
+class ClosedLoop:
+    """One finished closed loop: its summary and what the pictures are drawn from."""
+
+    summary: dict
+    log: dict
+    scenario: Scenario  # with the run's variant applied
+    robot: Robot
+    pairs: list[tuple[int, int]]
+    eps: float
+    solver: Solver
+
+
+@dataclass
+class Setup:
+    """The problem of a request and the solver that will run it (built, or found in the cache)."""
+
+    scenario: Scenario
+    robot: Robot
+    ocp: OCP
+    profile: str
+    solver: Solver
+
+
+def prepare(request: SimulationRequest, solver_factory: SolverFactory | None = None) -> Setup:
+    """Load the scenario, build the OCP and its solver: everything of `run` before the loop."""
     scenario = load(request.scenario)
     if request.variant not in scenario.variants:
         raise ValueError(f"unknown variant {request.variant!r}; valid: {sorted(scenario.variants)}")
@@ -60,25 +86,42 @@ def simulate(request: SimulationRequest, progress=stderr_progress) -> dict:
         raise ValueError(f"unknown profile {profile!r}; valid: {sorted(scenario.solver.profiles)}")
     options = OcpOptions(K=request.K, penalty_weight=request.penalty, safety=request.safety, safety_samples=request.safety_samples)
     ocp = OCP(scenario, robot, options)
+    if solver_factory is None:
+        solver = make_solver(ocp, request.solver, scenario.solver.sqp_termination_tolerance)
+    else:
+        solver = solver_factory(ocp, scenario, robot)
+    return Setup(scenario, robot, ocp, profile, solver)
+
+
+def run(request: SimulationRequest, progress=stderr_progress, solver_factory: SolverFactory | None = None) -> ClosedLoop:
+    """Run one closed-loop simulation and summarize it; writes nothing. `solver_factory` replaces
+    request.solver by another back-end (e.g. a crocoddyl baseline) in the same loop."""
+    setup = prepare(request, solver_factory)
+    scenario, robot, ocp, profile, solver = setup.scenario, setup.robot, setup.ocp, setup.profile, setup.solver
     eps = scenario.ocp.eps if request.eps is None else request.eps
-    solver = make_solver(ocp, request.solver, scenario.solver.sqp_termination_tolerance)
+    variant = scenario.with_variant(request.variant)
     controller = MpcController(ocp, solver, scenario.solver.profiles[profile], request.time_budget, eps, request.feedback,
-                               prepare_ahead=request.prepare_ahead,
-                               predictor=make_predictor(request.predictor, scenario.with_variant(request.variant).obstacles))  # fmt: skip
+                               prepare_ahead=request.prepare_ahead, predictor=make_predictor(request.predictor, variant.obstacles))  # fmt: skip
     log = run_closed_loop(scenario, robot, controller, request.variant, request.duration, progress)
-    out = Path(request.out)
-    out.mkdir(parents=True, exist_ok=True)
-    report.save_log(out / "log.npz", log)
     pairs = scenario.collision_pairs(request.K)
-    summary = report.summarize(log, scenario.with_variant(request.variant), robot, pairs, eps)
+    summary = report.summarize(log, variant, robot, pairs, eps)
     summary["configuration"] = {
         "scenario": scenario.name, "variant": request.variant, "solver": request.solver, "pairs": len(pairs),
         "eps": eps, "profile": profile, "penalty": request.penalty, "time_budget": request.time_budget,
         "feedback": request.feedback, "prepare_ahead": request.prepare_ahead, "fallbacks": controller.fallbacks,
         "safety": request.safety, "safety_samples": request.safety_samples, "predictor": request.predictor,
     }  # fmt: skip
-    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float))
-    report.plot_all(log, scenario.with_variant(request.variant), robot, pairs, eps, out)
+    return ClosedLoop(summary, log, variant, robot, pairs, eps, solver)
+
+
+def simulate(request: SimulationRequest, progress=stderr_progress) -> dict:
+    """Run one closed-loop simulation; write log, summary (returned) and pictures into request.out."""
+    result = run(request, progress)
+    out = Path(request.out)
+    out.mkdir(parents=True, exist_ok=True)
+    report.save_log(out / "log.npz", result.log)
+    (out / "summary.json").write_text(json.dumps(result.summary, indent=1, default=float))
+    report.plot_all(result.log, result.scenario, result.robot, result.pairs, result.eps, out)
     if request.animation:
-        report.write_animation(log, robot, scenario.with_variant(request.variant), out / "animation.html")
-    return summary
+        report.write_animation(result.log, result.robot, result.scenario, out / "animation.html")
+    return result.summary

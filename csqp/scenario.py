@@ -660,6 +660,11 @@ def _parse(data: Any, source: str) -> Scenario:
     return scenario
 
 
+def parse(data: Any, source: str = "<memory>") -> Scenario:
+    """Validate a scenario document already in memory (e.g. a generated scene); errors name `source`."""
+    return _parse(data, source)
+
+
 def resolve(path_or_name: str | Path) -> Path:
     """A bundled scenario name (e.g. 'panda_sphere') or a path to a JSON/YAML file."""
     if str(path_or_name) in BUNDLED:

@@ -29,13 +29,15 @@ def _build(function: ca.Function, directory: Path, flags: str, compiler: str | N
     _write_function(function, directory)
     write_lanes(function, directory)
     library = directory / f"lib{function.name()}.so"
-    sources = [str(directory / f"{function.name()}.c"), str(directory / f"{lanes_name(function)}.c")]
     compiler = compiler or find_compiler()
     quiet = ["-Wno-unknown-warning-option"] if "clang" in Path(compiler).name else ["-Wno-maybe-uninitialized"]
-    command = [compiler, "-O2", "-ffp-contract=off", "-std=c99", "-Wall", "-Wextra", "-Werror", "-Wno-unused-parameter",
-               "-Wno-unused-variable", "-Wno-unused-but-set-variable", *quiet,
-               *flags.split(), "-shared", "-fPIC", "-o", str(library), *sources, "-lm"]  # fmt: skip
-    subprocess.run(command, check=True, capture_output=True, text=True)
+    common = [compiler, "-O2", "-ffp-contract=off", "-std=c99", "-Wall", "-Wextra", "-Werror", "-Wno-unused-parameter",
+              "-Wno-unused-variable", "-Wno-unused-but-set-variable", *quiet, "-fPIC"]  # fmt: skip
+    # the scalar function is the oracle: compiled as the one-lane fallback sees it, whatever the lanes' flags
+    scalar, lanes = directory / "scalar.o", directory / "lanes.o"
+    for source, extra, target in ((f"{function.name()}.c", ["-DCSQP_SCALAR_LANES"], scalar), (f"{lanes_name(function)}.c", flags.split(), lanes)):
+        subprocess.run([*common, *extra, "-c", str(directory / source), "-o", str(target)], check=True, capture_output=True, text=True)
+    subprocess.run([*common, "-shared", "-o", str(library), str(scalar), str(lanes), "-lm"], check=True, capture_output=True, text=True)
     return ctypes.CDLL(str(library))
 
 

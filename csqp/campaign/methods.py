@@ -1,0 +1,73 @@
+"""The controllers a campaign compares, by name: each is one closed-loop configuration.
+
+`csqp` is what `csqp simulate` runs by default; the others change one thing each. A name may
+carry its setting (`csqp-penalty-100`, `mim-fddp-10`: the barrier weight).
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+# what `csqp simulate` runs by default, and the paper's CSQP setting beside it; they share one solver
+# build per scene. csqp-swept is opt-in here as in `csqp simulate` (its solvers take minutes to build).
+DEFAULT_METHODS = ("csqp", "csqp-nodes")
+
+
+@dataclass(frozen=True)
+class CampaignMethod:
+    name: str
+    description: str
+    solver: str = "native"  # "native", "python" or "anchors" (crocoddyl / mim-solvers)
+    safety: str = "nodes"
+    predictor: str = "velocity"
+    penalty: float | None = None
+
+    @property
+    def needs_anchors(self) -> bool:
+        return self.solver == "anchors"
+
+    def simulate_flags(self) -> str:
+        """The `csqp simulate` flags that reproduce this method (native and python methods)."""
+        flags = [f"--solver {self.solver}", f"--safety {self.safety}", f"--predictor {self.predictor}"]
+        if self.penalty is not None:
+            flags.append(f"--penalty {self.penalty:g}")
+        return " ".join(flags)
+
+
+_FIXED = {
+    m.name: m
+    for m in (
+        CampaignMethod("csqp", "csqp simulate's default: generated C, hard rows at the nodes, constant-velocity prediction"),
+        CampaignMethod("csqp-swept", "generated C, swept rows (d >= eps bounded between nodes), constant-velocity prediction", safety="swept"),
+        CampaignMethod("csqp-nodes", "generated C, hard rows at the nodes, obstacles held where measured (the paper's CSQP)", predictor="static"),
+        CampaignMethod("csqp-python", "the Python reference SQP, csqp simulate's default settings", solver="python"),
+        CampaignMethod("mim-csqp", "mim-solvers CSQP on the crocoddyl OCP (anchor environment)", solver="anchors", predictor="static"),
+    )
+}
+_PARAMETRIC = {
+    "csqp-penalty": lambda w: CampaignMethod(f"csqp-penalty-{w:g}", f"generated C, barrier of weight {w:g} instead of hard rows", penalty=w),
+    "mim-fddp": lambda w: CampaignMethod(f"mim-fddp-{w:g}", f"crocoddyl FDDP with a barrier of weight {w:g} (anchor environment)",
+                                         solver="anchors", predictor="static", penalty=w),
+}  # fmt: skip
+
+
+def method(name: str) -> CampaignMethod:
+    """The method called `name`; ValueError listing the valid names otherwise."""
+    if name in _FIXED:
+        return _FIXED[name]
+    match = re.fullmatch(r"(csqp-penalty|mim-fddp)-([0-9.]+(?:e[+-]?[0-9]+)?)", name)
+    if match:
+        weight = float(match.group(2))
+        if weight > 0:
+            return _PARAMETRIC[match.group(1)](weight)
+    valid = sorted(_FIXED) + ["csqp-penalty-W", "mim-fddp-W"]
+    raise ValueError(f"unknown campaign method {name!r}; valid: {', '.join(valid)} (W > 0 a barrier weight)")
+
+
+def methods(names: str) -> list[CampaignMethod]:
+    """Comma-separated method names, in order, without duplicates."""
+    parsed = [method(n.strip()) for n in names.split(",") if n.strip()]
+    if not parsed:
+        raise ValueError("no campaign method given")
+    return list({m.name: m for m in parsed}.values())
