@@ -20,7 +20,8 @@ from csqp.cbuild import _print_progress
 from csqp.ocp import OCP, Params
 from csqp.solver import Result, Status, WarmStart
 
-_STATUS = {0: Status.CONVERGED, 1: Status.MAX_ITER, 2: Status.TIME_BUDGET, 3: Status.QP_FAILED, 4: Status.INFEASIBLE}
+_STATUS = {0: Status.CONVERGED, 1: Status.MAX_ITER, 2: Status.TIME_BUDGET, 3: Status.QP_FAILED, 4: Status.INFEASIBLE,
+           5: Status.EVAL_FAILED}  # fmt: skip
 ERR_NULL, ERR_NONFINITE, ERR_ARGUMENT, ERR_NO_X0, ERR_EVAL = -1, -2, -3, -4, -5
 MAX_ITER_CAP = 1000
 
@@ -237,7 +238,10 @@ class NativeSolver:
             if code == ERR_NONFINITE:
                 raise ValueError("prepare: parameters or warm start contain NaN or inf")
             self._check(code)
-        self._check(lib.prepare(h))
+        code = lib.prepare(h)
+        if code == ERR_EVAL:  # nothing prepared: the next solve evaluates every node and reports a failure as its status
+            return
+        self._check(code)
         self._prepared = (p, WarmStart(xs.copy(), us.copy(), None if duals is None else duals.copy()))
 
     def _param_matrix(self, params: Params) -> np.ndarray:

@@ -45,6 +45,7 @@ typedef struct {
 #define CSQP_TIME_BUDGET 2
 #define CSQP_QP_FAILED 3
 #define CSQP_INFEASIBLE 4
+#define CSQP_EVAL_FAILED 5 /* a generated function failed at the iterate (e.g. coal found no answer) */
 #define CSQP_ERR_NULL -1      /* a NULL pointer argument */
 #define CSQP_ERR_NONFINITE -2 /* NaN or inf in an input */
 #define CSQP_ERR_ARGUMENT -3  /* out-of-range value (iterations, budget, index) */

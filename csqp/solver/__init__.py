@@ -21,6 +21,7 @@ class Status(str, Enum):
     TIME_BUDGET = "time_budget"
     QP_FAILED = "qp_failed"
     INFEASIBLE = "infeasible"
+    EVAL_FAILED = "eval_failed"  # a node function failed (e.g. coal found no answer); the last accepted iterate is returned
     BAD_INPUT = "bad_input"
 
     @property

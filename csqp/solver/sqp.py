@@ -168,9 +168,14 @@ class SQPSolver:
         accepted = _Filter(opts.filter_margin)
         status, iterations, qp_iterations, elastic, max_slack = Status.MAX_ITER, 0, 0, False, 0.0
         kkt = math.inf
+        cost, gaps, g = math.nan, np.zeros(0), np.zeros(0)
         while True:
             tic = time.perf_counter()
-            P_dm, q, A_dm, l, u, cost, gaps, g = self.transcription.subproblem(X, U, p)
+            try:
+                P_dm, q, A_dm, l, u, cost, gaps, g = self.transcription.subproblem(X, U, p)
+            except RuntimeError:  # a distance without an answer (coal): this iterate cannot be linearised
+                status = Status.EVAL_FAILED
+                break
             P_values, A_values = np.array(P_dm.nonzeros()), np.array(A_dm.nonzeros())
             q, l, u, gaps, g = (np.array(v) for v in (q, l, u, gaps, g))
             q, l, u, cost = q.ravel(), l.ravel(), u.ravel(), float(cost)
@@ -207,8 +212,12 @@ class SQPSolver:
                 break
             max_slack = float(w[L.n_primal :].max(initial=0.0)) if elastic else 0.0
             tic = time.perf_counter()
-            X, U, y, (cost, gaps, g) = self._line_search(X, U, p, w, y, y_qp, accepted)
+            step = self._line_search(X, U, p, w, y, y_qp, accepted)
             timings["line_search"] += time.perf_counter() - tic
+            if step is None:
+                status = Status.EVAL_FAILED
+                break
+            X, U, y, (cost, gaps, g) = step
             if iterations >= max_iter:
                 # The budget is spent: return the step without re-linearising (one derivative
                 # evaluation less per RTI step); cost and violation are the line search's.
@@ -216,7 +225,8 @@ class SQPSolver:
                 break
         if status != Status.CONVERGED and elastic and max_slack > opts.tolerance:
             status = Status.INFEASIBLE
-        _, violation = self._violation(gaps, g)
+        failed_at_start = status is Status.EVAL_FAILED and iterations == 0
+        violation = math.nan if failed_at_start else self._violation(gaps, g)[1]
         timings["total"] = time.perf_counter() - start
         return Result(
             xs=X.T.copy(), us=U.T.copy(), status=status, iterations=iterations, qp_iterations=qp_iterations, kkt=kkt,
@@ -224,14 +234,21 @@ class SQPSolver:
         )  # fmt: skip
 
     def _line_search(self, X, U, p, w, y, y_qp, accepted: _Filter):
-        """Backtrack along the QP step until the filter accepts; the last trial is taken anyway."""
+        """Backtrack along the QP step until the filter accepts; the last trial is taken anyway.
+        A trial whose evaluation fails is rejected; None if even the shortest one fails."""
         dX, dU = self.layout.split(w)
         alpha = 1.0
         while True:
             X_trial = X.copy()
             X_trial[:, 1:] += alpha * dX.T
             U_trial = U + alpha * dU.T
-            cost, gaps, g = (np.array(v) for v in self.transcription.merit_terms(X_trial, U_trial, p))
+            try:
+                cost, gaps, g = (np.array(v) for v in self.transcription.merit_terms(X_trial, U_trial, p))
+            except RuntimeError:  # as the C runtime: a failed evaluation is a rejected trial
+                if alpha <= self.options.min_step:
+                    return None
+                alpha *= 0.5
+                continue
             cost = float(cost.item())
             infeasibility, _ = self._violation(gaps, g)
             if accepted.acceptable(float(cost), infeasibility) or alpha <= self.options.min_step:

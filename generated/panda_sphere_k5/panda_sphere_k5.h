@@ -45,6 +45,9 @@ extern "C" {
 #define PANDA_SPHERE_K5_TIME_BUDGET 2 /* wall-clock budget; usable best effort */
 #define PANDA_SPHERE_K5_QP_FAILED 3
 #define PANDA_SPHERE_K5_INFEASIBLE 4  /* the elastic QP still needed slacks */
+/* a generated function failed (e.g. a coal query without an answer) at the iterate and at every
+ * line-search trial: xs / us hold the last accepted iterate; not a plan to apply */
+#define PANDA_SPHERE_K5_EVAL_FAILED 5
 /* errors (< 0) */
 #define PANDA_SPHERE_K5_ERR_NULL -1
 #define PANDA_SPHERE_K5_ERR_NONFINITE -2

@@ -747,7 +747,9 @@ static int qp_solve(csqp_sqp *s, int elastic, int *iterations)
 /* ------------------------------------------------------------------ line search */
 
 /* Backtracks along the QP step until the filter accepts; the last trial is taken anyway.
- * Returns the accepted point's cost and violation (its constraint values are in s->gt). */
+ * A trial whose evaluation fails (a coal query without an answer) is rejected like one the
+ * filter refuses; if even the shortest one fails, the iterate stays and CSQP_EVAL_FAILED is
+ * returned. Returns the accepted point's cost and violation (its constraint values are in s->gt). */
 static int line_search(csqp_sqp *s, double *accepted_cost, violation *accepted)
 {
     const csqp_model *m = s->m;
@@ -761,8 +763,12 @@ static int line_search(csqp_sqp *s, double *accepted_cost, violation *accepted)
             s->Xt[i] = s->X[i] + alpha * s->sol.x[i];
         for (i = 0; i < N * nu; ++i)
             s->Ut[i] = s->U[i] + alpha * s->sol.u[i];
-        if ((err = eval_merit(s, &cost, &v)))
-            return err;
+        if ((err = eval_merit(s, &cost, &v))) {
+            if (alpha <= s->opt.min_step)
+                return CSQP_EVAL_FAILED;
+            alpha *= 0.5;
+            continue;
+        }
         if (filter_acceptable(s, cost, v.l1) || alpha <= s->opt.min_step) {
             filter_add(s, cost, v.l1);
             *accepted_cost = cost, *accepted = v;
@@ -784,7 +790,7 @@ int csqp_sqp_solve(csqp_sqp *s, int max_iter, double budget)
     const csqp_model *m;
     const double start = now();
     double tic, cost;
-    violation v;
+    violation v = {NAN, NAN}; /* known after the first linearisation */
     int status, elastic = 0, iterations = 0, qp_iterations = 0, ret, err, i;
     double kkt_value = INFINITY, max_slack = 0;
     csqp_sqp_stats *st;
@@ -807,8 +813,10 @@ int csqp_sqp_solve(csqp_sqp *s, int max_iter, double budget)
     for (;;) {
         tic = now();
         cost = eval_qp(s);
-        if (isnan(cost))
-            return CSQP_ERR_EVAL;
+        if (isnan(cost)) { /* the iterate (the warm start, or the last accepted point) cannot be linearised */
+            status = CSQP_EVAL_FAILED;
+            break;
+        }
         v = current_violation(s);
         kkt_value = kkt(s, v.inf);
         st->t_derivatives += now() - tic;
@@ -851,8 +859,10 @@ int csqp_sqp_solve(csqp_sqp *s, int max_iter, double budget)
         tic = now();
         err = line_search(s, &cost, &v);
         st->t_line_search += now() - tic;
-        if (err)
-            return err;
+        if (err == CSQP_EVAL_FAILED) {
+            status = err;
+            break;
+        }
         if (iterations >= max_iter) {
             /* The budget is spent: return the step without re-linearising (one
              * derivative evaluation less per RTI step); cost, violation and the
@@ -923,6 +933,7 @@ const char *csqp_sqp_status_string(int code)
     case CSQP_TIME_BUDGET: return "time_budget";
     case CSQP_QP_FAILED: return "qp_failed";
     case CSQP_INFEASIBLE: return "infeasible";
+    case CSQP_EVAL_FAILED: return "evaluation failed";
     case CSQP_ERR_NULL: return "NULL pointer argument";
     case CSQP_ERR_NONFINITE: return "NaN or inf in an input";
     case CSQP_ERR_ARGUMENT: return "argument out of range";
