@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from codegen.generate import generate_ocp, solver_name
-from csqp.cbuild import CompilerNotFoundError, _compiler_identity, default_cache_dir, find_compiler, run_with_progress
+from csqp.cbuild import CompilerNotFoundError, compiler_identity, default_cache_dir, find_compiler, run_with_progress
 from csqp.ocp import OCP
 
 
@@ -120,10 +120,10 @@ def build(
     staging = cache / "staging" / f"gen-{os.getpid()}"
     shutil.rmtree(staging, ignore_errors=True)
     generated = generate_ocp(ocp, staging, name or solver_name(ocp), progress)
-    extra = cflags + _compiler_identity(find_compiler())
+    extra = cflags + compiler_identity(find_compiler())
     if generated.coal:  # the coal prefix (and its libcoal) and the C++ compiler go into the library
         variables = coal_make_variables(staging)
-        extra += "".join(variables) + _compiler_identity(find_cxx_compiler()) + _coal_identity()
+        extra += "".join(variables) + compiler_identity(find_cxx_compiler()) + _coal_identity()
     key = _digest(staging, extra)
     directory = cache / f"{generated.name}-{key}"
     library = directory / f"lib{generated.name}.so"

@@ -46,14 +46,16 @@ def find_compiler(preferred: str | None = None) -> str:
     )
 
 
-def _compiler_identity(compiler: str) -> str:
+def compiler_identity(compiler: str) -> str:
+    """The compiler's --version text: part of every build's cache key (a new compiler rebuilds)."""
     try:
         return subprocess.run([compiler, "--version"], capture_output=True, text=True, check=False).stdout
     except OSError:
         return compiler
 
 
-def _print_progress(message: str) -> None:
+def print_progress(message: str) -> None:
+    """The default progress sink of long builds: a line on stderr, flushed."""
     print(message, file=sys.stderr, flush=True)
 
 
@@ -118,7 +120,7 @@ def compile_functions(
     optimization: str = "O2",
     cache_dir: Path | None = None,
     compiler: str | None = None,
-    progress: Callable[[str], None] | None = _print_progress,
+    progress: Callable[[str], None] | None = print_progress,
 ) -> CompiledFunctions:
     """Generate, compile (unless cached) and load `functions` as one shared library."""
     if optimization not in OPTIMIZATION_FLAGS:
@@ -129,7 +131,7 @@ def compile_functions(
     source = generate_c(functions, name, staging)
     flags = [*OPTIMIZATION_FLAGS[optimization], "-fPIC", "-shared"]
     digest = hashlib.sha256()
-    for part in (source.read_bytes(), " ".join(flags).encode(), _compiler_identity(cc).encode()):
+    for part in (source.read_bytes(), " ".join(flags).encode(), compiler_identity(cc).encode()):
         digest.update(part)
     build_dir = cache / f"{name}-{digest.hexdigest()[:16]}"
     library = build_dir / f"lib{name}.so"

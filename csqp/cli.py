@@ -8,8 +8,9 @@ import sys
 from pathlib import Path
 
 from csqp.campaign.methods import DEFAULT_METHODS
+from csqp.cbuild import CompileError, CompilerNotFoundError
 from csqp.constraints import SAFETY_FORMS
-from csqp.prediction import PREDICTORS
+from csqp.prediction import DEFAULT_LOOKAHEAD, PREDICTORS
 from csqp.scenario import DEFAULT_SCENARIO, ScenarioError
 
 
@@ -53,7 +54,7 @@ def _simulate(args: argparse.Namespace) -> int:
         scenario=args.scenario, variant=args.variant, solver=args.solver, K=args.pairs, eps=args.eps,
         profile=args.profile, penalty=args.penalty, duration=args.duration, time_budget=args.budget, out=out,
         animation=not args.no_animation, feedback=args.feedback, prepare_ahead=args.prepare_ahead,
-        safety=args.safety, safety_samples=args.safety_samples, predictor=args.predictor,
+        safety=args.safety, safety_samples=args.safety_samples, predictor=args.predictor, lookahead=args.lookahead,
     )  # fmt: skip
     _print_summary(simulate(request), out)
     return 0
@@ -178,6 +179,8 @@ def _add_simulate_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--predictor", default="velocity", choices=PREDICTORS,
                         help="obstacle poses over the horizon: constant velocity fitted to the measured poses "
                              "(default), held as measured (static), or the scenario's own law (oracle, comparison only)")
+    parser.add_argument("--lookahead", type=float, default=DEFAULT_LOOKAHEAD,
+                        help=f"s over which the velocity predictor extrapolates, then holds (default {DEFAULT_LOOKAHEAD})")
     parser.add_argument("--prepare-ahead", action="store_true",
                         help="evaluate the next step's nodes 1..N between MPC updates (native): the solve "
                              "times are then the feedback latency, the preparation is not in them")
@@ -244,6 +247,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, KeyError) as error:
         print(f"csqp: {error}", file=sys.stderr)
         return 2
+    except (CompilerNotFoundError, CompileError) as error:  # the environment, not the input: one line, no traceback
+        print(f"csqp: cannot build the solver: {error}", file=sys.stderr)
+        return 3
     except KeyboardInterrupt:
         print("csqp: interrupted", file=sys.stderr)
         return 130

@@ -10,7 +10,7 @@ from pathlib import Path
 from csqp import report
 from csqp.mpc import MpcController, run_closed_loop, stderr_progress
 from csqp.ocp import OCP, OcpOptions
-from csqp.prediction import make_predictor
+from csqp.prediction import DEFAULT_LOOKAHEAD, make_predictor
 from csqp.robot import Robot, load_panda
 from csqp.scenario import Scenario, load
 from csqp.solver import Solver
@@ -38,6 +38,7 @@ class SimulationRequest:
     safety: str = "nodes"  # collision rows: csqp.constraints.SAFETY_FORMS
     safety_samples: int = 1
     predictor: str = "velocity"  # obstacle prediction over the horizon: csqp.prediction.PREDICTORS
+    lookahead: float = DEFAULT_LOOKAHEAD  # s the velocity predictor extrapolates before holding
 
 
 def make_solver(ocp: OCP, kind: str, tolerance: float) -> Solver:
@@ -101,7 +102,7 @@ def run(request: SimulationRequest, progress=stderr_progress, solver_factory: So
     eps = scenario.ocp.eps if request.eps is None else request.eps
     variant = scenario.with_variant(request.variant)
     controller = MpcController(ocp, solver, scenario.solver.profiles[profile], request.time_budget, eps, request.feedback,
-                               prepare_ahead=request.prepare_ahead, predictor=make_predictor(request.predictor, variant.obstacles))  # fmt: skip
+                               prepare_ahead=request.prepare_ahead, predictor=make_predictor(request.predictor, variant.obstacles, request.lookahead))  # fmt: skip
     log = run_closed_loop(scenario, robot, controller, request.variant, request.duration, progress)
     pairs = scenario.collision_pairs(request.K)
     summary = report.summarize(log, variant, robot, pairs, eps)
@@ -110,6 +111,7 @@ def run(request: SimulationRequest, progress=stderr_progress, solver_factory: So
         "eps": eps, "profile": profile, "penalty": request.penalty, "time_budget": request.time_budget,
         "feedback": request.feedback, "prepare_ahead": request.prepare_ahead, "fallbacks": controller.fallbacks,
         "safety": request.safety, "safety_samples": request.safety_samples, "predictor": request.predictor,
+        "lookahead": request.lookahead,
     }  # fmt: skip
     return ClosedLoop(summary, log, variant, robot, pairs, eps, solver)
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from csqp.cbuild import _print_progress
+from csqp.cbuild import print_progress
 from csqp.ocp import OCP, Params
 from csqp.solver import Result, Status, WarmStart
 
@@ -279,7 +279,7 @@ def native_solver(
     max_iter: int = 100,
     time_budget: float = math.inf,
     cache_dir: Path | None = None,
-    progress: Callable[[str], None] | None = _print_progress,
+    progress: Callable[[str], None] | None = print_progress,
 ) -> NativeSolver:
     """The generated C solver of `ocp`, generated and compiled on first use (cached by content)."""
     key = (ocp.scenario.source, ocp.K, ocp.options, None if cache_dir is None else str(cache_dir))

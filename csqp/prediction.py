@@ -5,7 +5,10 @@ update times, never the simulator's motion law:
 
 - `ConstantVelocityPredictor` (default): a least-squares line through the last `window`
   measured positions gives each obstacle's velocity; node k's pose is the last measurement moved
-  along it to t + k dt. One measurement gives velocity 0; a jump faster than `max_speed`
+  along it to t + k dt, for at most `lookahead` seconds, then held (velocity 0 from there on, so
+  the prediction stays piecewise linear, as the swept rows assume). Extrapolating a line over the
+  whole 1 s horizon ran oscillating obstacles into the arm at rest in a 100-scene campaign
+  (infeasible QPs, fallbacks). One measurement gives velocity 0; a jump faster than `max_speed`
   (a teleport, a re-identified object) restarts the history at the new pose.
 - `StaticPredictor`: the measured pose held over the horizon (the paper's assumption).
 - `OraclePredictor`: the scenario's motion law itself, for comparison only (a robot has none).
@@ -59,13 +62,18 @@ class StaticPredictor:
         return np.broadcast_to(self._last, (len(times), n, 12)).copy(), np.zeros((len(times), n, 3))
 
 
+DEFAULT_LOOKAHEAD = 0.25  # s: how far the measured velocity is extrapolated
+
+
 class ConstantVelocityPredictor:
     """Velocity from a least-squares line through the last `window` measured positions."""
 
-    def __init__(self, window: int = 3, max_speed: float = 5.0) -> None:
+    def __init__(self, window: int = 3, max_speed: float = 5.0, lookahead: float = DEFAULT_LOOKAHEAD) -> None:
         if window < 2:
             raise ValueError(f"window must be >= 2 measurements, got {window}")
-        self.window, self.max_speed = window, max_speed
+        if not lookahead >= 0:
+            raise ValueError(f"lookahead must be >= 0 s, got {lookahead}")
+        self.window, self.max_speed, self.lookahead = window, max_speed, lookahead
         self._history: deque[tuple[float, np.ndarray]] = deque(maxlen=window)
 
     def observe(self, t: float, poses: np.ndarray) -> None:
@@ -99,8 +107,10 @@ class ConstantVelocityPredictor:
         t_last, last = self._history[-1]
         ahead = np.asarray(times, dtype=float) - t_last
         poses = np.broadcast_to(last, (len(ahead), *last.shape)).copy()
-        poses[:, :, :3] += ahead[:, None, None] * velocity[None]
-        return poses, np.broadcast_to(velocity, (len(ahead), *velocity.shape)).copy()
+        poses[:, :, :3] += np.minimum(ahead, self.lookahead)[:, None, None] * velocity[None]
+        moving = ahead <= self.lookahead + 1e-9  # the interval ending here is (part of) the extrapolated line
+        velocities = np.where(moving[:, None, None], velocity[None], 0.0)
+        return poses, velocities
 
 
 class OraclePredictor:
@@ -120,9 +130,9 @@ class OraclePredictor:
         return poses, (ahead - behind) / (2 * self.step)
 
 
-def make_predictor(kind: str, obstacles: tuple[Obstacle, ...]) -> ObstaclePredictor:
+def make_predictor(kind: str, obstacles: tuple[Obstacle, ...], lookahead: float = DEFAULT_LOOKAHEAD) -> ObstaclePredictor:
     if kind == "velocity":
-        return ConstantVelocityPredictor()
+        return ConstantVelocityPredictor(lookahead=lookahead)
     if kind == "static":
         return StaticPredictor()
     if kind == "oracle":

@@ -237,3 +237,23 @@ def test_cli_errors_are_one_line(tmp_path):
     result = subprocess.run(_campaign_command("generate", "--n", "1", "--spec", str(tmp_path / "x.json"), "-o", str(tmp_path)),
                             capture_output=True, text=True)  # fmt: skip
     assert result.returncode == 2 and "no such spec file" in result.stderr
+
+
+def _row(scene: str, method_name: str, min_distance: float) -> dict:
+    histogram = [0] * (len(SOLVE_BINS_MS) - 1)
+    histogram[20] = 10
+    return {"task_id": f"{scene}/{method_name}", "scene": f"{scene}.json", "scene_sha256": scene, "method": method_name, "eps": None,
+            "duration": None, "variant": VARIANT, "csqp_commit": "test", "status": "ok", "min_distance": min_distance,
+            "min_distance_pair": ["hand_cap", "obstacle_0"], "eps_used": 0.05, "time_below_eps_ms": 10.0 * (min_distance < 0.05),
+            "collided": min_distance < 0, "success": True, "mpc_steps": 10, "solve_ms": {"mean": 0.5, "max": 1.0},
+            "solve_histogram": histogram, "steps_over_budget": 0, "fallbacks": {"previous_plan": 0}}  # fmt: skip
+
+
+def test_report_pairs_methods_that_ran_on_different_scene_sets(tmp_path):
+    store = ResultsStore(tmp_path)
+    for row in (_row("s1", "csqp", 0.04), _row("s2", "csqp", 0.045), _row("s1", "csqp-swept", 0.051)):
+        store.append(row)
+    text = write_report(tmp_path).read_text()
+    assert "| csqp | scene | 2 / 2 | 0 | 2 | 4.00 cm |" in text
+    paired = text.split("Paired, on the 1 scenes every method ran:")[1]
+    assert "| csqp | scene | 1 / 1 | 0 | 1 | 4.00 cm |" in paired and "| csqp-swept | scene | 1 / 1 | 0 | 0 | 5.10 cm |" in paired

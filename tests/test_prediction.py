@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -22,13 +24,27 @@ def _observe(predictor, times):
 def test_constant_velocity_is_exact_on_a_straight_leg():
     """Measured on the first leg (0.5 m/s along y), the prediction over a 1 s horizon inside the
     leg equals the motion itself (a first-order estimator is exact on first-order motion)."""
-    predictor = ConstantVelocityPredictor(window=3)
+    predictor = ConstantVelocityPredictor(window=3, lookahead=math.inf)
     _observe(predictor, [0.30, 0.31, 0.32])
     times = 0.32 + 0.05 * np.arange(11)
     poses, velocities = predictor.predict(times)
     expected = np.stack([obstacle_poses_at(OBSTACLES, t) for t in times])
     np.testing.assert_allclose(poses, expected, atol=1e-12)
     np.testing.assert_allclose(velocities[:, 0], np.tile([0.0, 0.5, 0.0], (11, 1)), atol=1e-12)
+
+
+def test_the_line_is_extrapolated_for_the_lookahead_then_held():
+    predictor = ConstantVelocityPredictor(window=3, lookahead=0.2)
+    _observe(predictor, [0.30, 0.31, 0.32])
+    times = 0.32 + 0.05 * np.arange(11)
+    poses, velocities = predictor.predict(times)
+    moving = np.arange(11) <= 4  # nodes 0..4 lie within 0.2 s
+    expected = np.stack([obstacle_poses_at(OBSTACLES, min(t, 0.52)) for t in times])
+    np.testing.assert_allclose(poses, expected, atol=1e-12)
+    np.testing.assert_allclose(velocities[moving, 0], np.tile([0.0, 0.5, 0.0], (5, 1)), atol=1e-12)
+    assert np.all(velocities[~moving] == 0.0)
+    with pytest.raises(ValueError, match="lookahead"):
+        ConstantVelocityPredictor(lookahead=-1.0)
 
 
 def test_constant_velocity_lags_a_corner_by_its_window():

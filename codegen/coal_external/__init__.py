@@ -138,10 +138,10 @@ def signature_external(cache_dir: Path | None = None) -> CoalExternals:
     coal_distance_external.cpp. Evaluating these Functions fails. The stub library is compiled
     once per content and compiler into the csqp cache.
     """
-    from csqp.cbuild import _compiler_identity, default_cache_dir, find_compiler
+    from csqp.cbuild import compiler_identity, default_cache_dir, find_compiler
 
     compiler = find_compiler()
-    key = hashlib.sha256(STUB_SOURCE.read_bytes() + _compiler_identity(compiler).encode()).hexdigest()[:16]
+    key = hashlib.sha256(STUB_SOURCE.read_bytes() + compiler_identity(compiler).encode()).hexdigest()[:16]
     directory = (cache_dir or default_cache_dir()) / "coal_signature"
     library = directory / f"libcsqp_coal_signature-{key}.so"
     if not library.is_file():

@@ -70,6 +70,25 @@ def method_stats(rows: list[dict]) -> dict:
     return stats
 
 
+def method_table(groups: dict[tuple[str, str], list[dict]]) -> list[str]:
+    """The markdown table of method_stats, one line per (method, eps) group."""
+    lines = ["| method | eps | scenes ok | collisions | scenes below eps | worst min distance | median min distance | below eps p99 / max [ms] "
+             "| success | solve mean / p99 / max [ms] | steps over 10 ms | fallbacks | errors / skipped |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for (name, eps), group in groups.items():
+        s = method_stats(group)
+        if not s["ok"]:
+            lines.append(f"| {name} | {eps} | 0 / {s['tasks']} | | | | | | | | | | {s['errors']} / {s['skipped']} |")
+            continue
+        lines.append(
+            f"| {name} | {eps} | {s['ok']} / {s['tasks']} | {s['collisions']} | {s['below_eps']} | {_cm(s['worst_min_distance'])} | "
+            f"{_cm(s['median_min_distance'])} | {s['below_eps_p99_ms']:.0f} / {s['below_eps_max_ms']:.0f} | {100 * s['success_rate']:.0f} % | "
+            f"{s['solve_mean_ms']:.2f} / {s['solve_p99_ms']:.2f} / {s['solve_max_ms']:.2f} | {s['steps_over_budget']} of {s['steps']} | "
+            f"{s['fallbacks']} | {s['errors']} / {s['skipped']} |"
+        )
+    return lines
+
+
 def _cm(value: float) -> str:
     return f"{100 * value:.2f} cm"
 
@@ -89,66 +108,64 @@ def replay_command(directory: Path, row: dict) -> str:
             f"--out out/{directory.name}_{stem}_{chosen.name}")  # fmt: skip
 
 
-def _plots(groups: dict, out: Path) -> list[str]:
-    import matplotlib
+def _label(name: str, eps: str) -> str:
+    return name if eps == "scene" else f"{name} (eps {eps})"
 
-    matplotlib.use("Agg")
-    from matplotlib.figure import Figure
+
+def _ok_groups(groups: dict):
+    """(label, rows with a result) per (method, eps) group that has any."""
+    for (name, eps), rows in groups.items():
+        ok = [r for r in rows if r.get("status") == "ok"]
+        if ok:
+            yield _label(name, eps), ok
+
+
+def _save(figure, ax, path: Path, xlabel: str, ylabel: str, title: str) -> str:
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    return path.name
+
+
+def _plots(groups: dict, out: Path) -> list[str]:
+    from matplotlib.figure import Figure  # rendered by Agg through savefig, no pyplot state
 
     names = []
     figure = Figure(figsize=(7, 4.2))
     ax = figure.subplots()
     eps_marks = set()
-    for (name, eps), rows in groups.items():
-        ok = [r for r in rows if r.get("status") == "ok"]
-        if not ok:
-            continue
+    for label, ok in _ok_groups(groups):
         values = np.sort([100 * r["min_distance"] for r in ok])
-        ax.step(values, np.arange(1, values.size + 1) / values.size, where="post", label=f"{name} (eps {eps})")
+        ax.step(values, np.arange(1, values.size + 1) / values.size, where="post", label=label)
         eps_marks.update(r["eps_used"] for r in ok)
     for eps in sorted(eps_marks):
         ax.axvline(100 * eps, color="k", linestyle="--", linewidth=0.8)
     ax.axvline(0.0, color="r", linewidth=0.8)
-    ax.set_xlabel("minimum true distance over the run [cm] (dashed: eps, red: contact)")
-    ax.set_ylabel("fraction of scenes")
-    ax.set_title("CDF of the minimum true distance per scene")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    figure.tight_layout()
-    figure.savefig(out / "min_distance_cdf.png", dpi=120)
-    names.append("min_distance_cdf.png")
+    names.append(_save(figure, ax, out / "min_distance_cdf.png", "minimum true distance over the run [cm] (dashed: eps, red: contact)",
+                       "fraction of scenes", "CDF of the minimum true distance per scene"))  # fmt: skip
 
     figure = Figure(figsize=(7, 4.2))
     ax = figure.subplots()
-    series = {f"{name} (eps {eps})": [r["time_below_eps_ms"] for r in rows if r.get("status") == "ok"] for (name, eps), rows in groups.items()}
-    top = max([max(v) for v in series.values() if v] + [1.0])
-    bins = np.linspace(0.0, top, 25)
-    ax.hist([v for v in series.values()], bins=bins, label=list(series), log=True)
-    ax.set_xlabel("time below eps per scene [ms]")
-    ax.set_ylabel("scenes")
-    ax.set_title("Time below the margin (true distance, 1 kHz)")
-    ax.legend(fontsize=8)
-    figure.tight_layout()
-    figure.savefig(out / "time_below_eps.png", dpi=120)
-    names.append("time_below_eps.png")
+    series = {label: [r["time_below_eps_ms"] for r in ok] for label, ok in _ok_groups(groups)}
+    top = max([max(v) for v in series.values()] + [1.0])
+    ax.hist(list(series.values()), bins=np.linspace(0.0, top, 25), label=list(series), log=True)
+    names.append(_save(figure, ax, out / "time_below_eps.png", "time below eps per scene [ms]", "scenes",
+                       "Time below the margin (true distance, 1 kHz)"))  # fmt: skip
 
     figure = Figure(figsize=(7, 4.2))
     ax = figure.subplots()
-    for (name, eps), rows in groups.items():
-        ok = [r for r in rows if r.get("status") == "ok"]
-        if ok:
-            counts = np.sum([r["solve_histogram"] for r in ok], axis=0)
-            ax.step(SOLVE_BINS_MS[1:], np.cumsum(counts) / counts.sum(), where="pre", label=f"{name} (eps {eps})")
+    for label, ok in _ok_groups(groups):
+        counts = np.sum([r["solve_histogram"] for r in ok], axis=0)
+        ax.step(SOLVE_BINS_MS[1:], np.cumsum(counts) / counts.sum(), where="pre", label=label)
     ax.axvline(10.0, color="k", linestyle="--", linewidth=0.8)
     ax.set_xscale("log")
-    ax.set_xlabel("solve time per MPC step [ms] (dashed: the 10 ms period)")
-    ax.set_ylabel("fraction of steps")
-    ax.set_title("Solve-time CDF over every step of every scene")
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8)
-    figure.tight_layout()
-    figure.savefig(out / "solve_time_cdf.png", dpi=120)
-    names.append("solve_time_cdf.png")
+    names.append(_save(figure, ax, out / "solve_time_cdf.png", "solve time per MPC step [ms] (dashed: the 10 ms period)",
+                       "fraction of steps", "Solve-time CDF over every step of every scene"))  # fmt: skip
     return names
 
 
@@ -190,20 +207,12 @@ def write_report(directory: Path, out: Path | None = None) -> Path:
     commits = sorted({r.get("csqp_commit", "?") for r in rows})
     lines += [f"csqp commit(s): {', '.join(commits)}. True distances: coal at 1 kHz on the robot's capsules, every capsule x obstacle "
               "pair (all pairs are constrained in campaign scenes).", ""]  # fmt: skip
-    lines += ["| method | eps | scenes ok | collisions | scenes below eps | worst min distance | median min distance | below eps p99 / max [ms] "
-              "| success | solve mean / p99 / max [ms] | steps over 10 ms | fallbacks | errors / skipped |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
-    for (name, eps), group in groups.items():
-        s = method_stats(group)
-        if not s["ok"]:
-            lines.append(f"| {name} | {eps} | 0 / {s['tasks']} | | | | | | | | | | {s['errors']} / {s['skipped']} |")
-            continue
-        lines.append(
-            f"| {name} | {eps} | {s['ok']} / {s['tasks']} | {s['collisions']} | {s['below_eps']} | {_cm(s['worst_min_distance'])} | "
-            f"{_cm(s['median_min_distance'])} | {s['below_eps_p99_ms']:.0f} / {s['below_eps_max_ms']:.0f} | {100 * s['success_rate']:.0f} % | "
-            f"{s['solve_mean_ms']:.2f} / {s['solve_p99_ms']:.2f} / {s['solve_max_ms']:.2f} | {s['steps_over_budget']} of {s['steps']} | "
-            f"{s['fallbacks']} | {s['errors']} / {s['skipped']} |"
-        )
+    lines += method_table(groups)
+    scene_sets = [{r["scene_sha256"] for r in group} for group in groups.values()]
+    common = set.intersection(*scene_sets)
+    if len(groups) > 1 and any(len(scenes) != len(common) for scenes in scene_sets) and common:
+        paired = {key: [r for r in group if r["scene_sha256"] in common] for key, group in groups.items()}
+        lines += ["", f"Paired, on the {len(common)} scenes every method ran:", ""] + method_table(paired)
     ok = [r for r in rows if r.get("status") == "ok"]
     worst = sorted(ok, key=lambda r: r["min_distance"])[:10]
     if worst:
