@@ -1,6 +1,6 @@
 """`csqp bench`: every solver through the same closed loop, side by side, in one invocation.
 
-Each method is a csqp `Solver` inside the same `MpcController` and `run_closed_loop` (same 1 kHz
+Each method is a csqp `Solver` inside the same `MpcController` and `harness.run_closed_loop` (same 1 kHz
 simulator, goal schedule, warm-start shift and fallbacks), so only the solver differs. Runs are
 interleaved (pass -> variant -> K -> method) so that machine noise hits every method alike, and
 the per-step minimum over passes is reported next to the first pass: the closed loops are
@@ -27,7 +27,8 @@ import numpy as np
 
 from csqp import report
 from csqp.baselines import AnchorCheckError, missing_anchor_packages
-from csqp.mpc import MpcController, run_closed_loop
+from csqp.harness import run_closed_loop
+from csqp.mpc import MpcController
 from csqp.ocp import OCP, OcpOptions, Params
 from csqp.robot import Robot, load_panda
 from csqp.scenario import DEFAULT_SCENARIO, Scenario, load

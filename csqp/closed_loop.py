@@ -8,7 +8,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from csqp import report
-from csqp.mpc import MpcController, run_closed_loop, stderr_progress
+from csqp.harness import run_closed_loop, stderr_progress
+from csqp.mpc import MpcController
 from csqp.ocp import OCP, OcpOptions
 from csqp.prediction import DEFAULT_LOOKAHEAD, make_predictor
 from csqp.robot import Robot, load_panda

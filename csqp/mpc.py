@@ -1,4 +1,5 @@
-"""Receding-horizon control: warm-start shifting, goal schedule, fallbacks, and the closed loop.
+"""Receding-horizon control: warm-start shifting, goal schedule, fallbacks (the loop that steps a
+plant is csqp.harness).
 
 Every MPC period the controller takes the measured state and the obstacles' current poses,
 shifts the previous plan by one period (linear interpolation between nodes, last node held),
@@ -8,9 +9,7 @@ back to the previous plan (read at its age), then to a gravity hold once that pl
 
 from __future__ import annotations
 
-import sys
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -19,7 +18,6 @@ from csqp.ocp import OCP
 from csqp.prediction import ObstaclePredictor, StaticPredictor
 from csqp.robot import Robot
 from csqp.scenario import Scenario
-from csqp.sim import Simulator
 from csqp.solver import Result, Solver, Status, WarmStart
 
 
@@ -162,67 +160,3 @@ class MpcController:
         nominal = np.concatenate([x0[:nq] + elapsed * x0[nq:] + 0.5 * elapsed**2 * acceleration, x0[nq:] + elapsed * acceleration])
         limit = self.ocp.robot.effort_limit
         return np.clip(tau + self.gain @ (x - nominal), -limit, limit)
-
-
-def _progress_bar(t: float, duration: float, records: list[StepRecord]) -> str:
-    width = 30
-    done = int(width * t / duration)
-    mean_ms = 1e3 * np.mean([r.solve_time for r in records]) if records else 0.0
-    return f"\r[{'#' * done}{' ' * (width - done)}] {t:5.2f}/{duration:.2f} s  solve mean {mean_ms:6.2f} ms"
-
-
-def run_closed_loop(
-    scenario: Scenario,
-    robot: Robot,
-    controller: MpcController,
-    variant: str = "static",
-    duration: float | None = None,
-    progress: Callable[[str], None] | None = None,
-) -> dict:
-    """Simulate the MPC on the 1 kHz plant; return the log fields of csqp.report.save_log."""
-    sim = Simulator(robot, scenario, variant)
-    duration = scenario.simulation.duration if duration is None else duration
-    steps = int(round(duration / sim.dt))
-    per_update = int(round(scenario.simulation.mpc_period / sim.dt))
-    samples = {k: [] for k in ("t", "q", "v", "tau", "obstacle_poses", "true_distances")}
-    records: list[StepRecord] = []
-    x = np.concatenate([sim.q, sim.v])
-    controller.initial_solve(x, sim.obstacle_poses())
-    held = np.zeros(robot.nv)
-    t_update, last_report = 0.0, -1.0
-    for k in range(steps):
-        x = np.concatenate([sim.q, sim.v])
-        if k % per_update == 0:
-            held, record = controller.step(sim.t, x, sim.obstacle_poses())
-            records.append(record)
-            t_update = sim.t
-        tau = controller.torque(held, x, sim.t - t_update)
-        samples["t"].append(sim.t)
-        samples["q"].append(sim.q)
-        samples["v"].append(sim.v)
-        samples["tau"].append(tau)
-        samples["obstacle_poses"].append(sim.obstacle_poses())
-        samples["true_distances"].append(sim.true_distances())
-        sim.step(tau)
-        if progress and (sim.t - last_report >= 0.25 or k == steps - 1):
-            last_report = sim.t
-            progress(_progress_bar(sim.t, duration, records))
-    if progress:
-        progress("\n")
-    log = {key: np.asarray(value) for key, value in samples.items()}
-    log.update(
-        t_mpc=np.array([r.t for r in records]),
-        solve_time=np.array([r.solve_time for r in records]),
-        status=np.array([r.status for r in records]),
-        sqp_iterations=np.array([r.sqp_iterations for r in records]),
-        qp_iterations=np.array([r.qp_iterations for r in records]),
-        kkt=np.array([r.kkt for r in records]),
-        goal_index=np.array([r.goal_index for r in records]),
-        fallback=np.array([r.fallback for r in records]),
-    )
-    return log
-
-
-def stderr_progress(text: str) -> None:
-    sys.stderr.write(text)
-    sys.stderr.flush()

@@ -25,7 +25,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from codegen.build import build  # noqa: E402
-from csqp.mpc import MpcController, run_closed_loop  # noqa: E402
+from csqp.harness import run_closed_loop  # noqa: E402
+from csqp.mpc import MpcController  # noqa: E402
 from csqp.native import NativeLibrary, NativeSolver  # noqa: E402
 from csqp.ocp import OCP, OcpOptions  # noqa: E402
 from csqp.robot import load_panda  # noqa: E402

@@ -8,7 +8,9 @@ import pinocchio as pin
 import pytest
 
 from csqp.closed_loop import SimulationRequest, simulate
-from csqp.mpc import MpcController, goal_index, run_closed_loop, shift
+from csqp.harness import run_closed_loop
+from csqp.sim import Simulator
+from csqp.mpc import MpcController, goal_index, shift
 from csqp.ocp import OCP, OcpOptions
 from csqp.report import load_log
 from csqp.robot import capsule_placements
@@ -31,6 +33,40 @@ def test_shift_interpolates_and_holds_the_last_node():
 def test_goal_schedule_alternates(scenario):
     names = [scenario.goals[goal_index(scenario, t)].name for t in (0.0, 3.99, 4.0, 7.5, 8.0, 12.5)]
     assert names == ["A", "A", "B", "B", "A", "B"]
+
+
+class _DelayedPlant:
+    """Another Plant: the simulator whose joint measurements arrive one sample late."""
+
+    def __init__(self, robot, scenario):
+        self._sim = Simulator(robot, scenario)
+        self.dt = self._sim.dt
+        self._previous = (self._sim.q, self._sim.v)
+        self.steps = 0
+
+    t = property(lambda self: self._sim.t)
+    q = property(lambda self: self._previous[0])
+    v = property(lambda self: self._previous[1])
+
+    def step(self, tau):
+        self._previous = (self._sim.q, self._sim.v)
+        self._sim.step(tau)
+        self.steps += 1
+
+    def obstacle_poses(self):
+        return self._sim.obstacle_poses()
+
+    def true_distances(self):
+        return self._sim.true_distances()
+
+
+def test_the_harness_steps_any_plant(scenario, robot, ocp_k2):
+    plant = _DelayedPlant(robot, scenario)
+    controller = MpcController(ocp_k2, SQPSolver(ocp_k2, SqpOptions(tolerance=1e-4)), max_iter=10)
+    log = run_closed_loop(scenario, robot, controller, duration=0.05, plant=plant)
+    assert plant.steps == 50 and log["t_mpc"].size == 5
+    np.testing.assert_array_equal(log["q"][0], log["q"][1])  # the log holds what this plant measured (one sample late)
+    assert np.abs(log["q"][-1] - log["q"][0]).max() > 1e-6 and np.all(np.isfinite(log["tau"]))
 
 
 def test_short_closed_loop_is_safe_and_consistent(scenario, robot, ocp_k2):

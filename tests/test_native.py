@@ -137,7 +137,8 @@ def test_prepared_solve_equals_a_plain_one(library, ocp, x0, max_iter):
 def test_closed_loop_prepared_ahead_applies_the_same_torques(library, ocp, scenario, robot):
     """MpcController(prepare_ahead=True) runs the preparation between steps; every solve uses it
     (static scene) and the robot gets bit for bit the same torques."""
-    from csqp.mpc import MpcController, run_closed_loop
+    from csqp.harness import run_closed_loop
+    from csqp.mpc import MpcController
 
     class Recorder(NativeSolver):
         def solve(self, *args, **kwargs):

@@ -1,0 +1,85 @@
+"""The closed loop: a controller (csqp.mpc) and a plant (csqp.plant) stepped on one clock, logged.
+
+The plant runs at its own rate (1 kHz); the controller updates every MPC period and its torque is
+held (or corrected by its feedback gain) in between. The log holds what the plant measured, never
+what the controller believed.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+
+import numpy as np
+
+from csqp.mpc import MpcController, StepRecord
+from csqp.plant import Plant
+from csqp.robot import Robot
+from csqp.scenario import Scenario
+from csqp.sim import Simulator
+
+
+def _progress_bar(t: float, duration: float, records: list[StepRecord]) -> str:
+    width = 30
+    done = int(width * t / duration)
+    mean_ms = 1e3 * np.mean([r.solve_time for r in records]) if records else 0.0
+    return f"\r[{'#' * done}{' ' * (width - done)}] {t:5.2f}/{duration:.2f} s  solve mean {mean_ms:6.2f} ms"
+
+
+def run_closed_loop(
+    scenario: Scenario,
+    robot: Robot,
+    controller: MpcController,
+    variant: str = "static",
+    duration: float | None = None,
+    progress: Callable[[str], None] | None = None,
+    plant: Plant | None = None,
+) -> dict:
+    """Run the MPC on `plant` (default: csqp.sim's simulator of the scenario's variant); return the
+    log fields of csqp.report.save_log."""
+    plant = Simulator(robot, scenario, variant) if plant is None else plant
+    duration = scenario.simulation.duration if duration is None else duration
+    steps = int(round(duration / plant.dt))
+    per_update = int(round(scenario.simulation.mpc_period / plant.dt))
+    samples = {k: [] for k in ("t", "q", "v", "tau", "obstacle_poses", "true_distances")}
+    records: list[StepRecord] = []
+    x = np.concatenate([plant.q, plant.v])
+    controller.initial_solve(x, plant.obstacle_poses())
+    held = np.zeros(robot.nv)
+    t_update, last_report = 0.0, -1.0
+    for k in range(steps):
+        x = np.concatenate([plant.q, plant.v])
+        if k % per_update == 0:
+            held, record = controller.step(plant.t, x, plant.obstacle_poses())
+            records.append(record)
+            t_update = plant.t
+        tau = controller.torque(held, x, plant.t - t_update)
+        samples["t"].append(plant.t)
+        samples["q"].append(plant.q)
+        samples["v"].append(plant.v)
+        samples["tau"].append(tau)
+        samples["obstacle_poses"].append(plant.obstacle_poses())
+        samples["true_distances"].append(plant.true_distances())
+        plant.step(tau)
+        if progress and (plant.t - last_report >= 0.25 or k == steps - 1):
+            last_report = plant.t
+            progress(_progress_bar(plant.t, duration, records))
+    if progress:
+        progress("\n")
+    log = {key: np.asarray(value) for key, value in samples.items()}
+    log.update(
+        t_mpc=np.array([r.t for r in records]),
+        solve_time=np.array([r.solve_time for r in records]),
+        status=np.array([r.status for r in records]),
+        sqp_iterations=np.array([r.sqp_iterations for r in records]),
+        qp_iterations=np.array([r.qp_iterations for r in records]),
+        kkt=np.array([r.kkt for r in records]),
+        goal_index=np.array([r.goal_index for r in records]),
+        fallback=np.array([r.fallback for r in records]),
+    )
+    return log
+
+
+def stderr_progress(text: str) -> None:
+    sys.stderr.write(text)
+    sys.stderr.flush()
