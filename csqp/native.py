@@ -22,7 +22,7 @@ from csqp.solver import Result, Status, WarmStart
 
 _STATUS = {0: Status.CONVERGED, 1: Status.MAX_ITER, 2: Status.TIME_BUDGET, 3: Status.QP_FAILED, 4: Status.INFEASIBLE,
            5: Status.EVAL_FAILED}  # fmt: skip
-ERR_NULL, ERR_NONFINITE, ERR_ARGUMENT, ERR_NO_X0, ERR_EVAL = -1, -2, -3, -4, -5
+ERR_NULL, ERR_NONFINITE, ERR_ARGUMENT, ERR_NO_X0, ERR_EVAL, ERR_NO_SOLVE, ERR_NUMERICAL = -1, -2, -3, -4, -5, -6, -7  # sqp.h
 MAX_ITER_CAP = 1000
 
 

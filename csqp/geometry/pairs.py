@@ -11,12 +11,12 @@ from dataclasses import dataclass
 
 import casadi as ca
 
+from csqp.motion import POSE_SIZE  # re-exported: the pose layout has one definition
 from csqp.robot import Robot
 from csqp.scenario import Scenario
 from csqp.shapes import Shape
 from csqp.symbolic import SymbolicRobot
 
-POSE_SIZE = 12
 BACKENDS = ("auto", "closed_form", "coal")
 
 
