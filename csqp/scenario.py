@@ -335,10 +335,15 @@ class _Node:
 # ----------------------------------------------------------------------------------------------
 
 
+PANDA_URDF = "example-robot-data robots/panda_description/urdf/panda.urdf"
+
+
 def _read_robot(node: _Node, nq: int) -> RobotSpec:
     node.text("source", "example-robot-data", choices=("example-robot-data",))
     node.text("example_robot_data_name", "panda", choices=("panda",))
-    urdf = node.text("urdf", "example-robot-data robots/panda_description/urdf/panda.urdf")
+    urdf = node.text("urdf", PANDA_URDF)
+    if urdf != PANDA_URDF:  # parsed and ignored would load the wrong robot silently
+        raise node.error("urdf", f"only the example-robot-data Panda can be loaded so far ({PANDA_URDF!r}); other URDFs are not read yet")
     locked_node = node.node("locked_joints", {})
     locked = {name: locked_node.number(name) for name in list(locked_node.data)}
     locked_node.done()
@@ -587,7 +592,7 @@ def _read_variant(name: str, node: _Node, obstacle_names: set[str]) -> Variant:
             frame=f.text("frame"),
             force_world=f.vector("force_world", 3),
             t_start=f.number("t_start", nonneg=True),
-            duration=f.number("duration", positive=True),
+            duration=f.number("duration", nonneg=True),  # 0: an explicit "no push"
         )
         f.done()
     node.done()

@@ -39,7 +39,7 @@ def test_robot_model(robot, scenario):
 
 
 def test_yaml_with_same_keys_loads(tmp_path, raw):
-    yaml = pytest.importorskip("yaml")
+    import yaml
     path = tmp_path / "s.yaml"
     path.write_text(yaml.safe_dump(raw))
     assert scenario_module.load(path).name == raw["name"]
@@ -65,6 +65,8 @@ BAD_FILES = [
      "variants.moving_obstacle.obstacles_motion.ghost", "unknown obstacle"),
     ("rotation", lambda d: d["goals"][1].update(rotation_matrix=[[1, 0, 0], [0, 1, 0], [0, 0, 2]]), "goals[1].rotation_matrix", "not a rotation"),
     ("schedule", lambda d: d["simulation"]["goal_schedule"].update(sequence=["A", "C"]), "simulation.goal_schedule.sequence", "goal names"),
+    ("urdf", lambda d: d["robot"].update(urdf="ur5.urdf"), "robot.urdf", "not read yet"),
+    ("push window", lambda d: d["variants"]["ee_push"]["external_force"].update(duration=-0.1), "variants.ee_push.external_force.duration", ">= 0"),
 ]
 
 
@@ -124,3 +126,18 @@ def test_variant_applies_motion(scenario):
         scenario.with_variant("windy")
     with pytest.raises(ValueError, match="1..48"):
         scenario.collision_pairs(49)
+
+
+def test_a_zero_push_is_an_explicit_no_push(tmp_path, raw):
+    from csqp.robot import load_panda
+    from csqp.sim import Simulator
+
+    raw["variants"]["ee_push"]["external_force"].update(force_world=[0.0, 0.0, 0.0], duration=0.0)
+    path = tmp_path / "no_push.json"
+    path.write_text(json.dumps(raw))
+    scenario = scenario_module.load(path)
+    assert scenario.variants["ee_push"].external_force.duration == 0.0
+    sim = Simulator(load_panda(scenario), scenario, "ee_push")
+    for _ in range(4300):  # through the window's start at 4.15 s
+        assert not sim.external_wrench_active()
+        sim.step(np.zeros(7))

@@ -105,7 +105,7 @@ def test_start_inside_the_margin_returns_an_improving_finite_plan(robot, scenari
     assert result.max_violation < 1e-5
 
 
-@pytest.mark.xfail(strict=True, reason="OSQP needs > 20000 ADMM iterations on the torque-limited QP (qrqp solves it): QP_FAILED")
+@pytest.mark.xfail(strict=True, reason="OSQP does not solve the torque-limited QP within the 4000 ADMM iterations set here (qrqp solves it): QP_FAILED")
 def test_start_inside_the_margin_with_torque_limits(robot, scenario, x0):
     """With torque limits the margin cannot be regained at node 1 for free: the solver must still improve."""
     ocp = OCP(scenario, robot, OcpOptions(K=K, torque_limits=True))
