@@ -35,6 +35,10 @@ def _print_summary(summary: dict, out: Path) -> None:
     print(f"  solve time ms: mean {timing.get('mean', float('nan')):.2f}  p50 {timing.get('p50', float('nan')):.2f}  "
           f"p99 {timing.get('p99', float('nan')):.2f}  max {timing.get('max', float('nan')):.2f}{latency}")
     print(f"  statuses: {summary['status_counts']}  fallbacks: {summary['configuration']['fallbacks']}")
+    if summary.get("latency_ms"):
+        delay = summary["latency_ms"]
+        print(f"  latency mode: torque reaches the plant {delay['mean']:.2f} ms (mean) / {delay['max']:.2f} ms (max) after the "
+              f"measurement; {summary['skipped_updates']} updates skipped while a solve ran on")
     print(f"  min true distance: constrained pairs {summary['min_distance_selected'] * 100:.2f} cm (eps "
           f"{summary['eps'] * 100:.1f} cm, {summary['time_below_eps_ms']:.0f} ms below), all capsules "
           f"{summary['min_distance_all'] * 100:.2f} cm; collided: {summary['collided']}")
@@ -55,6 +59,7 @@ def _simulate(args: argparse.Namespace) -> int:
         profile=args.profile, penalty=args.penalty, duration=args.duration, time_budget=args.budget, out=out,
         animation=not args.no_animation, feedback=args.feedback, prepare_ahead=args.prepare_ahead,
         safety=args.safety, safety_samples=args.safety_samples, predictor=args.predictor, lookahead=args.lookahead,
+        latency=args.latency,
     )  # fmt: skip
     _print_summary(simulate(request), out)
     return 0
@@ -181,6 +186,9 @@ def _add_simulate_arguments(parser: argparse.ArgumentParser) -> None:
                              "(default), held as measured (static), or the scenario's own law (oracle, comparison only)")
     parser.add_argument("--lookahead", type=float, default=DEFAULT_LOOKAHEAD,
                         help=f"s over which the velocity predictor extrapolates, then holds (default {DEFAULT_LOOKAHEAD})")
+    parser.add_argument("--latency", action="store_true",
+                        help="honest timing: each torque reaches the plant after its measured solve time (the previous one "
+                             "stays applied); default budget 0.8 x the MPC period")
     parser.add_argument("--prepare-ahead", action="store_true",
                         help="evaluate the next step's nodes 1..N between MPC updates (native): the solve "
                              "times are then the feedback latency, the preparation is not in them")

@@ -18,6 +18,7 @@ from csqp.solver import Solver
 from csqp.solver.sqp import SQPSolver, SqpOptions
 
 SOLVERS = ("native", "python")
+LATENCY_BUDGET_FRACTION = 0.8  # latency mode's default solve budget, as a fraction of the MPC period
 SolverFactory = Callable[[OCP, Scenario, Robot], Solver]
 
 
@@ -40,6 +41,7 @@ class SimulationRequest:
     safety_samples: int = 1
     predictor: str = "velocity"  # obstacle prediction over the horizon: csqp.prediction.PREDICTORS
     lookahead: float = DEFAULT_LOOKAHEAD  # s the velocity predictor extrapolates before holding
+    latency: bool = False  # torques reach the plant after the measured solve time (csqp.harness)
 
 
 def make_solver(ocp: OCP, kind: str, tolerance: float) -> Solver:
@@ -102,14 +104,17 @@ def run(request: SimulationRequest, progress=stderr_progress, solver_factory: So
     scenario, robot, ocp, profile, solver = setup.scenario, setup.robot, setup.ocp, setup.profile, setup.solver
     eps = scenario.ocp.eps if request.eps is None else request.eps
     variant = scenario.with_variant(request.variant)
-    controller = MpcController(ocp, solver, scenario.solver.profiles[profile], request.time_budget, eps, request.feedback,
+    budget = request.time_budget
+    if request.latency and budget is None:  # a solve that outlasts the period would skip the next update
+        budget = LATENCY_BUDGET_FRACTION * scenario.simulation.mpc_period
+    controller = MpcController(ocp, solver, scenario.solver.profiles[profile], budget, eps, request.feedback,
                                prepare_ahead=request.prepare_ahead, predictor=make_predictor(request.predictor, variant.obstacles, request.lookahead))  # fmt: skip
-    log = run_closed_loop(scenario, robot, controller, request.variant, request.duration, progress)
+    log = run_closed_loop(scenario, robot, controller, request.variant, request.duration, progress, latency=request.latency)
     pairs = scenario.collision_pairs(request.K)
     summary = report.summarize(log, variant, robot, pairs, eps)
     summary["configuration"] = {
         "scenario": scenario.name, "variant": request.variant, "solver": request.solver, "pairs": len(pairs),
-        "eps": eps, "profile": profile, "penalty": request.penalty, "time_budget": request.time_budget,
+        "eps": eps, "profile": profile, "penalty": request.penalty, "time_budget": budget, "latency": request.latency,
         "feedback": request.feedback, "prepare_ahead": request.prepare_ahead, "fallbacks": controller.fallbacks,
         "safety": request.safety, "safety_samples": request.safety_samples, "predictor": request.predictor,
         "lookahead": request.lookahead,

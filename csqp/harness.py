@@ -3,10 +3,16 @@
 The plant runs at its own rate (1 kHz); the controller updates every MPC period and its torque is
 held (or corrected by its feedback gain) in between. The log holds what the plant measured, never
 what the controller believed.
+
+Latency mode (`latency=True`) times the loop as a robot would: the torque computed from the state
+measured at t reaches the plant at the first plant step after t + the measured solve time (at
+least one step later), the previous torque stays applied meanwhile, and while a solve is still
+running past the next update time that update is skipped (counted in the log).
 """
 
 from __future__ import annotations
 
+import math
 import sys
 from collections.abc import Callable
 
@@ -34,9 +40,12 @@ def run_closed_loop(
     duration: float | None = None,
     progress: Callable[[str], None] | None = None,
     plant: Plant | None = None,
+    latency: bool = False,
 ) -> dict:
     """Run the MPC on `plant` (default: csqp.sim's simulator of the scenario's variant); return the
     log fields of csqp.report.save_log."""
+    if latency and controller.feedback:
+        raise ValueError("latency mode does not model the 1 kHz feedback yet: use one or the other")
     plant = Simulator(robot, scenario, variant) if plant is None else plant
     duration = scenario.simulation.duration if duration is None else duration
     steps = int(round(duration / plant.dt))
@@ -47,12 +56,25 @@ def run_closed_loop(
     controller.initial_solve(x, plant.obstacle_poses())
     held = np.zeros(robot.nv)
     t_update, last_report = 0.0, -1.0
+    pending: tuple[int, np.ndarray] | None = None  # latency mode: (plant step it arrives at, torque)
+    skipped = 0
     for k in range(steps):
         x = np.concatenate([plant.q, plant.v])
+        if pending is not None and k >= pending[0]:
+            held, pending = pending[1], None
         if k % per_update == 0:
-            held, record = controller.step(plant.t, x, plant.obstacle_poses())
-            records.append(record)
-            t_update = plant.t
+            if pending is not None:  # the solver is still busy with the previous update
+                skipped += 1
+            else:
+                torque, record = controller.step(plant.t, x, plant.obstacle_poses())
+                records.append(record)
+                t_update = plant.t
+                if latency:
+                    delay = max(1, math.ceil(record.solve_time / plant.dt - 1e-9))
+                    record.latency = delay * plant.dt
+                    pending = (k + delay, torque)
+                else:
+                    held = torque
         tau = controller.torque(held, x, plant.t - t_update)
         samples["t"].append(plant.t)
         samples["q"].append(plant.q)
@@ -76,6 +98,8 @@ def run_closed_loop(
         kkt=np.array([r.kkt for r in records]),
         goal_index=np.array([r.goal_index for r in records]),
         fallback=np.array([r.fallback for r in records]),
+        latency=np.array([r.latency for r in records]),
+        skipped_updates=np.array(skipped),
     )
     return log
 

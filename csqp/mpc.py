@@ -47,6 +47,7 @@ class StepRecord:
     kkt: float
     goal_index: int
     fallback: str  # "", "previous_plan" or "gravity_hold"
+    latency: float = 0.0  # s from the measurement to the torque reaching the plant (harness latency mode)
 
 
 @dataclass

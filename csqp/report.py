@@ -154,6 +154,9 @@ def summarize(log: dict, scenario: Scenario, robot: Robot, pairs: list[tuple[int
         "solve_time_ms": _stats_ms(solve_time),
         "budget_ms": 1e3 * budget,
         "steps_over_budget": int(np.count_nonzero(solve_time > budget)),
+        # latency mode (csqp.harness): measurement -> torque at the plant, and updates skipped while a solve ran on
+        "latency_ms": _stats_ms(np.asarray(log["latency"])) if np.any(np.asarray(log.get("latency", [])) > 0) else None,
+        "skipped_updates": int(log.get("skipped_updates", 0)),
         "status_counts": dict(Counter(str(s) for s in log["status"])),
         "sqp_iterations_mean": float(np.mean(log["sqp_iterations"])) if solve_time.size else None,
         "qp_iterations_mean": float(np.mean(log["qp_iterations"])) if solve_time.size else None,

@@ -219,3 +219,47 @@ def test_swept_rows_keep_the_true_arm_above_eps_through_a_crossing(scenario, rob
         minima[safety] = log["true_distances"][crossing].min()
         assert not np.any(log["fallback"] != "")
     assert minima["nodes"] < eps - 1e-3 < minima["swept"], minima
+
+
+class _SlowSolver:
+    """A usable plan after a fixed delay; u0 is the call count, so the log shows when each arrives."""
+
+    def __init__(self, ocp, seconds: float):
+        self.ocp, self.seconds, self.calls = ocp, seconds, 0
+
+    def solve(self, x0, params, warm_start=None, max_iter=None, time_budget=None):
+        import time
+
+        time.sleep(self.seconds)
+        self.calls += 1
+        us = np.full((self.ocp.N, self.ocp.nu), float(self.calls))
+        return Result(xs=np.tile(x0, (self.ocp.N + 1, 1)), us=us, status=Status.CONVERGED, iterations=1, qp_iterations=1,
+                      kkt=0.0, cost=0.0, max_violation=0.0)  # fmt: skip
+
+
+@pytest.mark.parametrize("latency", [False, True])
+def test_latency_mode_applies_each_torque_after_its_solve_time(scenario, robot, ocp_k2, latency):
+    solver = _SlowSolver(ocp_k2, 0.0035)
+    controller = MpcController(ocp_k2, solver, max_iter=10)
+    controller.plan = solver.solve(np.concatenate([scenario.q0, scenario.v0]), None)  # initial_solve's role
+    controller.initial_solve = lambda x, poses: None
+    log = run_closed_loop(scenario, robot, controller, duration=0.1, latency=latency)
+    first = log["tau"][:, 0]
+    changes = np.flatnonzero(np.diff(first)) + 1  # samples where a new torque took effect
+    updates = np.arange(0, 100, 10)
+    if latency:  # >= 3.5 ms of solve: at least 4 samples late, before the next update
+        assert np.all((changes % 10 >= 4) & (changes % 10 <= 9)) and len(changes) >= 8
+        assert np.all(log["latency"] >= 0.004) and int(log["skipped_updates"]) == 0
+    else:
+        assert set(changes) <= set(updates)
+        assert np.all(log["latency"] == 0)
+
+
+def test_latency_mode_skips_updates_while_a_solve_runs_on(scenario, robot, ocp_k2):
+    solver = _SlowSolver(ocp_k2, 0.015)  # 1.5 periods
+    controller = MpcController(ocp_k2, solver, max_iter=10)
+    controller.plan = solver.solve(np.concatenate([scenario.q0, scenario.v0]), None)
+    controller.initial_solve = lambda x, poses: None
+    log = run_closed_loop(scenario, robot, controller, duration=0.1, latency=True)
+    assert int(log["skipped_updates"]) >= 4 and log["t_mpc"].size + int(log["skipped_updates"]) == 10
+    assert np.all(np.isfinite(log["tau"]))
