@@ -15,3 +15,43 @@ def test_a_missing_compiler_is_one_line(tmp_path):
     assert "Traceback" not in result.stderr
     assert result.stderr.strip().splitlines()[-1].startswith("csqp: cannot build the solver:")
     assert "no C compiler found" in result.stderr or "`make` was not found" in result.stderr
+
+
+def _csqp(*args: str, **kwargs) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "csqp.cli", *args], capture_output=True, text=True, timeout=600, **kwargs)
+
+
+def test_solve_writes_a_solution_that_the_simulator_finds_clear(tmp_path):
+    import json
+
+    import numpy as np
+
+    from csqp.robot import load_panda
+    from csqp.scenario import load
+    from csqp.sim import Simulator
+
+    result = _csqp("solve", "--json", str(tmp_path / "solution.json"))
+    assert result.returncode == 0, result.stderr
+    report = json.loads((tmp_path / "solution.json").read_text())
+    assert report["status"] == "converged" and "converged" in result.stdout
+    scenario = load("panda_sphere")
+    robot = load_panda(scenario)
+    sim = Simulator(robot, scenario)  # the plant's own coal distances, independent of the OCP code
+    pairs = scenario.collision_pairs()
+    for x in np.asarray(report["xs"])[1:]:
+        sim.reset(x[: robot.nq], np.zeros(robot.nv))
+        distances = sim.true_distances()
+        assert min(distances[i, j] for i, j in pairs) >= report["eps"] - 1e-6
+
+
+def test_validate_reports_agreement_with_pinocchio():
+    result = _csqp("validate", "--samples", "5")
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip().splitlines()[-1].strip() == "OK"
+
+
+def test_bad_arguments_are_one_line_errors():
+    result = _csqp("simulate", "--variant", "wobble", "--duration", "0.1", "--no-animation")
+    assert result.returncode == 2 and "unknown variant 'wobble'" in result.stderr and "Traceback" not in result.stderr
+    result = _csqp("solve", "no_such_scenario.json")
+    assert result.returncode == 2 and "bad scenario" in result.stderr and "Traceback" not in result.stderr
