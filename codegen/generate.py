@@ -11,6 +11,7 @@ is written); closed-form-only solvers are unchanged and stay pure C.
 
 from __future__ import annotations
 
+import hashlib
 import os
 import re
 import shutil
@@ -32,6 +33,9 @@ from csqp.scenario import Scenario, load, resolve
 
 RUNTIME_DIR = Path(__file__).parent / "runtime"
 TEMPLATE_DIR = Path(__file__).parent / "templates"
+# the generated C API's ABI: bump when a public function's signature or a struct's layout changes
+# (csqp.native.ABI_VERSION must follow; a test ties them)
+ABI_VERSION = 1
 RUNTIME_FILES = ("sqp.c", "sqp.h", "ocp_qp.c", "ocp_qp.h", "dense.c", "dense.h")
 Progress = Callable[[str], None]
 
@@ -145,6 +149,24 @@ def generate(
     return generate_ocp(ocp, Path("generated") / name if out_dir is None else out_dir, name, progress)
 
 
+def _version_string(ocp: OCP) -> str:
+    """One line for NAME_version(): deterministic (no dates, no paths), so regenerating is byte-identical."""
+    from importlib import metadata
+
+    scenario = ocp.scenario
+    try:
+        digest = hashlib.sha256(Path(str(scenario.source)).read_bytes()).hexdigest()[:16]
+    except OSError:  # a scenario parsed from memory has no file
+        digest = "none"
+    try:
+        version = metadata.version("csqp")
+    except metadata.PackageNotFoundError:  # run from a source tree that was never installed
+        version = "unknown"
+    text = (f"csqp {version}, ABI {ABI_VERSION}, scenario {scenario.name} (sha256 {digest}), K {ocp.K}, "
+            f"safety {ocp.options.safety}{'' if ocp.hard else ', penalty'}")  # fmt: skip
+    return "".join(c if c.isprintable() and c not in '"\\' else "?" for c in text)  # a C string literal as is
+
+
 def solver_name(ocp: OCP) -> str:
     """`<scenario file stem>_k<K>`, with `_pen` for the penalty formulation."""
     return default_name(ocp.scenario.source, ocp.K) + ("" if ocp.hard else "_pen")
@@ -187,6 +209,7 @@ def generate_ocp(ocp: OCP, out_dir: Path | str, name: str, progress: Progress | 
     generated_sources = [f"{header}.c" for header in headers]
     values = {
         "NAME": name, "UPPER": name.upper(), "SCENARIO": scenario.name, "SCENARIO_ARG": Path(str(scenario.source)).stem,
+        "ABI_VERSION": str(ABI_VERSION), "VERSION_STRING": _version_string(ocp),
         "K": str(ocp.K), "N": str(ocp.N), "NX": str(ocp.nx), "NU": str(ocp.nu), "NQ": str(ocp.nq), "NG": str(ocp.ng),
         "NP": str(ocp.layout.size), "N_OBSTACLES": str(ocp.layout.n_obstacles), "N_DUALS": str(n_duals),
         "DUALS_BOX_NOTE": box_note, "DT": repr(float(ocp.dt)), "P_EPS": str(ocp.layout.eps),

@@ -24,6 +24,7 @@ _STATUS = {0: Status.CONVERGED, 1: Status.MAX_ITER, 2: Status.TIME_BUDGET, 3: St
            5: Status.EVAL_FAILED}  # fmt: skip
 ERR_NULL, ERR_NONFINITE, ERR_ARGUMENT, ERR_NO_X0, ERR_EVAL, ERR_NO_SOLVE, ERR_NUMERICAL = -1, -2, -3, -4, -5, -6, -7  # sqp.h
 MAX_ITER_CAP = 1000
+ABI_VERSION = 1  # the generated C API this binding speaks (codegen.generate.ABI_VERSION)
 
 
 class NativeError(RuntimeError):
@@ -65,6 +66,8 @@ _SIGNATURES = {  # name: (restype, argtypes); handle arguments are c_void_p
     "get_stats": (ctypes.c_int, [ctypes.c_void_p, ctypes.POINTER(_Stats)]),
     "get_feedback_gain": (ctypes.c_int, [ctypes.c_void_p, _P]),
     "status_string": (ctypes.c_char_p, [ctypes.c_int]),
+    "abi_version": (ctypes.c_int, []),
+    "version": (ctypes.c_char_p, []),
 }
 
 
@@ -105,6 +108,11 @@ class NativeLibrary:
                 ) from None
             function.restype, function.argtypes = restype, argtypes
             setattr(self, short, function)
+        if self.abi_version() != ABI_VERSION:
+            raise NativeError(
+                f"{self.path} speaks C API ABI {self.abi_version()} ({self.version().decode()}), this csqp speaks {ABI_VERSION}: "
+                f"regenerate it (csqp generate)"
+            )
 
     def message(self, code: int) -> str:
         return self.status_string(code).decode()

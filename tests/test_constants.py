@@ -41,6 +41,12 @@ def test_status_and_error_codes_agree_everywhere():
     assert {name: getattr(native, name) for name in errors} == errors
 
 
+def test_the_binding_speaks_the_generators_abi():
+    from codegen.generate import ABI_VERSION
+
+    assert native.ABI_VERSION == ABI_VERSION
+
+
 def test_stats_layout_agrees_everywhere():
     runtime = _struct_fields(RUNTIME_HEADER, "csqp_sqp_stats")
     public = _struct_fields(PUBLIC_HEADER, "@NAME@_stats")

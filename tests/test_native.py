@@ -199,6 +199,16 @@ def test_time_budget_stops_the_solve(native, ocp, x0):
     assert result.status == Status.TIME_BUDGET and result.iterations == 0
 
 
+def test_library_reports_its_version_and_a_foreign_abi_is_refused(library, monkeypatch):
+    version = library.version().decode()
+    assert version.startswith("csqp ") and "ABI 1" in version and "panda_sphere_avoidance_v1" in version and "K 5" in version
+    import csqp.native
+
+    monkeypatch.setattr(csqp.native, "ABI_VERSION", 99)
+    with pytest.raises(NativeError, match="ABI 1 .* this csqp speaks 99: regenerate"):
+        NativeLibrary(library.path, NAME)
+
+
 def test_library_without_the_api_is_refused(library, tmp_path):
     """A library of another name, or one generated before an API addition, is a clear error."""
     with pytest.raises(NativeError, match="has no other_create.*regenerate"):

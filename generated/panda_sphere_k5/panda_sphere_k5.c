@@ -172,6 +172,9 @@ int panda_sphere_k5_dimensions(int *dims)
     return 0;
 }
 
+int panda_sphere_k5_abi_version(void) { return PANDA_SPHERE_K5_ABI_VERSION; }
+const char *panda_sphere_k5_version(void) { return "csqp 0.1.0, ABI 1, scenario panda_sphere_avoidance_v1 (sha256 cafbdeb984457361), K 5, safety nodes"; }
+
 int panda_sphere_k5_ee_position(const double *q, double *position)
 {
     const double *arg[panda_sphere_k5_ee_SZ_ARG + 1];

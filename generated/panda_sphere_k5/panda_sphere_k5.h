@@ -135,6 +135,12 @@ PANDA_SPHERE_K5_API int panda_sphere_k5_get_stats(const panda_sphere_k5_solver *
 PANDA_SPHERE_K5_API const char *panda_sphere_k5_status_string(int code);
 /* dims = {N, NX, NU, NG, NP, N_DUALS}: lets bindings check they load the right library. */
 PANDA_SPHERE_K5_API int panda_sphere_k5_dimensions(int *dims);
+/* PANDA_SPHERE_K5_ABI_VERSION: changes whenever a function's signature or a struct's layout changes;
+ * bindings compare it before calling anything else. panda_sphere_k5_version: generator version, ABI,
+ * scenario (name and file hash), pairs and safety form, as one line for logs. */
+#define PANDA_SPHERE_K5_ABI_VERSION 1
+PANDA_SPHERE_K5_API int panda_sphere_k5_abi_version(void);
+PANDA_SPHERE_K5_API const char *panda_sphere_k5_version(void);
 /* End-effector position of configuration q (NQ), for diagnostics. */
 PANDA_SPHERE_K5_API int panda_sphere_k5_ee_position(const double *q, double *position);
 
