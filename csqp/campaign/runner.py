@@ -16,7 +16,7 @@ import os
 import subprocess
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from csqp.campaign.methods import CampaignMethod
@@ -93,11 +93,9 @@ class Tally:
     below_eps: int = 0
     worst: float = float("inf")
     busy_s: float = 0.0
-    rows: list[dict] = field(default_factory=list)
 
     def add(self, row: dict) -> None:
         self.done += 1
-        self.rows.append(row)
         self.busy_s += float(row.get("wall_s") or 0.0)
         if row.get("status") == "error":
             self.failed += 1
@@ -144,7 +142,8 @@ def run_campaign(
     tasks, invalid = plan_tasks(directory, methods, eps_values or [None], duration, scenes)
     finished = store.finished()
     todo = [t for t in tasks if t.task_id not in finished]
-    tally = Tally(total=len(todo) + len([r for r in invalid if r["task_id"] not in finished]), skipped_finished=len(finished))
+    planned = {t.task_id for t in tasks} | {r["task_id"] for r in invalid}
+    tally = Tally(total=len(planned - finished), skipped_finished=len(planned & finished))
     for row in invalid:
         if row["task_id"] not in finished:
             store.append(row)
