@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from codegen.generate import generate_ocp, solver_name
-from csqp.cbuild import CompilerNotFoundError, compiler_identity, default_cache_dir, find_compiler, run_with_progress
+from csqp.cbuild import BUILD_JOBS_VARIABLE, CompilerNotFoundError, compiler_identity, default_cache_dir, find_compiler, run_with_progress
 from csqp.ocp import OCP
 
 
@@ -78,9 +78,6 @@ PORTABLE_CFLAGS = "-O2 -ffp-contract=fast"
 # Measured on the solver (x86-64 with AVX2): 1.25x faster open-loop solves than -O2; -O3 and
 # 512-bit vectors are slower on these small kernels.
 LOCAL_CFLAGS = "-O2 -ffp-contract=fast -march=native -mprefer-vector-width=256"
-
-
-BUILD_JOBS_VARIABLE = "CSQP_BUILD_JOBS"  # make -j for the generated solver (default: all cores); csqp.campaign sets 1
 
 
 def make(directory: Path, target: str, cflags: str = PORTABLE_CFLAGS, progress: Callable[[str], None] | None = None) -> float:

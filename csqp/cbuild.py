@@ -19,6 +19,7 @@ from pathlib import Path
 
 import casadi as ca
 
+BUILD_JOBS_VARIABLE = "CSQP_BUILD_JOBS"  # make -j of generated solvers (default: all cores); campaigns set 1
 OPTIMIZATION_FLAGS = {"O2": ["-O2"], "O3-native": ["-O3", "-march=native"]}
 
 

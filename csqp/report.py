@@ -83,6 +83,20 @@ def ee_poses(robot: Robot, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return positions, rotations
 
 
+def time_to_reach(log: dict, scenario: Scenario, robot: Robot, tolerance: float | None = None) -> list[float | None]:
+    """Per goal segment, seconds from its start until the hand is first within `tolerance` (default:
+    the scenario's success tolerance) of that segment's goal; None if it never is."""
+    tolerance = scenario.simulation.success_position_tol if tolerance is None else tolerance
+    t = np.asarray(log["t"], dtype=float)
+    positions, _ = ee_poses(robot, np.asarray(log["q"], dtype=float))
+    times = []
+    for name, start, end in goal_segments(scenario.simulation):
+        close = (t >= start - 1e-9) & (t <= end + 1e-9) & (np.linalg.norm(positions - scenario.goal(name).translation, axis=1) < tolerance)
+        first = np.flatnonzero(close)
+        times.append(float(t[first[0]] - start) if first.size else None)
+    return times
+
+
 def _stats_ms(seconds: np.ndarray) -> dict[str, float] | None:
     if seconds.size == 0:
         return None

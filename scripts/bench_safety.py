@@ -12,19 +12,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from reproduce_paper import time_to_reach  # noqa: E402
-
-from csqp.closed_loop import SimulationRequest, simulate  # noqa: E402
-from csqp.report import load_log  # noqa: E402
-from csqp.robot import load_panda  # noqa: E402
-from csqp.scenario import load  # noqa: E402
+from csqp.closed_loop import SimulationRequest, simulate
+from csqp.report import load_log, time_to_reach
+from csqp.robot import load_panda
+from csqp.scenario import load
 
 FORMS = {  # label: (safety, samples, predictor)
     "nodes, held obstacles (today)": ("nodes", 1, "static"),

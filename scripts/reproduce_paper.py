@@ -21,7 +21,7 @@ from matplotlib.figure import Figure  # noqa: E402
 
 from csqp.closed_loop import SimulationRequest, simulate  # noqa: E402
 from csqp.mpc import goal_index  # noqa: E402
-from csqp.report import ee_poses, load_log  # noqa: E402
+from csqp.report import ee_poses, load_log, time_to_reach  # noqa: E402
 from csqp.robot import load_panda  # noqa: E402
 from csqp.scenario import load  # noqa: E402
 
@@ -30,21 +30,6 @@ CONFIGURATIONS = [(eps, penalty) for eps in (0.005, 0.05) for penalty in (None, 
 
 def label(eps: float, penalty: float | None) -> str:
     return f"{'hard' if penalty is None else f'penalty W={penalty:g}'}, eps={eps:g}"
-
-
-def time_to_reach(log: dict, scenario, robot, tolerance: float) -> list[float | None]:
-    """Per goal segment, seconds from its start until the hand is first within `tolerance` of the goal."""
-    t = log["t"]
-    positions, _ = ee_poses(robot, log["q"][::10])
-    t_coarse = t[::10]
-    goals = np.array([scenario.goals[goal_index(scenario, tk)].translation for tk in t_coarse])
-    error = np.linalg.norm(positions - goals, axis=1)
-    period = scenario.simulation.switch_period
-    times = []
-    for start in np.arange(0.0, t[-1], period):
-        inside = (t_coarse >= start) & (t_coarse < start + period) & (error < tolerance)
-        times.append(float(t_coarse[inside][0] - start) if inside.any() else None)
-    return times
 
 
 def main() -> None:

@@ -98,6 +98,15 @@ def test_goal_segments(scenario):
     assert report.goal_segments(scenario.simulation) == [("A", 0.0, 4.0), ("B", 4.0, 8.0), ("A", 8.0, 12.0)]
 
 
+def test_time_to_reach_is_the_first_sample_within_tolerance(scenario, robot):
+    """A synthetic log: the hand jumps to goal A at 1.2 s, to B at 5.5 s, and never returns to A."""
+    t = np.arange(0, 12000) * 1e-3
+    q = np.tile(scenario.q0, (t.size, 1))
+    q[(t >= 1.2) & (t < 4.0)] = scenario.goal("A").q_ik
+    q[t >= 5.5] = scenario.goal("B").q_ik
+    assert report.time_to_reach({"t": t, "q": q}, scenario, robot) == [pytest.approx(1.2), pytest.approx(1.5), None]
+
+
 def test_log_roundtrip_and_checks(short, robot, tmp_path):
     log = synthetic_log(short, robot)
     report.save_log(tmp_path / "log.npz", log)

@@ -60,7 +60,7 @@ def plan_tasks(directory: Path, methods: list[CampaignMethod], eps_values: list[
     commit = csqp_commit()
     tasks, invalid = [], []
     for path in scene_files(directory, limit):
-        sha = content_hash(path)
+        sha, text = content_hash(path), path.read_text(errors="replace")
         problem = None
         try:
             scenario = load(path)
@@ -70,14 +70,11 @@ def plan_tasks(directory: Path, methods: list[CampaignMethod], eps_values: list[
             problem = str(error)
         for chosen in methods:
             for eps in eps_values:
-                task = Task(task_id(sha, chosen.name, eps, duration), path.name, sha, path.read_text(errors="replace"), chosen.name, eps,
-                            duration, VARIANT, commit)  # fmt: skip
+                task = Task(task_id(sha, chosen.name, eps, duration), path.name, sha, text, chosen.name, eps, duration, VARIANT, commit)
                 if problem is None:
                     tasks.append(task)
                 else:
-                    invalid.append({"task_id": task.task_id, "scene": path.name, "scene_sha256": sha, "method": chosen.name, "eps": eps,
-                                    "duration": duration, "variant": VARIANT, "csqp_commit": commit, "status": "error",
-                                    "error": f"ScenarioError: {problem}", "wall_s": 0.0})  # fmt: skip
+                    invalid.append({**task.header(), "status": "error", "error": f"ScenarioError: {problem}", "wall_s": 0.0})
     return tasks, invalid
 
 
@@ -169,7 +166,7 @@ def run_campaign(
                 try:
                     row = ray.get(ref)
                 except Exception as error:  # noqa: BLE001 - a crashed worker is a row too
-                    row = {**{k: v for k, v in task.__dict__.items() if k != "scene_text"}, "status": "error",
+                    row = {**task.header(), "status": "error",
                            "error": f"{type(error).__name__}: {error}".splitlines()[0], "wall_s": 0.0}  # fmt: skip
                 store.append(row)
                 tally.add(row)

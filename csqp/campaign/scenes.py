@@ -26,7 +26,7 @@ import numpy as np
 import pinocchio as pin
 
 from csqp.motion import motion_center
-from csqp.robot import Robot, load_panda
+from csqp.robot import Robot, capsule_placements, load_panda
 from csqp.scenario import Motion, Scenario, load, parse, resolve
 from csqp.shapes import Box, Capsule, Cylinder, Sphere, rpy_to_matrix
 
@@ -92,10 +92,7 @@ class ClearanceCheck:
 
     def minimum(self, q: np.ndarray, obstacles: list[tuple[object, np.ndarray, Motion, np.ndarray]], times: np.ndarray) -> float:
         pin.forwardKinematics(self.robot.model, self._data, q)
-        capsule_tf = []
-        for capsule in self.robot.capsules:
-            placement = self._data.oMi[capsule.joint_id] * capsule.placement_in_joint
-            capsule_tf.append(coal.Transform3s(placement.rotation, placement.translation))
+        capsule_tf = [coal.Transform3s(m.rotation, m.translation) for m in capsule_placements(self.robot, self._data)]
         request, best = coal.DistanceRequest(), math.inf
         for geometry, center, motion, rotation in obstacles:
             for t in times if motion.type != "static" else times[:1]:

@@ -19,9 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from csqp.campaign.methods import CampaignMethod, method
-from csqp.cbuild import default_cache_dir
+from csqp.cbuild import BUILD_JOBS_VARIABLE, default_cache_dir
 
-BUILD_JOBS_VARIABLE = "CSQP_BUILD_JOBS"  # read by codegen.build.make (csqp never imports codegen internals)
 SOLVE_BINS_MS = np.logspace(-2, 3, 61)  # 0.01 ms .. 1 s, 12 bins per decade: the solve-time histogram of a row
 
 
@@ -36,6 +35,10 @@ class Task:
     duration: float | None  # None: the scene's own duration
     variant: str
     csqp_commit: str
+
+    def header(self) -> dict:
+        """The fields that identify this task in its results row (everything but the scene text)."""
+        return {k: v for k, v in asdict(self).items() if k != "scene_text"}
 
 
 def task_id(scene_sha256: str, method_name: str, eps: float | None, duration: float | None) -> str:
@@ -67,20 +70,11 @@ def _anchor_factory(chosen: CampaignMethod):
 
 
 def _time_to_goals(result) -> list[dict]:
-    """Per goal segment: first time after its start that the hand is within the success tolerance."""
-    from csqp.report import ee_poses, goal_segments
+    from csqp.report import goal_segments, time_to_reach
 
-    t = np.asarray(result.log["t"], dtype=float)
-    positions, _ = ee_poses(result.robot, np.asarray(result.log["q"], dtype=float))
-    simulation = result.scenario.simulation
-    rows = []
-    for name, start, end in goal_segments(simulation):
-        goal = result.scenario.goal(name)
-        inside = (t >= start - 1e-9) & (t <= end + 1e-9)
-        close = inside & (np.linalg.norm(positions - goal.translation, axis=1) < simulation.success_position_tol)
-        first = np.flatnonzero(close)
-        rows.append({"goal": name, "t_start": start, "time_to_reach": float(t[first[0]] - start) if first.size else None})
-    return rows
+    times = time_to_reach(result.log, result.scenario, result.robot)
+    return [{"goal": name, "t_start": start, "time_to_reach": seconds}
+            for (name, start, _), seconds in zip(goal_segments(result.scenario.simulation), times)]  # fmt: skip
 
 
 def _row(task: Task, result, solver_id: str, seconds: float) -> dict:
@@ -162,7 +156,7 @@ def execute(task: Task) -> dict:
 
     started = time.perf_counter()
     os.environ[BUILD_JOBS_VARIABLE] = "1"  # a cache miss here (another machine of a cluster) builds on this task's CPU only
-    row = {**{k: v for k, v in asdict(task).items() if k != "scene_text"}, "host": socket.gethostname(), "pid": os.getpid(),
+    row = {**task.header(), "host": socket.gethostname(), "pid": os.getpid(),
            "python": platform.python_version()}  # fmt: skip
     try:
         chosen = method(task.method)
