@@ -9,20 +9,23 @@ or MX symbols) and is read by the Python reference (csqp.ocp) and by the C gener
   The planned path of the semi-implicit Euler model is q(t) = q_k - (t_k - t) v_k on
   [t_{k-1}, t_k] (constant joint velocity); obstacles translate at their predicted velocity w.
   The interval is cut into `samples` pieces of half-width h = dt / (2 samples); at each piece's
-  centre c the row is d(q_c, o_c) - eps - T >= 0, T bounding how far d can fall within h of c:
+  centre c the rows are d(q_c, o_c) - eps - T >= 0, T bounding how far d can fall within h of c:
 
   * closed-form pairs, directional bound: with n the witness normal at c, the separation along
     the fixed n (n.b(t) - max_i n.e_i(t) - radii, e_i the capsule segment's endpoints, b the
     obstacle's core) is a lower bound of d(t) for convex shapes and equals d(c) at c. Expanding
     e_i(t) to first order at c (exact velocity of the constant-velocity path) with a second-order
-    remainder |dde| <= S^2 R (S: sum of |v_j| along the chain, R: its link lengths),
-    T = max_i(n.e_i + |n.(de_i - w)| h) - max_i n.e_i + S^2 R h^2/2.
+    remainder |e''| <= P(v) (a quadratic in v from the link lengths, zero at rest), d falls by at
+    most max_i |n.(e_i' - w)| h + P h^2/2. The maximum of absolute values is split into one row
+    per endpoint and sign, T = sigma n.(e_i' - w) h + P h^2/2: four smooth rows per pair with no
+    kink and almost no curvature, so that the Gauss-Newton SQP converges on them as on node rows.
     Moving along an obstacle costs almost nothing; moving towards it costs its rate.
-  * coal pairs, isotropic bound (no derivative of coal's normal): T = h (max_i |de_i| + |w|)
-    + S^2 R h^2/2, since |d'| is at most the fastest point's speed plus the obstacle's.
+  * coal pairs, isotropic bound (no derivative of coal's normal): one row per endpoint,
+    T = h (|e_i'| + |w|) + P h^2/2, since |d'| is at most the fastest point's speed plus the obstacle's.
 
-  A row that holds keeps d >= eps at every point of its piece (while d > 0 there, as it is).
-  With `bound=False` the rows are plain samples d(q_c, o_c) - eps: denser checks, no guarantee.
+  Rows are ordered (piece, variant, pair). A row set that holds keeps d >= eps at every point of
+  its piece (while d > 0 there, as it is). With `bound=False` the rows are plain samples
+  d(q_c, o_c) - eps, one per pair and piece: denser checks, no guarantee.
 """
 
 from __future__ import annotations
@@ -39,23 +42,13 @@ from csqp.geometry.pairs import POSE_SIZE, Pair, capsule_pose_expr, obstacle_pos
 # (q, obstacle poses, with_jacobian) -> (d (K), dd/dq (K x nq) or None), on SX or MX symbols
 DistanceSource = Callable[[object, object, bool], tuple[object, object]]
 
-# |z| <= sqrt(z^2 + s^2) and max(a, b) <= (a + b)/2 + sqrt((a - b)^2/4 + s^2): smooth upper bounds
-# (the SQP's Newton steps need them smooth); each costs at most s h of margin.
-SMOOTHING = 1e-2  # m/s, rad/s
-SMOOTHING_LENGTH = 5e-4  # m, for maxima of lengths
-
-
-def _smooth_abs(z):
-    return ca.sqrt(z * z + SMOOTHING**2)
+# |z| <= sqrt(|z|^2 + s^2): a smooth upper bound of a speed (the SQP's Newton steps need it
+# smooth), at most s h of margin; used by the isotropic (coal) bound only.
+SMOOTHING = 1e-2  # m/s
 
 
 def _smooth_norm(v):
     return ca.sqrt(ca.sumsqr(v) + SMOOTHING**2)
-
-
-def _smooth_max(a, b, s: float):
-    """>= max(a, b), within s."""
-    return 0.5 * (a + b) + ca.sqrt(0.25 * (a - b) ** 2 + s * s)
 
 
 @dataclass(frozen=True)
@@ -123,8 +116,16 @@ class SweptClearance(CollisionConstraint):
             _check_revolute(symbolic.model)
         self._tightening = self._tightening_functions() if bound else None
 
+    @property
+    def rows_per_pair(self) -> int:
+        """Rows of one pair and piece: one per (segment endpoint, direction of its normal rate) for
+        the directional bound, one per endpoint for the isotropic one, one plain sample unbounded."""
+        if not self.bound:
+            return 1
+        return 4 if self.directional else 2
+
     def size(self, K: int) -> int:
-        return self.samples * K
+        return self.samples * self.rows_per_pair * K
 
     def _offsets(self) -> list[float]:
         """tau of each piece's centre before t_k: dt (2j + 1) / (2 samples)."""
@@ -143,95 +144,158 @@ class SweptClearance(CollisionConstraint):
         return ca.vertcat(*parts) if parts else po
 
     def _tightening_functions(self) -> tuple[ca.Function, ca.Function]:
-        """SX (x, p) -> T per row (module docstring), and with its x-Jacobian."""
+        """SX (x, p) -> T per row, rows ordered (piece, variant, pair), and with its x-Jacobian.
+
+        Each row is sign * rate + curvature (directional) or speed + curvature (isotropic). The
+        Jacobian is written out (`_rates`): automatic differentiation of the rates through the
+        forward kinematics made the node function three times larger."""
         # p is the whole node vector: the obstacle velocities are its last block
         x, p = ca.SX.sym("x", self.nx), ca.SX.sym("p", self.slices.obstacle_velocities.stop)
         q, v = x[: self.nq], x[self.nq :]
-        rows = []
+        h = self.half_width
+        values, jacobians = [], []
         for tau in self._offsets():
             q_c, po_c = q - tau * v, self._obstacles_at(p, tau)
+            terms = []
             for pair in self.pairs:
                 w = p[self.slices.obstacle_velocities][3 * pair.obstacle : 3 * pair.obstacle + 3]
-                rows.append(self._directional(q_c, v, po_c, w, pair) if self.directional else self._isotropic(q_c, v, w, pair))
-        t = ca.vertcat(*rows) if rows else ca.SX(0, 1)
+                rates = self._rates(q_c, v, po_c, w, pair, tau)
+                curvature, d_curvature = self._second_derivative_bound(v, pair.capsule)
+                terms.append((rates, curvature * h * h / 2, ca.horzcat(ca.SX(1, self.nq), d_curvature * h * h / 2)))
+            for variant in range(self.rows_per_pair):
+                endpoint, sign = divmod(variant, 2) if self.directional else (variant, 0)
+                factor = -1.0 if sign else 1.0
+                for rates, curvature, d_curvature in terms:
+                    rate, d_rate = rates[endpoint]
+                    values.append(factor * rate + curvature)
+                    jacobians.append(factor * d_rate + d_curvature)
+        t = ca.vertcat(*values) if values else ca.SX(0, 1)
+        T = ca.vertcat(*jacobians) if jacobians else ca.SX(0, self.nx)
         value = ca.Function("swept_tightening", [x, p], [t])
-        jacobian = ca.Function("swept_tightening_jac", [x, p], [t, ca.jacobian(t, x)])
+        jacobian = ca.Function("swept_tightening_jac", [x, p], [t, T])
         return value, jacobian
 
-    def _endpoint_motion(self, q, v, capsule: int) -> list[tuple]:
-        """(e, e') of the capsule segment's endpoints at q moving with joint velocity v."""
-        c = self.symbolic.robot.capsules[capsule]
-        world = self.symbolic.joint_world_placements(q)[c.joint_id]
+    def _chain(self, capsule: int) -> list[int]:
+        """Joint ids from the base to the capsule's joint."""
+        chain, j = [], self.symbolic.robot.capsules[capsule].joint_id
+        while j > 0:
+            chain.append(j)
+            j = self.symbolic.model.parents[j]
+        return chain[::-1]
+
+    def _rates(self, q_c, v, po_c, w, pair: Pair, tau: float) -> list[tuple]:
+        """[(rate, d rate / dx (1 x nx)) per segment endpoint]: rate = h n.(e' - w) (directional) or
+        h (|e'| + |w|) (isotropic), at the piece centre q_c = q - tau v.
+
+        With world joint axes a_k, origins o_k and c_k = a_k x (e - o_k) (so e' = sum_k c_k v_k):
+        de'/dq_k = a_k x sum_{j>k} c_j v_j + (sum_{j<=k} a_j v_j) x c_k (joints after k move e and
+        the later axes rigidly), and the normal moves with the capsule's pose (p, R):
+        dn/dq_k = dn/dp (a_k x (p - o_k)) + dn/dR (a_k x R). Then d rate/dq = d rate/dq_c and
+        d rate/dv = -tau d rate/dq_c + h n.c (the velocity's own contribution)."""
+        symbolic, model, h = self.symbolic, self.symbolic.model, self.half_width
+        capsule = symbolic.robot.capsules[pair.capsule]
+        world = symbolic.joint_world_placements(q_c)
+        chain = self._chain(pair.capsule)
+        axes = [world[j].R @ self.symbolic.kinds[j - 1].subspace[3:] for j in chain]
+        origins = [world[j].p for j in chain]
+        columns = [model.joints[j].idx_v for j in chain]
+        speeds = [v[i] for i in columns]
+        spin = []  # sum_{j<=k} a_j v_j
+        for axis, speed in zip(axes, speeds):
+            spin.append(axis * speed if not spin else spin[-1] + axis * speed)
+        body = world[capsule.joint_id]
+        if self.directional:
+            normal, d_normal = self._normal_and_pose_derivative(q_c, po_c, pair, axes, origins)
         out = []
-        for local in self._endpoints_in_joint(capsule):
-            point = world.p + world.R @ ca.DM(local)
-            out.append((point, self.symbolic.point_jacobian_expr(q, c.joint_id, point) @ v))
+        for local in self._endpoints_in_joint(pair.capsule):
+            e = body.p + body.R @ ca.DM(local)
+            c = [ca.cross(axis, e - origin) for axis, origin in zip(axes, origins)]
+            later = [None] * len(c)  # sum_{j>k} c_j v_j
+            acc = ca.SX.zeros(3, 1)
+            for k in range(len(c) - 1, -1, -1):
+                later[k] = acc
+                acc = acc + c[k] * speeds[k]
+            de = acc
+            d_de = [ca.cross(axes[k], later[k]) + ca.cross(spin[k], c[k]) for k in range(len(c))]
+            if self.directional:
+                rate = h * ca.dot(normal, de - w)
+                by_q = [h * (ca.dot(d_normal[k], de - w) + ca.dot(normal, d_de[k])) for k in range(len(c))]
+                by_v = [h * ca.dot(normal, c[k]) for k in range(len(c))]
+            else:
+                speed = _smooth_norm(de)
+                rate = h * (speed + _smooth_norm(w))
+                by_q = [h * ca.dot(de, d_de[k]) / speed for k in range(len(c))]
+                by_v = [h * ca.dot(de, c[k]) / speed for k in range(len(c))]
+            d_rate = ca.SX(1, self.nx)
+            for k, column in enumerate(columns):
+                d_rate[0, column] = by_q[k]
+                d_rate[0, self.nq + column] = by_v[k] - tau * by_q[k]
+            out.append((rate, d_rate))
         return out
 
-    def _directional(self, q_c, v, po_c, w, pair: Pair):
-        """max_i(n.e_i + |n.(de_i - w)| h) - max_i n.e_i + S^2 R h^2/2."""
+    def _normal_and_pose_derivative(self, q_c, po_c, pair: Pair, axes, origins) -> tuple[object, list]:
+        """The witness normal at q_c and dn/dq_k for each chain joint, through the capsule's pose."""
         from csqp.geometry.closed_form import core_points, distance_and_normal
 
         position, rotation = capsule_pose_expr(self.symbolic, q_c, pair.capsule)
-        point_a, point_b = core_points(pair.shape_a, position, rotation, pair.shape_b, *obstacle_pose_expr(po_c, pair.obstacle))
-        _, normal = distance_and_normal(pair.shape_a, point_a, pair.shape_b, point_b)
-        h = self.half_width
-        reach, grown = [], []
-        for e, de in self._endpoint_motion(q_c, v, pair.capsule):
-            along = ca.dot(normal, e)
-            reach.append(along)
-            grown.append(along + _smooth_abs(ca.dot(normal, de - w)) * h)
-        # an upper bound of the first max minus a lower one of the second (smooth max - s)
-        spread = _smooth_max(*grown, SMOOTHING_LENGTH) - _smooth_max(*reach, SMOOTHING_LENGTH) + SMOOTHING_LENGTH
-        return spread + self._derivative_bound(v, pair.capsule, 2) * h * h / 2
-
-    def _isotropic(self, q_c, v, w, pair: Pair):
-        """h (max_i |e_i'| + |w|) + S^2 R h^2 / 2."""
-        h = self.half_width
-        speeds = [_smooth_norm(de) for _, de in self._endpoint_motion(q_c, v, pair.capsule)]
-        return h * (_smooth_max(*speeds, SMOOTHING) + _smooth_norm(w)) + self._derivative_bound(v, pair.capsule, 2) * h * h / 2
+        p_s, r_s = ca.SX.sym("p", 3), ca.SX.sym("R", 3, 3)
+        obstacle = [ca.SX.sym("po", 3), ca.SX.sym("Ro", 3, 3)]
+        points = core_points(pair.shape_a, p_s, r_s, pair.shape_b, *obstacle)
+        _, n_s = distance_and_normal(pair.shape_a, points[0], pair.shape_b, points[1])
+        at_pose = ca.Function("normal", [p_s, r_s, *obstacle], [n_s, ca.jacobian(n_s, p_s), ca.jacobian(n_s, ca.vec(r_s))])
+        normal, by_position, by_rotation = at_pose(position, rotation, *obstacle_pose_expr(po_c, pair.obstacle))
+        d_normal = []
+        for axis, origin in zip(axes, origins):
+            turned = ca.horzcat(*[ca.cross(axis, rotation[:, i]) for i in range(3)])
+            d_normal.append(by_position @ ca.cross(axis, position - origin) + by_rotation @ ca.vec(turned))
+        return normal, d_normal
 
     def _endpoints_in_joint(self, capsule: int) -> list[np.ndarray]:
         c = self.symbolic.robot.capsules[capsule]
         half = 0.5 * c.spec.shape.length
         return [c.placement_in_joint.act(np.array([0.0, 0.0, s])) for s in (-half, half)]
 
-    def _derivative_bound(self, v, capsule: int, order: int):
-        """Bound on |d^k p / dt^k| of any segment point along q(t) = q + t v. p is a chain
-        t_1 + R_1 (t_2 + R_2 (... + R_n p_tip)) of joint rotations R_j(q_j + t v_j); each
-        derivative of a product of rotations costs at most a factor sum |v_j| (|a_j x .| <= 1),
-        so |p^(k)| <= sum_l S_<l^k |t_l| + S^k |p_tip|, S_<l the sum of |v_j| before link l."""
+    def _second_derivative_bound(self, v, capsule: int) -> tuple[object, object]:
+        """A smooth bound on |p''| for any segment point along q(t) = q + t v, and its v-gradient.
+
+        With joint axes a_j, d^2 p / dq_a dq_b = a_a x (a_b x (p - o_b)) for a before b in the chain,
+        of norm at most rho_b, the chain length from joint b to the farthest endpoint. So
+        |p''| <= sum_ab rho_max(a,b) |v_a| |v_b| <= sum_a v_a^2 sum_b rho_max(a,b) (as
+        |v_a| |v_b| <= (v_a^2 + v_b^2) / 2): a quadratic with constant Hessian, zero at rest."""
         model = self.symbolic.model
-        chain = []
-        j = self.symbolic.robot.capsules[capsule].joint_id
-        while j > 0:
-            chain.append(j)
-            j = model.parents[j]
-        chain.reverse()
+        chain = self._chain(capsule)
         tip = max(float(np.linalg.norm(point)) for point in self._endpoints_in_joint(capsule))
-        total, before = 0, 0
-        for k, joint in enumerate(chain):
-            if k:  # the link into `joint` is moved by the joints before it
-                total = total + before**order * float(np.linalg.norm(model.jointPlacements[joint].translation))
-            before = before + _smooth_abs(v[model.joints[joint].idx_v])
-        return total + before**order * tip
+        links = [float(np.linalg.norm(model.jointPlacements[joint].translation)) for joint in chain]
+        rho = [sum(links[a + 1 :]) + tip for a in range(len(chain))]
+        weights = [sum(rho[max(a, b)] for b in range(len(chain))) for a in range(len(chain))]
+        gradient = ca.SX(1, self.nq)
+        bound = 0
+        for weight, joint in zip(weights, chain):
+            speed = v[model.joints[joint].idx_v]
+            bound = bound + weight * speed**2
+            gradient[0, model.joints[joint].idx_v] = 2 * weight * speed
+        return bound, gradient
+
+    def _plain_rows(self, x, p, source, with_jacobian: bool):
+        """d(q_c, o_c) per piece, repeated for each row variant, and its x-Jacobian."""
+        q, v = x[: self.nq], x[self.nq :]
+        values, jacobians = [], []
+        for tau in self._offsets():
+            d, D = source(q - tau * v, self._obstacles_at(p, tau), with_jacobian)
+            values += [d] * self.rows_per_pair
+            if with_jacobian:
+                jacobians += [ca.horzcat(D, -tau * D)] * self.rows_per_pair
+        return ca.vertcat(*values), ca.vertcat(*jacobians) if with_jacobian else None
 
     def value(self, x, p, source):
-        q, v = x[: self.nq], x[self.nq :]
-        parts = [source(q - tau * v, self._obstacles_at(p, tau), False)[0] for tau in self._offsets()]
-        g = ca.vertcat(*parts) - p[self.slices.eps]
+        g = self._plain_rows(x, p, source, False)[0] - p[self.slices.eps]
         if self.bound:
             g = g - self._tightening[0](x, p)
         return g
 
     def value_and_jacobian(self, x, p, source):
-        q, v = x[: self.nq], x[self.nq :]
-        values, rows = [], []
-        for tau in self._offsets():
-            d, D = source(q - tau * v, self._obstacles_at(p, tau), True)
-            values.append(d)
-            rows.append(ca.horzcat(D, -tau * D))
-        g, G = ca.vertcat(*values) - p[self.slices.eps], ca.vertcat(*rows)
+        g, G = self._plain_rows(x, p, source, True)
+        g = g - p[self.slices.eps]
         if self.bound:
             t, T = self._tightening[1](x, p)
             g, G = g - t, G - T

@@ -38,7 +38,7 @@ def _moving_params(ocp: OCP, rng):
 def test_row_jacobians_match_finite_differences(scenario, robot, rng, form, samples):
     ocp = OCP(scenario, robot, OcpOptions(K=5, safety=form, safety_samples=samples))
     rows = _rows(ocp)
-    assert rows.size1_out(0) == samples * 5
+    assert rows.size1_out(0) == samples * 5 * {"swept": 4, "sampled": 1, "nodes": 1}[form]
     for _ in range(3):
         x, p = _random_state(scenario, rng, 1.0), _moving_params(ocp, rng).vector(ocp.layout)
         g, G = (np.array(v) for v in rows(x, p))
@@ -94,16 +94,24 @@ def test_swept_rows_bound_the_whole_interval(scenario, robot, rng, samples):
 
 
 def test_swept_bound_is_not_vacuous(scenario, robot, rng, swept):
-    """The tightening (swept minus plain midpoint samples) is zero at rest up to the smoothing,
-    positive when moving, and a few cm at most at 1 rad/s per joint."""
+    """The tightening (swept rows minus the plain midpoint samples) is exactly zero at rest with
+    still obstacles, and when moving it is positive on each pair's worst row, and a few cm at most
+    at 1 rad/s per joint; the two sign rows of an endpoint differ by twice its normal rate."""
     rows, samples = _rows(swept), _rows(OCP(scenario, robot, OcpOptions(K=5, safety="sampled", safety_samples=1)))
     p = swept.params("B").vector(swept.layout)
     x = _random_state(scenario, rng, 1.0)
     rest = np.r_[x[:7], np.zeros(7)]
-    tightening_at_rest = np.array(samples(rest, p)[0]).ravel() - np.array(rows(rest, p)[0]).ravel()
-    tightening = np.array(samples(x, p)[0]).ravel() - np.array(rows(x, p)[0]).ravel()
-    assert np.all((tightening_at_rest > 0) & (tightening_at_rest < 1e-3))
-    assert np.all(tightening > tightening_at_rest) and tightening.max() < 0.05
+
+    def tightening(state):  # (variant, pair)
+        plain = np.array(samples(state, p)[0]).ravel()
+        return np.tile(plain, 4).reshape(4, 5) - np.array(rows(state, p)[0]).reshape(4, 5)
+
+    np.testing.assert_allclose(tightening(rest), 0.0, atol=1e-12)
+    moving = tightening(x)
+    assert np.all(moving.max(axis=0) > 1e-4) and moving.max() < 0.05
+    # rows (endpoint, sign): +rate and -rate around the same curvature term
+    curvature = 0.5 * (moving[0] + moving[1])
+    assert np.all(curvature > 0) and np.allclose(0.5 * (moving[2] + moving[3]), curvature)
 
 
 def test_unknown_form_and_bad_samples(scenario, robot):
@@ -111,3 +119,28 @@ def test_unknown_form_and_bad_samples(scenario, robot):
         OCP(scenario, robot, OcpOptions(K=5, safety="everywhere"))
     with pytest.raises(ValueError, match="samples"):
         OCP(scenario, robot, OcpOptions(K=5, safety="swept", safety_samples=0))
+
+
+def test_isotropic_tightening_jacobian_matches_finite_differences(rng):
+    """Coal pairs (here a cylinder) get the isotropic bound, one row per endpoint; its written-out
+    Jacobian against central differences."""
+    from pathlib import Path
+
+    from csqp.robot import load_panda
+    from csqp.scenario import load
+
+    scenario = load(Path(__file__).parent / "data" / "coal_failure_scene.json")
+    ocp = OCP(scenario, load_panda(scenario), OcpOptions(safety="swept"))
+    constraint = ocp.constraint
+    assert not constraint.directional and constraint.rows_per_pair == 2 and ocp.ng == 2 * ocp.K
+    tightening = constraint._tightening[1]
+    for _ in range(3):
+        x, p = _random_state(scenario, rng, 1.0), _moving_params(ocp, rng).vector(ocp.layout)
+        t, T = (np.array(v) for v in tightening(x, p))
+        assert np.all(t > 0)
+        fd = np.zeros_like(T)
+        for i in range(ocp.nx):
+            step = np.zeros(ocp.nx)
+            step[i] = 1e-6
+            fd[:, i] = (np.array(tightening(x + step, p)[0]) - np.array(tightening(x - step, p)[0])).ravel() / 2e-6
+        np.testing.assert_allclose(T, fd, atol=1e-6 * max(1.0, np.abs(T).max()))

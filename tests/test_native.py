@@ -355,3 +355,27 @@ def test_c_per_node_setters(library, ocp):
         assert all(np.array_equal(node(t), snapshot[t]) for t in range(ocp.N + 1))
     finally:
         getattr(dll, f"{name}_free")(handle)
+
+
+def test_swept_rows_parity_with_moving_obstacles(scenario, robot, build_cache, x0):
+    """The swept form (four rows per pair and interval) through the generated C and the Python
+    reference: same solution with a predicted obstacle, and every row of it holds."""
+    from csqp.native import native_solver
+
+    ocp = OCP(scenario, robot, OcpOptions(K=5, safety="swept"))
+    native = native_solver(ocp, max_iter=200, cache_dir=build_cache, progress=None)
+    reference = SQPSolver(ocp, SqpOptions(max_iter=200))
+    velocity = np.zeros((ocp.layout.n_obstacles, 3))
+    velocity[0] = [0.0, 0.0, 0.3]
+    times = ocp.dt * np.arange(ocp.N + 1)
+    poses = np.repeat(ocp.obstacle_poses_at(0.0)[None], ocp.N + 1, axis=0)
+    poses[:, :, :3] += times[:, None, None] * velocity[None]
+    params = ocp.params("B", obstacle_poses=poses, obstacle_velocities=np.repeat(velocity[None], ocp.N + 1, axis=0))
+    ours, theirs = native.solve(x0, params), reference.solve(x0, params)
+    assert ours.status == theirs.status == Status.CONVERGED
+    assert ours.cost == pytest.approx(theirs.cost, rel=1e-7)
+    assert np.abs(ours.xs - theirs.xs).max() < X_TOL and np.abs(ours.us - theirs.us).max() < U_TOL
+    matrix = params.matrix(ocp.layout, ocp.N)
+    rows = np.array([np.array(ocp.constraint_values(ours.xs[k], matrix[k])).ravel() for k in range(1, ocp.N + 1)])
+    assert rows.shape == (ocp.N, 4 * ocp.K) and rows.min() > -1e-6
+    assert np.sort(rows.ravel())[3] < 1e-6  # the rows are active, not vacuous
