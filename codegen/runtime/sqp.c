@@ -726,11 +726,15 @@ static int qp_solve(csqp_sqp *s, int elastic, int *iterations)
     if (!elastic && s->qp_guess) {
         /* Warm start: the last hard QP's multipliers with a zero primal step (the QPs of
          * consecutive iterations and MPC steps share most of their active set), clipped at
-         * 1e-3 rather than the QP's default 1e-2. Measured on the closed loop: 1.6x (RTI
-         * 1.8x) faster than cold QPs; a failed warm start is retried cold. */
+         * 1e-5 rather than the QP's default 1e-2: a larger floor gives every inactive row a
+         * complementarity the barrier must first remove. Measured on the K = 5 closed loops
+         * (static, moving obstacle, push), against 1e-3: 1.2-1.25x fewer QP iterations with
+         * node rows, 1.35-1.5x with swept rows (1e-6 to 1e-8: no better, worse tails with
+         * swept rows); 1e-3 itself was 1.6x (RTI 1.8x) faster than cold QPs. A failed warm
+         * start is retried cold. */
         csqp_qp_sol guess = s->sol;
         csqp_qp_settings warm = settings;
-        warm.warm_thr = 1e-3;
+        warm.warm_thr = 1e-5;
         guess.u = guess.x = guess.s = NULL;
         ret = csqp_qp_solve(s->qp, &d, &warm, &guess, &s->sol, &st);
         *iterations += ret >= 0 ? st.iter : 0;
