@@ -27,6 +27,7 @@ from codegen.coal_external import SOURCE as COAL_SOURCE
 from codegen.coal_external import write_shape_table
 from codegen.functions import coal_pairs, node_functions
 from codegen.lanes import lanes_name, write_lanes
+from csqp.constraints import DEFAULT_SAFETY
 from csqp.ocp import OCP, OcpOptions
 from csqp.robot import load_panda
 from csqp.scenario import Scenario, load, resolve
@@ -135,17 +136,18 @@ def generate(
     out_dir: Path | str | None,
     name: str | None = None,
     progress: Progress | None = None,
-    safety: str = "nodes",
+    safety: str = DEFAULT_SAFETY,
     safety_samples: int = 1,
 ) -> Generated:
     """Write the solver for `scenario` with K pairs (None: its default) into out_dir (None: generated/NAME);
-    `safety` selects the collision rows (csqp.constraints), named in NAME unless they are 'nodes'."""
+    `safety` selects the collision rows (csqp.constraints), named in NAME unless they are the default (csqp.constraints.DEFAULT_SAFETY, one piece)."""
     say = progress or (lambda message: None)
     scenario_arg = scenario if not isinstance(scenario, Scenario) else scenario.source
     scenario = scenario if isinstance(scenario, Scenario) else load(resolve(scenario))
     say(f"building the OCP of {scenario.name}")
     ocp = OCP(scenario, load_panda(scenario), OcpOptions(K=K, safety=safety, safety_samples=safety_samples))
-    name = name or default_name(scenario_arg, ocp.K) + ("" if safety == "nodes" else f"_{ocp.constraint.name}")
+    default_form = safety == DEFAULT_SAFETY and safety_samples == 1
+    name = name or default_name(scenario_arg, ocp.K) + ("" if default_form else f"_{ocp.constraint.name}")
     return generate_ocp(ocp, Path("generated") / name if out_dir is None else out_dir, name, progress)
 
 

@@ -27,6 +27,7 @@ import numpy as np
 
 from csqp import report
 from csqp.baselines import AnchorCheckError, missing_anchor_packages
+from csqp.constraints import DEFAULT_SAFETY
 from csqp.harness import run_closed_loop
 from csqp.mpc import MpcController
 from csqp.ocp import OCP, OcpOptions, Params
@@ -44,6 +45,7 @@ class Method:
     make: Callable[[OCP, Scenario, Robot, int], Solver]
     needs: str  # "", "native" or "anchors"
     reference_duration: bool = False  # slow Python reference: runs --python-duration only
+    safety: str = DEFAULT_SAFETY  # collision rows of csqp's OCP (the crocoddyl baselines have node rows)
 
 
 def _python(ocp: OCP, scenario: Scenario, robot: Robot, K: int) -> Solver:
@@ -73,10 +75,12 @@ METHODS = {
         Method("csqp-python", "converge", _python, "", reference_duration=True),
         Method("csqp-native-converge", "converge", _native, "native"),
         Method("csqp-native-rti", "rti", _native, "native"),
-        Method("mim-csqp", "converge", _crocoddyl(None), "anchors"),
-        Method("mim-csqp-rti", "rti", _crocoddyl(None), "anchors"),
-        Method("fddp-w10", "converge", _crocoddyl(10.0), "anchors"),
-        Method("fddp-w100", "converge", _crocoddyl(100.0), "anchors"),
+        Method("csqp-native-nodes-converge", "converge", _native, "native", safety="nodes"),
+        Method("csqp-native-nodes-rti", "rti", _native, "native", safety="nodes"),
+        Method("mim-csqp", "converge", _crocoddyl(None), "anchors", safety="nodes"),
+        Method("mim-csqp-rti", "rti", _crocoddyl(None), "anchors", safety="nodes"),
+        Method("fddp-w10", "converge", _crocoddyl(10.0), "anchors", safety="nodes"),
+        Method("fddp-w100", "converge", _crocoddyl(100.0), "anchors", safety="nodes"),
     )
 }
 
@@ -221,7 +225,7 @@ def run(config: BenchConfig, log: Callable[[str], None] = lambda text: print(tex
             log(f"skipping {name}: {reason}")
         else:
             methods.append(METHODS[name])
-    ocps = {K: OCP(scenario, robot, OcpOptions(K=K)) for K in config.pairs}
+    ocps = {(K, m.safety): OCP(scenario, robot, OcpOptions(K=K, safety=m.safety)) for K in config.pairs for m in methods}
     runs: dict[tuple[str, int, str], _Run] = {}
     refused = {}
     for p in range(config.passes):
@@ -234,7 +238,7 @@ def run(config: BenchConfig, log: Callable[[str], None] = lambda text: print(tex
                     length = min(duration, config.python_duration) if method.reference_duration else duration
                     tic = time.perf_counter()
                     try:
-                        times, call_times, mpc_log, summary, check = _run_once(method, ocps[K], scenario, robot, variant, length)
+                        times, call_times, mpc_log, summary, check = _run_once(method, ocps[K, method.safety], scenario, robot, variant, length)
                     except AnchorCheckError as error:
                         refused[method.name] = str(error)
                         log(f"REFUSED {method.name}: {error}")

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from csqp.campaign.methods import DEFAULT_METHODS
 from csqp.cbuild import CompileError, CompilerNotFoundError
-from csqp.constraints import SAFETY_FORMS
+from csqp.constraints import DEFAULT_SAFETY, SAFETY_FORMS
 from csqp.prediction import DEFAULT_LOOKAHEAD, PREDICTORS
 from csqp.scenario import DEFAULT_SCENARIO, ScenarioError
 
@@ -68,7 +68,8 @@ def _simulate(args: argparse.Namespace) -> int:
 def _solve(args: argparse.Namespace) -> int:
     from csqp.open_loop import solve_open_loop
 
-    report = solve_open_loop(args.scenario, K=args.pairs, eps=args.eps, solver=args.solver)
+    report = solve_open_loop(args.scenario, K=args.pairs, eps=args.eps, solver=args.solver, safety=args.safety,
+                             safety_samples=args.safety_samples)
     for key in ("status", "iterations", "qp_iterations", "kkt", "cost", "solve_time_s", "min_node_distance",
                 "terminal_position_error"):  # fmt: skip
         print(f"  {key:24s} {report[key]}")
@@ -159,9 +160,9 @@ def _add_campaign_commands(commands) -> None:
 
 
 def _add_safety_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--safety", default="nodes", choices=SAFETY_FORMS,
-                        help="collision rows: at the nodes only (the paper, CSQP), swept (d >= eps guaranteed on the "
-                             "planned path between nodes) or sampled (denser samples, no bound)")
+    parser.add_argument("--safety", default=DEFAULT_SAFETY, choices=SAFETY_FORMS,
+                        help="collision rows: swept (default: d >= eps guaranteed on the planned path between nodes), "
+                             "nodes (at the nodes only: the paper, CSQP) or sampled (denser samples, no bound)")
     parser.add_argument("--safety-samples", type=int, default=1, help="pieces per interval of the swept / sampled forms")
 
 
@@ -218,6 +219,7 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--solver", default="python", choices=("native", "python"))
     solve.add_argument("--open-loop", action="store_true", help="the scenario's open-loop problem (the only mode)")
     solve.add_argument("--json", default=None, help="write the solution and statistics as JSON")
+    _add_safety_arguments(solve)
     solve.set_defaults(run=_solve)
 
     generate = commands.add_parser("generate", help="write (and build) the C solver of a scenario")

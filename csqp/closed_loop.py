@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from csqp import report
+from csqp.constraints import DEFAULT_SAFETY
 from csqp.harness import run_closed_loop, stderr_progress
 from csqp.mpc import MpcController
 from csqp.ocp import OCP, OcpOptions
@@ -37,7 +38,7 @@ class SimulationRequest:
     animation: bool = True
     feedback: bool = False  # 1 kHz feedback with the solver's gain between MPC updates (native)
     prepare_ahead: bool = False  # run the solver's preparation phase between steps (native): solve time = latency
-    safety: str = "nodes"  # collision rows: csqp.constraints.SAFETY_FORMS
+    safety: str = DEFAULT_SAFETY  # collision rows: csqp.constraints.SAFETY_FORMS
     safety_samples: int = 1
     predictor: str = "velocity"  # obstacle prediction over the horizon: csqp.prediction.PREDICTORS
     lookahead: float = DEFAULT_LOOKAHEAD  # s the velocity predictor extrapolates before holding

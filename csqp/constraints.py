@@ -309,6 +309,9 @@ def _check_revolute(model) -> None:
 
 
 SAFETY_FORMS = ("nodes", "swept", "sampled")
+# what csqp simulate / demo / generate / campaign run unless told otherwise; OcpOptions keeps the
+# paper's node rows (the form crocoddyl, mim-solvers and the penalty comparisons share)
+DEFAULT_SAFETY = "swept"
 
 
 def make_constraint(form: str, samples: int, symbolic, pairs: list[Pair], slices: ParamSlices, dt: float) -> CollisionConstraint:

@@ -90,7 +90,7 @@ class MpcController:
         """One cold solve at t = 0 from the quasi-static guess (not part of the MPC statistics)."""
         max_iter = self.ocp.scenario.solver.initial_solve_max_iters
         self._observe(0.0, obstacle_poses)
-        result = self.solver.solve(x0, self._params(0.0), None, max_iter=max_iter)
+        result = self.solver.solve(x0, self.ocp.relax_first_interval(x0, self._params(0.0)), None, max_iter=max_iter)
         if result.status != Status.BAD_INPUT and np.all(np.isfinite(result.us)):
             self.plan, self.plan_age = result, 0
         self._prepare_next(0.0, x0)  # the first MPC step is at t = 0 too
@@ -120,7 +120,7 @@ class MpcController:
     def step(self, t: float, x: np.ndarray, obstacle_poses: np.ndarray) -> tuple[np.ndarray, StepRecord]:
         """Torque to apply from t until the next update, and what happened."""
         self._observe(t, obstacle_poses)
-        params = self._params(t)
+        params = self.ocp.relax_first_interval(x, self._params(t))
         warm = self._warm_start(x)
         tic = time.perf_counter()
         result = self.solver.solve(x, params, warm, max_iter=self.max_iter, time_budget=self.time_budget)

@@ -13,7 +13,7 @@ needs no regeneration.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 
 import casadi as ca
@@ -25,6 +25,8 @@ from csqp.robot import Robot
 from csqp.scenario import CostTerms, Scenario
 from csqp.motion import obstacle_poses_at
 from csqp.symbolic import SymbolicRobot, log6, log6_jacobian
+
+FIRST_INTERVAL_ROOM = 5e-3  # m the plan may come closer than the measured state during a relaxed first interval
 
 
 @dataclass(frozen=True)
@@ -66,12 +68,13 @@ class Params:
 
     Obstacle poses are (n_obstacles, 12), the same at every node, or (N+1, n_obstacles, 12), one
     set per node (a prediction over the horizon); velocities likewise with 3 numbers (default 0).
+    eps is one margin for all nodes or (N+1,) per node (see OCP.relax_first_interval).
     """
 
     goal_position: np.ndarray
     goal_rotation: np.ndarray
     x_ref: np.ndarray
-    eps: float
+    eps: float | np.ndarray
     obstacle_poses: np.ndarray
     obstacle_velocities: np.ndarray | None = None
 
@@ -81,7 +84,10 @@ class Params:
         P[:, 0:3] = self.goal_position  # pose_vector's layout, written in place (this runs every MPC step)
         P[:, 3:12] = np.asarray(self.goal_rotation, dtype=float).reshape(3, 3).ravel(order="F")
         P[:, layout.x_ref] = self.x_ref
-        P[:, layout.eps] = self.eps
+        eps = np.asarray(self.eps, dtype=float)
+        if eps.shape not in ((), (N + 1,)):
+            raise ValueError(f"eps must be a number or have shape ({N + 1},), got {eps.shape}")
+        P[:, layout.eps] = eps
         P[:, layout.obstacles] = _per_node(self.obstacle_poses, "obstacle_poses", (layout.n_obstacles, POSE_SIZE), N)
         velocities = np.zeros((layout.n_obstacles, 3)) if self.obstacle_velocities is None else self.obstacle_velocities
         P[:, layout.obstacle_velocities] = _per_node(velocities, "obstacle_velocities", (layout.n_obstacles, 3), N)
@@ -97,8 +103,8 @@ class Params:
 
     @property
     def per_node(self) -> bool:
-        """Whether any obstacle entry differs between nodes (given per node)."""
-        return any(v is not None and np.ndim(v) == 3 for v in (self.obstacle_poses, self.obstacle_velocities))
+        """Whether any obstacle entry or the margin differs between nodes (given per node)."""
+        return np.ndim(self.eps) == 1 or any(v is not None and np.ndim(v) == 3 for v in (self.obstacle_poses, self.obstacle_velocities))
 
 
 def _per_node(values, name: str, shape: tuple[int, int], N: int) -> np.ndarray:
@@ -118,7 +124,7 @@ class OcpOptions:
     penalty_weight: float | None = None  # None: hard constraints; W: quadratic barrier W/2 min(d - eps, 0)^2
     joint_limits: bool | None = None  # None: the scenario's flags
     torque_limits: bool | None = None
-    safety: str = "nodes"  # collision rows: 'nodes', 'swept' (guaranteed between nodes) or 'sampled'
+    safety: str = "nodes"  # collision rows: 'nodes' (the paper's), 'swept' (guaranteed between nodes) or 'sampled'
     safety_samples: int = 1  # pieces per interval of the swept / sampled forms
 
 
@@ -361,6 +367,28 @@ class OCP:
             obstacle_poses=self.obstacle_poses_at(0.0) if obstacle_poses is None else obstacle_poses,
             obstacle_velocities=obstacle_velocities,
         )
+
+    def relax_first_interval(self, x0: np.ndarray, params: Params) -> Params:
+        """params, with node 1's margin lowered when the measured state x0 is inside it.
+
+        Swept (and sampled) rows of node 1 bound d over [t_0, t_1], which starts at x0: after a push
+        or an obstacle's jump they cannot hold whatever the plan, and every QP would be infeasible
+        (elastic, no convergence). Node 1's rows evaluated with the arm at rest at q_0 say how far
+        inside it is; node 1's eps is lowered by that plus FIRST_INTERVAL_ROOM (room to move while
+        escaping), so the plan may not get closer than FIRST_INTERVAL_ROOM to where it is during the
+        first interval, and node 2's rows (which hold at t_1) still ask for the full margin from t_1
+        on. Node rows need none of this (node 1 is reached after moving): params unchanged, as when
+        the start is clear."""
+        if not self.hard or not self.ng or self.options.safety == "nodes":
+            return params
+        matrix = params.matrix(self.layout, self.N)
+        rest = np.concatenate([np.asarray(x0, dtype=float)[: self.nq], np.zeros(self.nx - self.nq)])
+        worst = float(np.min(np.array(self.constraint_values(rest, matrix[1]))))
+        if not worst < 0:  # clear (or NaN: the solver reports bad input itself)
+            return params
+        eps = matrix[:, self.layout.eps].copy()
+        eps[1] -= FIRST_INTERVAL_ROOM - worst
+        return replace(params, eps=eps)
 
     # -- bounds -----------------------------------------------------------------------------------------
     def state_bounds(self) -> tuple[np.ndarray, np.ndarray]:

@@ -124,8 +124,9 @@ def test_impossible_specs_report_their_rejections_instead_of_clipping(tmp_path):
 
 def test_method_names():
     assert method("csqp-penalty-100").penalty == 100.0
-    assert method("csqp-swept").safety == "swept"
-    assert [m.name for m in methods("csqp, csqp-swept,csqp")] == ["csqp", "csqp-swept"]
+    assert method("csqp").safety == "swept" and method("csqp-nodes").safety == "nodes"
+    assert method("csqp-nodes-predicted").predictor == "velocity" and method("csqp-penalty-10").safety == "nodes"
+    assert [m.name for m in methods("csqp, csqp-nodes,csqp")] == ["csqp", "csqp-nodes"]
     with pytest.raises(ValueError, match="unknown campaign method 'csqp-fast'"):
         method("csqp-fast")
     with pytest.raises(ValueError, match="unknown campaign method"):
@@ -166,13 +167,13 @@ def test_campaign_end_to_end_on_a_local_ray(campaign, tmp_path):
         assert set(row["min_distance_by_obstacle_kind"]) == {"sphere"} and len(row["min_distance_by_capsule"]) == 12
         assert row["min_distance"] == min(row["min_distance_by_capsule"].values())
         assert sum(row["solve_histogram"]) == row["mpc_steps"]
-    # csqp and csqp-nodes share one generated solver per scene (the predictor is a runtime input)
+    # one generated solver per scene and safety form (csqp: swept rows, csqp-nodes: node rows)
     by_scene = {}
     for row in rows:
         by_scene.setdefault(row["scene"], set()).add(row["solver_id"])
-    assert all(len(ids) == 1 for ids in by_scene.values())
+    assert all(len(ids) == 2 for ids in by_scene.values())
     runs = [json.loads(line) for line in (campaign / "runs.jsonl").read_text().splitlines()]
-    assert runs[-1]["cpus"] == 2 and runs[-1]["tasks"] == 8 and runs[-1]["build"]["solvers"] == 4
+    assert runs[-1]["cpus"] == 2 and runs[-1]["tasks"] == 8 and runs[-1]["build"]["solvers"] == 8
     again = run_campaign(campaign, methods("csqp,csqp-nodes"), duration=SHORT, workers=2)  # everything finished: nothing runs
     assert again.done == 0 and again.skipped_finished == 8
     report = write_report(campaign, tmp_path / "report")
@@ -251,9 +252,9 @@ def _row(scene: str, method_name: str, min_distance: float) -> dict:
 
 def test_report_pairs_methods_that_ran_on_different_scene_sets(tmp_path):
     store = ResultsStore(tmp_path)
-    for row in (_row("s1", "csqp", 0.04), _row("s2", "csqp", 0.045), _row("s1", "csqp-swept", 0.051)):
+    for row in (_row("s1", "csqp", 0.04), _row("s2", "csqp", 0.045), _row("s1", "csqp-nodes", 0.051)):
         store.append(row)
     text = write_report(tmp_path).read_text()
     assert "| csqp | scene | 2 / 2 | 0 | 2 | 4.00 cm |" in text
     paired = text.split("Paired, on the 1 scenes every method ran:")[1]
-    assert "| csqp | scene | 1 / 1 | 0 | 1 | 4.00 cm |" in paired and "| csqp-swept | scene | 1 / 1 | 0 | 0 | 5.10 cm |" in paired
+    assert "| csqp | scene | 1 / 1 | 0 | 1 | 4.00 cm |" in paired and "| csqp-nodes | scene | 1 / 1 | 0 | 0 | 5.10 cm |" in paired

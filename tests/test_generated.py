@@ -64,8 +64,8 @@ def test_make_build_outside_the_repo_runs_the_example(built):
     assert REPO not in built.parents
     numbers = _example_numbers(run(["./example"], built).stdout)
     assert numbers["kkt"] <= 1e-6
-    assert numbers["cost"] == pytest.approx(1.1115995331, abs=1e-9)
-    assert numbers["error"] == pytest.approx(0.0148, abs=5e-4)
+    assert numbers["cost"] == pytest.approx(1.1299001689, abs=1e-9)  # swept rows (the default form)
+    assert numbers["error"] == pytest.approx(0.0162, abs=5e-4)
     assert numbers["distance"] >= 0.05 - 1e-6
     assert (built / f"lib{NAME}.so").is_file() and (built / f"lib{NAME}.a").is_file()
 

@@ -13,6 +13,7 @@ import math
 import numpy as np
 import pytest
 
+from csqp.constraints import DEFAULT_SAFETY
 from csqp.native import NativeError, NativeLibrary, NativeSolver
 from csqp.ocp import OCP, OcpOptions
 from csqp.solver import Status, WarmStart
@@ -24,7 +25,8 @@ X_TOL, U_TOL = 5e-5, 5e-4
 
 @pytest.fixture(scope="session")
 def ocp(scenario, robot) -> OCP:
-    return OCP(scenario, robot, OcpOptions(K=5))
+    """The OCP of the committed generated/panda_sphere_k5: the default safety form."""
+    return OCP(scenario, robot, OcpOptions(K=5, safety=DEFAULT_SAFETY))
 
 
 @pytest.fixture(scope="session")
@@ -49,9 +51,9 @@ def x0(scenario) -> np.ndarray:
 
 
 def _active(ocp: OCP, params, result) -> set[tuple[int, int]]:
-    """(node, pair) with d - eps <= 1e-6 at nodes 1..N."""
-    p = params.vector(ocp.layout)
-    g = np.array([np.array(ocp.distances(x[: ocp.nq], p[ocp.layout.obstacles])).ravel() - p[ocp.layout.eps] for x in result.xs[1:]])
+    """(node, row) with a collision row g <= 1e-6 at nodes 1..N."""
+    p = params.matrix(ocp.layout, ocp.N)
+    g = np.array([np.array(ocp.constraint_values(x, p[t + 1])).ravel() for t, x in enumerate(result.xs[1:])])
     return {(int(t) + 1, int(k)) for t, k in np.argwhere(g <= 1e-6)}
 
 
@@ -161,9 +163,9 @@ def test_rti_is_one_iteration(native, ocp, x0):
     assert result.status == Status.MAX_ITER and result.iterations == 1
     assert np.all(np.isfinite(result.xs)) and np.all(np.isfinite(result.us))
     # not re-linearised, yet the reported constraints and cost belong to the returned iterate
-    p = params.vector(ocp.layout)
-    g = np.array([np.array(ocp.distances(x[: ocp.nq], p[ocp.layout.obstacles])).ravel() for x in result.xs[1:]])
-    np.testing.assert_allclose(native.constraints(), g - params.eps, rtol=0, atol=1e-12)
+    p = params.matrix(ocp.layout, ocp.N)
+    g = np.array([np.array(ocp.constraint_values(x, p[t + 1])).ravel() for t, x in enumerate(result.xs[1:])])
+    np.testing.assert_allclose(native.constraints(), g, rtol=0, atol=1e-12)
     assert np.isnan(result.kkt) and result.cost == pytest.approx(native.solve(x0, params, result.warm_start(), max_iter=0).cost, rel=1e-12)
 
 
@@ -271,27 +273,58 @@ def test_feedback_gain_before_a_solve_is_an_error(library, ocp):
         NativeSolver(library, ocp).feedback_gain()
 
 
-def test_start_in_collision_is_escaped_by_the_next_node(native, ocp, robot, scenario, x0):
-    """An obstacle jumps onto the hand (deep penetration at the measured state, node 0): with a
-    small iteration budget the result is a usable best effort with finite outputs; given the
-    iterations, every node from 1 on is back outside the margin (coal-checked)."""
+def _obstacle_at_clearance(ocp, robot, scenario, x0, clearance: float) -> np.ndarray:
+    """Obstacle poses with the first pair's obstacle moved above the hand until the measured
+    state's minimum distance (coal) is `clearance` (bisection)."""
     import pinocchio as pin
 
     from test_pairs import coal_pair_distances
 
     data = robot.model.createData()
     pin.framesForwardKinematics(robot.model, data, x0[: ocp.nq])
+    hand = data.oMf[robot.ee_frame_id].translation
     poses = ocp.params("B").obstacle_poses.copy()
-    poses[ocp.pairs[0].obstacle, :3] = data.oMf[robot.ee_frame_id].translation
-    assert coal_pair_distances(robot, scenario, x0[: ocp.nq], poses, ocp.K).min() < -0.05
+    low, high = 0.0, 1.0
+    for _ in range(40):
+        middle = 0.5 * (low + high)
+        poses[ocp.pairs[0].obstacle, :3] = hand + middle * np.array([0.0, 0.0, 1.0])
+        d = coal_pair_distances(robot, scenario, x0[: ocp.nq], poses, ocp.K).min()
+        low, high = (middle, high) if d < clearance else (low, middle)
+    return poses
+
+
+def test_start_in_collision_is_a_status_with_finite_outputs(native, ocp, robot, scenario, x0):
+    """An obstacle jumps onto the hand (deep penetration at the measured state, node 0): whatever
+    the budget and with or without the first interval relaxed, the result is a status with finite
+    outputs, and a short solve is a usable best effort."""
+    poses = _obstacle_at_clearance(ocp, robot, scenario, x0, -0.1)
     params = ocp.params("B", obstacle_poses=poses)
     hurried = native.solve(x0, params, max_iter=10)
     assert hurried.status.usable and np.all(np.isfinite(hurried.xs)) and np.all(np.isfinite(hurried.us))
-    result = native.solve(x0, params, max_iter=200)
+    for given in (params, ocp.relax_first_interval(x0, params)):
+        result = native.solve(x0, given, max_iter=50)
+        assert result.status in (Status.CONVERGED, Status.MAX_ITER, Status.INFEASIBLE) and np.all(np.isfinite(result.us))
+    assert native.solve(x0, ocp.params("B"), max_iter=200).status == Status.CONVERGED
+
+
+def test_start_inside_the_margin_is_escaped_with_the_first_interval_relaxed(native, ocp, robot, scenario, x0):
+    """The measured state 2 cm inside the margin (a push): swept rows of the first interval cannot
+    hold as given (no convergence); with node 1's margin relaxed to the measured state, as the
+    controller does, the solve converges and every node from 1 on is outside the margin (coal)."""
+    from test_pairs import coal_pair_distances
+
+    poses = _obstacle_at_clearance(ocp, robot, scenario, x0, scenario.ocp.eps - 0.02)
+    params = ocp.params("B", obstacle_poses=poses)
+    assert native.solve(x0, params, max_iter=50).status != Status.CONVERGED
+    relaxed = ocp.relax_first_interval(x0, params)
+    eps = relaxed.matrix(ocp.layout, ocp.N)[:, ocp.layout.eps]
+    assert eps[1] == pytest.approx(scenario.ocp.eps - 0.02 - 5e-3, abs=1e-6) and np.all(eps[np.arange(ocp.N + 1) != 1] == params.eps)
+    clear = ocp.params("B")
+    assert ocp.relax_first_interval(x0, clear) is clear  # a clear start is left alone
+    result = native.solve(x0, relaxed, max_iter=200)
     assert result.status == Status.CONVERGED
     node_distances = [coal_pair_distances(robot, scenario, x[: ocp.nq], poses, ocp.K).min() for x in result.xs[1:]]
     assert min(node_distances) >= params.eps - 1e-6
-    assert native.solve(x0, ocp.params("B"), max_iter=200).status == Status.CONVERGED
 
 
 def test_per_node_obstacles_parity_and_readback(native, reference, ocp, x0):

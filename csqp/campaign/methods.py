@@ -9,8 +9,9 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-# what `csqp simulate` runs by default, and the paper's CSQP setting beside it; they share one solver
-# build per scene. csqp-swept is opt-in here as in `csqp simulate` (its solvers take minutes to build).
+from csqp.constraints import DEFAULT_SAFETY
+
+# what `csqp simulate` runs by default (swept rows), and the paper's CSQP setting beside it
 DEFAULT_METHODS = ("csqp", "csqp-nodes")
 
 
@@ -19,7 +20,7 @@ class CampaignMethod:
     name: str
     description: str
     solver: str = "native"  # "native", "python" or "anchors" (crocoddyl / mim-solvers)
-    safety: str = "nodes"
+    safety: str = DEFAULT_SAFETY
     predictor: str = "velocity"
     penalty: float | None = None
 
@@ -38,17 +39,20 @@ class CampaignMethod:
 _FIXED = {
     m.name: m
     for m in (
-        CampaignMethod("csqp", "csqp simulate's default: generated C, hard rows at the nodes, constant-velocity prediction"),
-        CampaignMethod("csqp-swept", "generated C, swept rows (d >= eps bounded between nodes), constant-velocity prediction", safety="swept"),
-        CampaignMethod("csqp-nodes", "generated C, hard rows at the nodes, obstacles held where measured (the paper's CSQP)", predictor="static"),
+        CampaignMethod("csqp", "csqp simulate's default: generated C, swept rows (d >= eps bounded between nodes), constant-velocity prediction"),
+        CampaignMethod("csqp-nodes", "generated C, hard rows at the nodes, obstacles held where measured (the paper's CSQP)",
+                       safety="nodes", predictor="static"),
+        CampaignMethod("csqp-nodes-predicted", "generated C, hard rows at the nodes, constant-velocity prediction", safety="nodes"),
         CampaignMethod("csqp-python", "the Python reference SQP, csqp simulate's default settings", solver="python"),
-        CampaignMethod("mim-csqp", "mim-solvers CSQP on the crocoddyl OCP (anchor environment)", solver="anchors", predictor="static"),
+        CampaignMethod("mim-csqp", "mim-solvers CSQP on the crocoddyl OCP (anchor environment)", solver="anchors", safety="nodes",
+                       predictor="static"),
     )
 }
 _PARAMETRIC = {
-    "csqp-penalty": lambda w: CampaignMethod(f"csqp-penalty-{w:g}", f"generated C, barrier of weight {w:g} instead of hard rows", penalty=w),
+    "csqp-penalty": lambda w: CampaignMethod(f"csqp-penalty-{w:g}", f"generated C, barrier of weight {w:g} on the node rows instead of hard rows",
+                                             safety="nodes", penalty=w),
     "mim-fddp": lambda w: CampaignMethod(f"mim-fddp-{w:g}", f"crocoddyl FDDP with a barrier of weight {w:g} (anchor environment)",
-                                         solver="anchors", predictor="static", penalty=w),
+                                         solver="anchors", safety="nodes", predictor="static", penalty=w),
 }  # fmt: skip
 
 

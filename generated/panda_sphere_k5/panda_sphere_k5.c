@@ -42,7 +42,7 @@ static const double p_default[87] = {
 };
 
 static const csqp_model model = {
-    20, 14, 7, 5, 87, 4,
+    20, 14, 7, 20, 87, 4,
     0, 12, 26, 27, 75,
     NULL, NULL,
     NULL, NULL,
@@ -168,12 +168,12 @@ int panda_sphere_k5_dimensions(int *dims)
 {
     if (!dims)
         return PANDA_SPHERE_K5_ERR_NULL;
-    dims[0] = 20, dims[1] = 14, dims[2] = 7, dims[3] = 5, dims[4] = 87, dims[5] = PANDA_SPHERE_K5_N_DUALS;
+    dims[0] = 20, dims[1] = 14, dims[2] = 7, dims[3] = 20, dims[4] = 87, dims[5] = PANDA_SPHERE_K5_N_DUALS;
     return 0;
 }
 
 int panda_sphere_k5_abi_version(void) { return PANDA_SPHERE_K5_ABI_VERSION; }
-const char *panda_sphere_k5_version(void) { return "csqp 0.1.0, ABI 1, scenario panda_sphere_avoidance_v1 (sha256 cafbdeb984457361), K 5, safety nodes"; }
+const char *panda_sphere_k5_version(void) { return "csqp 0.1.0, ABI 1, scenario panda_sphere_avoidance_v1 (sha256 cafbdeb984457361), K 5, safety swept"; }
 
 int panda_sphere_k5_ee_position(const double *q, double *position)
 {

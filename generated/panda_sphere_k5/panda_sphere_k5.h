@@ -28,10 +28,10 @@ extern "C" {
 #define PANDA_SPHERE_K5_NX 14           /* state (q, v) */
 #define PANDA_SPHERE_K5_NU 7           /* joint torques */
 #define PANDA_SPHERE_K5_NQ 7
-#define PANDA_SPHERE_K5_NG 5           /* collision pairs per node */
+#define PANDA_SPHERE_K5_NG 20           /* collision pairs per node */
 #define PANDA_SPHERE_K5_NP 87           /* runtime parameters */
 #define PANDA_SPHERE_K5_N_OBSTACLES 4
-#define PANDA_SPHERE_K5_N_DUALS 380 /* pi (N*NX) | lam (N*NG) */
+#define PANDA_SPHERE_K5_N_DUALS 680 /* pi (N*NX) | lam (N*NG) */
 #define PANDA_SPHERE_K5_DT 0.05
 #define PANDA_SPHERE_K5_P_GOAL 0              /* goal pose, 12 */
 #define PANDA_SPHERE_K5_P_X_REF 12            /* state reference, NX */
