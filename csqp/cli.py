@@ -59,7 +59,7 @@ def _simulate(args: argparse.Namespace) -> int:
         profile=args.profile, penalty=args.penalty, duration=args.duration, time_budget=args.budget, out=out,
         animation=not args.no_animation, feedback=args.feedback, prepare_ahead=args.prepare_ahead,
         safety=args.safety, safety_samples=args.safety_samples, predictor=args.predictor, lookahead=args.lookahead,
-        latency=args.latency,
+        latency=args.latency, robust_margin=args.robust_margin,
     )  # fmt: skip
     _print_summary(simulate(request), out)
     return 0
@@ -173,6 +173,8 @@ def _add_simulate_arguments(parser: argparse.ArgumentParser) -> None:
                         help="generated C (default, built and cached on first use) or the Python reference")
     parser.add_argument("--pairs", type=int, default=None, help="number of collision pairs K (scenario default)")
     parser.add_argument("--eps", type=float, default=None, help="safety margin in m (scenario default)")
+    parser.add_argument("--robust-margin", type=float, default=0.0,
+                        help="m added to eps in the OCP only, for unmodelled pushes (safety is still judged against eps)")
     parser.add_argument("--profile", default=None, help="converge (up to 10 SQP iterations) or rti (1)")
     parser.add_argument("--penalty", type=float, default=None, help="replace the hard constraint by a barrier of weight W")
     parser.add_argument("--duration", type=float, default=None, help="simulated seconds (scenario default 12)")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,6 +44,7 @@ class SimulationRequest:
     predictor: str = "velocity"  # obstacle prediction over the horizon: csqp.prediction.PREDICTORS
     lookahead: float = DEFAULT_LOOKAHEAD  # s the velocity predictor extrapolates before holding
     latency: bool = False  # torques reach the plant after the measured solve time (csqp.harness)
+    robust_margin: float = 0.0  # m the OCP adds to eps (pushes it does not model); the summary judges eps
 
 
 def make_solver(ocp: OCP, kind: str, tolerance: float) -> Solver:
@@ -101,6 +103,8 @@ def prepare(request: SimulationRequest, solver_factory: SolverFactory | None = N
 def run(request: SimulationRequest, progress=stderr_progress, solver_factory: SolverFactory | None = None) -> ClosedLoop:
     """Run one closed-loop simulation and summarize it; writes nothing. `solver_factory` replaces
     request.solver by another back-end (e.g. a crocoddyl baseline) in the same loop."""
+    if not (math.isfinite(request.robust_margin) and request.robust_margin >= 0):
+        raise ValueError(f"robust margin must be a finite number >= 0, got {request.robust_margin}")
     setup = prepare(request, solver_factory)
     scenario, robot, ocp, profile, solver = setup.scenario, setup.robot, setup.ocp, setup.profile, setup.solver
     eps = scenario.ocp.eps if request.eps is None else request.eps
@@ -108,7 +112,7 @@ def run(request: SimulationRequest, progress=stderr_progress, solver_factory: So
     budget = request.time_budget
     if request.latency and budget is None:  # a solve that outlasts the period would skip the next update
         budget = LATENCY_BUDGET_FRACTION * scenario.simulation.mpc_period
-    controller = MpcController(ocp, solver, scenario.solver.profiles[profile], budget, eps, request.feedback,
+    controller = MpcController(ocp, solver, scenario.solver.profiles[profile], budget, eps + request.robust_margin, request.feedback,
                                prepare_ahead=request.prepare_ahead, predictor=make_predictor(request.predictor, variant.obstacles, request.lookahead))  # fmt: skip
     log = run_closed_loop(scenario, robot, controller, request.variant, request.duration, progress, latency=request.latency)
     pairs = scenario.collision_pairs(request.K)
@@ -118,7 +122,7 @@ def run(request: SimulationRequest, progress=stderr_progress, solver_factory: So
         "eps": eps, "profile": profile, "penalty": request.penalty, "time_budget": budget, "latency": request.latency,
         "feedback": request.feedback, "prepare_ahead": request.prepare_ahead, "fallbacks": controller.fallbacks,
         "safety": request.safety, "safety_samples": request.safety_samples, "predictor": request.predictor,
-        "lookahead": request.lookahead,
+        "lookahead": request.lookahead, "robust_margin": request.robust_margin,
     }  # fmt: skip
     return ClosedLoop(summary, log, variant, robot, pairs, eps, solver)
 

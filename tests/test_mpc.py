@@ -137,6 +137,20 @@ def test_simulate_writes_log_summary_plots_and_animation(tmp_path):
     assert set(summary["status_counts"]) <= {"converged", "max_iter"}, summary["status_counts"]
 
 
+def test_robust_margin_is_planned_and_the_scenarios_margin_judged(scenario):
+    """--robust-margin M: the solver's nodes carry eps + M (node 1 may be relaxed), the summary
+    judges against eps; a negative or non-finite margin is refused."""
+    from csqp.closed_loop import run
+
+    result = run(SimulationRequest(scenario="panda_sphere", K=5, duration=0.1, robust_margin=0.02, animation=False), progress=None)
+    margins = result.solver.node_params()[2:, result.solver.ocp.layout.eps]
+    np.testing.assert_allclose(margins, scenario.ocp.eps + 0.02)
+    assert result.summary["eps"] == scenario.ocp.eps and result.summary["configuration"]["robust_margin"] == 0.02
+    for bad in (-0.01, float("nan")):
+        with pytest.raises(ValueError, match="robust margin"):
+            run(SimulationRequest(scenario="panda_sphere", K=5, duration=0.1, robust_margin=bad), progress=None)
+
+
 def test_simulate_rejects_unknown_variant_and_profile(tmp_path):
     with pytest.raises(ValueError, match="unknown variant"):
         simulate(SimulationRequest(scenario="panda_sphere", variant="windy", out=tmp_path), progress=None)
