@@ -153,6 +153,26 @@ def test_obstacle_poses_reach_colmpc(panda):
 
 
 @anchors
+def test_held_obstacles_given_per_node_are_accepted_and_moving_ones_refused(panda):
+    """The controller's predictors give poses per node: held ones (the same at every node) are what
+    crocoddyl's one shared placement can represent; a predicted motion is refused with a status."""
+    from csqp.baselines.crocoddyl_ocp import CrocoddylSolver
+    from csqp.ocp import OCP, OcpOptions
+    from csqp.solver import Status
+
+    scenario, robot = panda
+    ocp, solver = OCP(scenario, robot, OcpOptions(K=5)), CrocoddylSolver(scenario, robot, 5)
+    x = np.concatenate([scenario.goal("A").q_ik, np.zeros(robot.nv)])
+    held = np.repeat(ocp.obstacle_poses_at(0.0)[None], ocp.N + 1, axis=0)
+    once = solver.solve(x, ocp.params("B"), max_iter=20)
+    per_node = solver.solve(x, ocp.params("B", obstacle_poses=held), max_iter=20)
+    assert per_node.status == once.status != Status.BAD_INPUT and np.allclose(per_node.us, once.us, atol=1e-3)
+    moving = held.copy()
+    moving[:, 0, 2] += 0.01 * np.arange(ocp.N + 1)
+    assert solver.solve(x, ocp.params("B", obstacle_poses=moving)).status == Status.BAD_INPUT
+
+
+@anchors
 def test_wrong_dynamics_are_refused(tmp_path, monkeypatch):
     """If crocoddyl disagreed with pin.aba (e.g. the wheels against pin 4.1), no numbers are reported."""
     import pinocchio as pin

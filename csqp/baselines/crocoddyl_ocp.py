@@ -159,6 +159,18 @@ def check_against_pinocchio(built: CrocoddylOcp, robot: Robot, samples: int = 20
     return report
 
 
+def _one_pose_per_obstacle(poses) -> bool:
+    """Poses given once, or per node but the same at every node (held obstacles)."""
+    poses = np.asarray(poses, dtype=float)
+    return poses.ndim == 2 or bool(np.all(poses == poses[:1]))
+
+
+def _held_poses(poses) -> np.ndarray:
+    """(n_obstacles, 12) from poses given once or per node (all nodes alike: _one_pose_per_obstacle)."""
+    poses = np.asarray(poses, dtype=float)
+    return poses if poses.ndim == 2 else poses[0]
+
+
 class CrocoddylSolver:
     """mim-solvers CSQP (hard constraints) or crocoddyl FDDP (penalty) behind csqp's Solver interface."""
 
@@ -193,8 +205,9 @@ class CrocoddylSolver:
         for residual in self.built.state_residuals:
             residual.reference = x_ref
         objects = self.built.geom_model.geometryObjects
+        poses = _held_poses(params.obstacle_poses)
         for index, geom_id in self.built.obstacle_geom_ids.items():
-            pose = params.obstacle_poses[index]
+            pose = poses[index]
             objects[geom_id].placement = pin.SE3(pose[3:12].reshape(3, 3, order="F"), pose[0:3])
         self.built.problem.x0 = x0
 
@@ -210,8 +223,10 @@ class CrocoddylSolver:
     def solve(self, x0: np.ndarray, params: Params, warm_start: WarmStart | None = None,
               max_iter: int | None = None, time_budget: float | None = None) -> Result:  # fmt: skip
         x0 = np.asarray(x0, dtype=float)
-        if abs(params.eps - self.eps) > 1e-12:
+        if np.any(np.abs(np.asarray(params.eps, dtype=float) - self.eps) > 1e-12):
             return self._failed(x0, warm_start, Status.BAD_INPUT, f"built for eps {self.eps}, got {params.eps}")
+        if not _one_pose_per_obstacle(params.obstacle_poses):
+            return self._failed(x0, warm_start, Status.BAD_INPUT, "the crocoddyl OCP holds one pose per obstacle for all nodes")
         if not np.all(np.isfinite(x0)):
             return self._failed(x0, warm_start, Status.BAD_INPUT, "x0 contains NaN or inf")
         self._update(x0, params)
