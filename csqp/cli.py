@@ -120,7 +120,8 @@ def _campaign_run(args: argparse.Namespace) -> int:
 
     eps = [float(v) for v in args.eps.split(",")] if args.eps else None
     tally = run_campaign(Path(args.directory), methods(args.methods), eps, args.duration, args.workers, args.address,
-                         progress=lambda text: print(text, end="", file=sys.stderr, flush=True), scenes=args.scenes)  # fmt: skip
+                         progress=lambda text: print(text, end="", file=sys.stderr, flush=True), scenes=args.scenes,
+                         latency=args.latency)  # fmt: skip
     print(f"{tally.done} tasks run ({tally.failed} failed), {tally.skipped_finished} already finished; results in "
           f"{args.directory}/results.jsonl; next: csqp campaign report {args.directory}")  # fmt: skip
     return 1 if tally.failed else 0
@@ -152,6 +153,8 @@ def _add_campaign_commands(commands) -> None:
     run.add_argument("--scenes", type=int, default=None, help="only the first N scenes (in file name order)")
     run.add_argument("--workers", type=int, default=None, help="CPUs of the local Ray (default: all cores)")
     run.add_argument("--address", default=None, help="join a running Ray cluster: auto or HOST:PORT")
+    run.add_argument("--latency", action="store_true",
+                     help="closed loops in csqp simulate's latency-aware mode (tasks apart from those without)")
     run.set_defaults(run=_campaign_run)
     report = sub.add_parser("report", help="tables and plots of a campaign's results")
     report.add_argument("directory")

@@ -133,6 +133,21 @@ def test_method_names():
         method("csqp-penalty-0")
 
 
+def test_latency_tasks_are_apart_and_replay_in_latency_mode(campaign):
+    """--latency: its tasks have their own ids (so they neither skip nor overwrite the others), carry
+    the flag into the closed loop, and the report's replay command runs in the same mode."""
+    from csqp.campaign.report import replay_command
+    from csqp.campaign.runner import plan_tasks
+    from csqp.campaign.tasks import _request
+
+    plain, _ = plan_tasks(campaign, methods("csqp"), [None], None, limit=1)
+    honest, _ = plan_tasks(campaign, methods("csqp"), [None], None, limit=1, latency=True)
+    assert honest[0].task_id == plain[0].task_id + "/latency" and honest[0].latency and not plain[0].latency
+    assert _request(honest[0], method("csqp")).latency and not _request(plain[0], method("csqp")).latency
+    assert "--latency" in replay_command(campaign, honest[0].header())
+    assert "--latency" not in replay_command(campaign, plain[0].header())
+
+
 def test_store_ignores_a_line_cut_by_a_crash_and_keeps_the_last_row_per_task(tmp_path):
     store = ResultsStore(tmp_path)
     store.append({"task_id": "a", "status": "error"})

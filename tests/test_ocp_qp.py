@@ -201,6 +201,24 @@ def test_warm_start_saves_iterations(lib, rng):
     assert np.abs(warm.sol["u"] - cold.sol["u"]).max() < 1e-6
 
 
+def test_deadline_stops_the_iteration_with_the_last_iterate(lib, rng):
+    """settings.clock / deadline: a fake clock that advances one unit per call stops the solve
+    after `deadline` iterations with CSQP_QP_DEADLINE and finite outputs; without a clock the same
+    problem is solved, and a deadline beyond the solve changes nothing."""
+    prob = H.random_problem(rng, ng=5, box=True)
+    solver = H.Solver.for_problem(lib, prob)
+    full = solver.solve(prob)
+    assert full.status == H.SOLVED and full.iter > 3
+    ticks = iter(range(10**6))
+    clock = H.CLOCK(lambda: float(next(ticks)))
+    stopped = solver.solve(prob, deadline=3.0, clock=clock)
+    assert stopped.status == H.DEADLINE and stopped.iter == 3
+    assert all(np.all(np.isfinite(v)) for v in stopped.sol.values())
+    ticks = iter(range(10**6))
+    late = solver.solve(prob, deadline=1e6, clock=clock)
+    assert late.status == H.SOLVED and late.iter == full.iter and np.array_equal(late.sol["u"], full.sol["u"])
+
+
 def test_history_and_stats(lib, rng):
     prob = H.random_problem(rng, ng=5)
     res = solve(lib, prob, hist_cap=100)

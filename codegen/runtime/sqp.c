@@ -712,7 +712,9 @@ static void qp_data(const csqp_sqp *s, int elastic, csqp_qp_data *d)
     d->lbu = s->lbu, d->ubu = s->ubu, d->lbx = s->lbx, d->ubx = s->ubx;
 }
 
-static int qp_solve(csqp_sqp *s, int elastic, int *iterations)
+/* Solves the QP of the current iterate (elastic: with L1 slacks on the collision rows), at most
+ * until `deadline` on the monotonic clock (CSQP_QP_DEADLINE then). */
+static int qp_solve(csqp_sqp *s, int elastic, double deadline, int *iterations)
 {
     csqp_qp_data d;
     csqp_qp_stats st;
@@ -722,6 +724,8 @@ static int qp_solve(csqp_sqp *s, int elastic, int *iterations)
     qp_data(s, elastic, &d);
     csqp_qp_default_settings(&settings);
     settings.objective = 0; /* the SQP measures its own cost */
+    if (isfinite(deadline))
+        settings.deadline = deadline, settings.clock = now;
     ret = -1;
     if (!elastic && s->qp_guess) {
         /* Warm start: the last hard QP's multipliers with a zero primal step (the QPs of
@@ -739,7 +743,7 @@ static int qp_solve(csqp_sqp *s, int elastic, int *iterations)
         ret = csqp_qp_solve(s->qp, &d, &warm, &guess, &s->sol, &st);
         *iterations += ret >= 0 ? st.iter : 0;
     }
-    if (ret != CSQP_QP_SOLVED) {
+    if (ret != CSQP_QP_SOLVED && ret != CSQP_QP_DEADLINE) {
         ret = csqp_qp_solve(elastic ? s->qp_elastic : s->qp, &d, &settings, NULL, &s->sol, &st);
         *iterations += ret >= 0 ? st.iter : 0;
     }
@@ -840,17 +844,24 @@ int csqp_sqp_solve(csqp_sqp *s, int max_iter, double budget)
         }
         ++iterations;
         tic = now();
-        ret = qp_solve(s, 0, &qp_iterations);
+        ret = qp_solve(s, 0, start + budget, &qp_iterations);
         elastic = 0;
-        if (ret != CSQP_QP_SOLVED && m->ng) {
+        if (ret != CSQP_QP_SOLVED && ret != CSQP_QP_DEADLINE && m->ng) {
             /* OSQP certifies infeasibility reliably, an interior point less so:
              * any failed hard QP gets the elastic retry. */
-            int ret_el = qp_solve(s, 1, &qp_iterations);
+            int ret_el = qp_solve(s, 1, start + budget, &qp_iterations);
             elastic = ret_el == CSQP_QP_SOLVED;
-            if (elastic)
+            if (elastic || ret_el == CSQP_QP_DEADLINE)
                 ret = ret_el;
         }
         st->t_qp += now() - tic;
+        if (ret == CSQP_QP_DEADLINE) {
+            /* the budget ran out inside the QP: no step; the iterate, its constraint values and
+             * cost are those of this linearisation (the warm start or the last accepted point) */
+            status = CSQP_TIME_BUDGET;
+            elastic = 0;
+            break;
+        }
         if (ret != CSQP_QP_SOLVED) {
             status = ret == CSQP_QP_INFEASIBLE ? CSQP_INFEASIBLE : CSQP_QP_FAILED;
             break;

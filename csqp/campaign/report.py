@@ -103,6 +103,8 @@ def replay_command(directory: Path, row: dict) -> str:
         flags.append(f"--eps {row['eps']:g}")
     if row.get("duration") is not None:
         flags.append(f"--duration {row['duration']:g}")
+    if row.get("latency"):
+        flags.append("--latency")
     stem = Path(row["scene"]).stem
     return (f"csqp simulate {directory / 'scenes' / row['scene']} --variant {row['variant']} {' '.join(flags)} "
             f"--out out/{directory.name}_{stem}_{chosen.name}")  # fmt: skip

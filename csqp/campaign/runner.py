@@ -53,7 +53,7 @@ def scene_files(directory: Path, limit: int | None = None) -> list[Path]:
 
 
 def plan_tasks(directory: Path, methods: list[CampaignMethod], eps_values: list[float | None], duration: float | None,
-               limit: int | None = None) -> tuple[list[Task], list[dict]]:  # fmt: skip
+               limit: int | None = None, latency: bool = False) -> tuple[list[Task], list[dict]]:  # fmt: skip
     """All tasks of the campaign, and error rows for the tasks of scenes that do not load."""
     from csqp.campaign.scenes import content_hash
 
@@ -70,7 +70,8 @@ def plan_tasks(directory: Path, methods: list[CampaignMethod], eps_values: list[
             problem = str(error)
         for chosen in methods:
             for eps in eps_values:
-                task = Task(task_id(sha, chosen.name, eps, duration), path.name, sha, text, chosen.name, eps, duration, VARIANT, commit)
+                task = Task(task_id(sha, chosen.name, eps, duration, latency), path.name, sha, text, chosen.name, eps, duration,
+                            VARIANT, commit, latency)  # fmt: skip
                 if problem is None:
                     tasks.append(task)
                 else:
@@ -130,13 +131,14 @@ def run_campaign(
     address: str | None = None,
     progress: Callable[[str], None] | None = None,
     scenes: int | None = None,
+    latency: bool = False,
 ) -> Tally:
     """Run the campaign's unfinished tasks (of its first `scenes` scenes if given); return this invocation's tally."""
     directory = Path(directory)
     if workers is not None and workers < 1:
         raise ValueError("--workers must be >= 1")
     store = ResultsStore(directory)
-    tasks, invalid = plan_tasks(directory, methods, eps_values or [None], duration, scenes)
+    tasks, invalid = plan_tasks(directory, methods, eps_values or [None], duration, scenes, latency)
     finished = store.finished()
     todo = [t for t in tasks if t.task_id not in finished]
     planned = {t.task_id for t in tasks} | {r["task_id"] for r in invalid}

@@ -26,7 +26,7 @@ SOLVE_BINS_MS = np.logspace(-2, 3, 61)  # 0.01 ms .. 1 s, 12 bins per decade: th
 
 @dataclass(frozen=True)
 class Task:
-    task_id: str  # "<scene sha256[:16]>/<method>/eps=<eps>[/duration=<s>]"
+    task_id: str  # "<scene sha256[:16]>/<method>/eps=<eps>[/duration=<s>][/latency]"
     scene: str  # file name inside the campaign's scenes/
     scene_sha256: str
     scene_text: str
@@ -35,16 +35,19 @@ class Task:
     duration: float | None  # None: the scene's own duration
     variant: str
     csqp_commit: str
+    latency: bool = False  # csqp simulate --latency: each torque reaches the plant after its solve time
 
     def header(self) -> dict:
         """The fields that identify this task in its results row (everything but the scene text)."""
         return {k: v for k, v in asdict(self).items() if k != "scene_text"}
 
 
-def task_id(scene_sha256: str, method_name: str, eps: float | None, duration: float | None) -> str:
+def task_id(scene_sha256: str, method_name: str, eps: float | None, duration: float | None, latency: bool = False) -> str:
     parts = [scene_sha256, method_name, f"eps={'scene' if eps is None else f'{eps:g}'}"]
     if duration is not None:
         parts.append(f"duration={duration:g}")
+    if latency:
+        parts.append("latency")
     return "/".join(parts)
 
 
@@ -122,7 +125,7 @@ def _request(task: Task, chosen: CampaignMethod):
     return SimulationRequest(
         scenario=str(_scene_file(task)), variant=task.variant, solver="native" if chosen.needs_anchors else chosen.solver,
         eps=task.eps, penalty=None if chosen.needs_anchors else chosen.penalty, duration=task.duration, animation=False,
-        safety=chosen.safety, predictor=chosen.predictor,
+        safety=chosen.safety, predictor=chosen.predictor, latency=task.latency,
     )  # fmt: skip
 
 

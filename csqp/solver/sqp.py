@@ -40,6 +40,14 @@ class SqpOptions:
             raise ValueError(f"invalid SqpOptions: {self}")
 
 
+NO_TIME_LIMIT = 1e10  # s: OSQP's own "no limit" (it refuses 0 once set up)
+
+
+def _remaining(start: float, budget: float) -> float:
+    """Seconds of the budget left (a positive floor: OSQP refuses a time limit of 0)."""
+    return max(budget - (time.perf_counter() - start), 1e-9)
+
+
 class _Filter:
     """Pairs (cost, infeasibility) of accepted iterates; a trial must improve on every one of them."""
 
@@ -62,7 +70,10 @@ class OsqpBackend:
         self.t, self.options = transcription, options
         self.solver: osqp.OSQP | None = None
 
-    def solve(self, P: np.ndarray, q: np.ndarray, A: np.ndarray, l: np.ndarray, u: np.ndarray, y0: np.ndarray | None):
+    def solve(self, P: np.ndarray, q: np.ndarray, A: np.ndarray, l: np.ndarray, u: np.ndarray, y0: np.ndarray | None,
+              time_limit: float = math.inf):
+        """(ok, infeasible, timed_out, x, y, iterations); time_limit in s (OSQP's own clock), as the C
+        runtime's QP deadline."""
         if self.solver is None:
             self.solver = osqp.OSQP()
             self.solver.setup(
@@ -72,6 +83,7 @@ class OsqpBackend:
             )  # fmt: skip
         else:
             self.solver.update(q=q, l=l, u=u, Px=P, Ax=A)
+        self.solver.update_settings(time_limit=min(time_limit, NO_TIME_LIMIT))
         if y0 is not None:
             self.solver.warm_start(x=np.zeros(q.size), y=y0)
         result = self.solver.solve(raise_error=False)  # a failed QP is a status here, not an exception
@@ -82,8 +94,9 @@ class OsqpBackend:
             int(osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE),
             int(osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE),
         )
+        timed_out = status == int(osqp.SolverStatus.OSQP_TIME_LIMIT_REACHED)
         ok = solved and np.all(np.isfinite(result.x)) and np.all(np.isfinite(result.y))
-        return ok, infeasible, result.x, result.y, int(result.info.iter)
+        return ok, infeasible, timed_out, result.x, result.y, int(result.info.iter)
 
 
 class SQPSolver:
@@ -196,17 +209,20 @@ class SQPSolver:
                 break
             iterations += 1
             tic = time.perf_counter()
-            ok, infeasible, w, y_qp, n_qp = self.qp.solve(P_values, q, A_values, l, u, y)
+            ok, infeasible, timed_out, w, y_qp, n_qp = self.qp.solve(P_values, q, A_values, l, u, y, _remaining(start, budget))
             qp_iterations += n_qp
             elastic = False
-            if not ok and L.n_slack:  # ADMM often hits max_iter instead of certifying infeasibility
+            if not ok and not timed_out and L.n_slack:  # ADMM often hits max_iter instead of certifying infeasibility
                 u_elastic, q_elastic = u.copy(), q.copy()
                 u_elastic[self._slack_rows] = np.inf
                 q_elastic[L.n_primal :] = opts.elastic_weight
-                ok, _, w, y_qp, n_qp = self.qp.solve(P_values, q_elastic, A_values, l, u_elastic, None)
+                ok, _, timed_out, w, y_qp, n_qp = self.qp.solve(P_values, q_elastic, A_values, l, u_elastic, None, _remaining(start, budget))
                 qp_iterations += n_qp
                 elastic = ok
             timings["qp"] += time.perf_counter() - tic
+            if timed_out:  # as the C runtime: no step, the iterate of this linearisation is returned
+                status, elastic = Status.TIME_BUDGET, False
+                break
             if not ok:
                 status = Status.INFEASIBLE if infeasible else Status.QP_FAILED
                 break

@@ -237,6 +237,8 @@ void csqp_qp_default_settings(csqp_qp_settings *set)
     set->mu0 = 1.0;
     set->warm_thr = 1e-2;
     set->objective = 1;
+    set->deadline = INFINITY;
+    set->clock = NULL;
 }
 
 /* ------------------------------------------------------------ validation */
@@ -1095,6 +1097,10 @@ int csqp_qp_solve(csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_settin
         }
         if (iter >= set.max_iter)
             break;
+        if (set.clock && set.clock() >= set.deadline) {
+            status = CSQP_QP_DEADLINE;
+            break;
+        }
 
         wmax = newton_weights(ws, INFINITY);
         if (factorize(ws) != 0) {

@@ -53,6 +53,8 @@
 #define CSQP_QP_MAX_ITER 1    /* last iterate returned, tolerances not met */
 #define CSQP_QP_INFEASIBLE 2  /* Farkas certificate found (or lg > ug) */
 #define CSQP_QP_NUMERICAL 3   /* factorisation failure or stalled steps */
+#define CSQP_QP_DEADLINE 4    /* settings.clock() reached settings.deadline before the tolerances
+                               * were met: the last iterate is returned, it is not a solution */
 #define CSQP_QP_ERR_INPUT -1  /* NaN / inconsistent data, nothing solved */
 #define CSQP_QP_ERR_DIMS -2   /* bad dimensions or workspace too small */
 
@@ -89,6 +91,11 @@ typedef struct {
     double mu0;      /* cold start: slack t = max(residual, 1), lam = mu0 / t; default 1 */
     double warm_thr; /* warm start: t, lam clipped from below to this; default 1e-2 */
     int objective;   /* compute stats->obj (a pass over the data); default 1 */
+    /* wall-clock limit: before each iteration, clock() >= deadline stops the solve with
+     * CSQP_QP_DEADLINE (clock in the caller's units, e.g. monotonic seconds). Default: clock
+     * NULL, no limit. The check costs one clock() call per iteration. */
+    double deadline;
+    double (*clock)(void);
 } csqp_qp_settings;
 
 typedef struct {

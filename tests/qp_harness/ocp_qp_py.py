@@ -23,7 +23,7 @@ HARNESS = Path(__file__).resolve().parent
 SOURCES = [RUNTIME / "ocp_qp.c", RUNTIME / "dense.c"]
 
 UG, BOXU, BOXX, ELASTIC = 1, 2, 4, 8
-SOLVED, MAX_ITER, INFEASIBLE, NUMERICAL, ERR_INPUT, ERR_DIMS = 0, 1, 2, 3, -1, -2
+SOLVED, MAX_ITER, INFEASIBLE, NUMERICAL, DEADLINE, ERR_INPUT, ERR_DIMS = 0, 1, 2, 3, 4, -1, -2
 HIST_COLS = 5
 
 _dp = ctypes.POINTER(ctypes.c_double)
@@ -47,10 +47,14 @@ class Sol(ctypes.Structure):
     _fields_ = [(n, _dp) for n in SOL_FIELDS]
 
 
+CLOCK = ctypes.CFUNCTYPE(ctypes.c_double)  # settings.clock: double (*)(void)
+
+
 class Settings(ctypes.Structure):
     _fields_ = [("max_iter", ctypes.c_int), ("tol_stat", ctypes.c_double),
                 ("tol_eq", ctypes.c_double), ("tol_comp", ctypes.c_double),
-                ("mu0", ctypes.c_double), ("warm_thr", ctypes.c_double), ("objective", ctypes.c_int)]
+                ("mu0", ctypes.c_double), ("warm_thr", ctypes.c_double), ("objective", ctypes.c_int),
+                ("deadline", ctypes.c_double), ("clock", CLOCK)]
 
 
 class Stats(ctypes.Structure):
