@@ -151,6 +151,18 @@ def generate(
     return generate_ocp(ocp, Path("generated") / name if out_dir is None else out_dir, name, progress)
 
 
+def _safety_note(ocp: OCP) -> str:
+    """What the collision rows of this solver guarantee, for its README."""
+    if ocp.options.safety == "nodes":
+        return "hard constraints d - eps >= 0 at nodes 1..N"
+    if ocp.options.safety == "sampled":
+        return f"hard constraints d - eps >= 0 at {ocp.options.safety_samples} samples inside each interval (no bound between them)"
+    return (f"hard swept rows, {ocp.constraint.rows_per_pair} per pair and interval: d >= eps on the whole planned path "
+            "[t_(k-1), t_k] before each node k, not only at the nodes (csqp.constraints.SweptClearance). When the "
+            "measured state is already inside the margin, node 1's rows cannot hold: lower node 1's eps to the measured "
+            "clearance minus 5 mm with set_node_params, as csqp's controller does (csqp.ocp.OCP.relax_first_interval)")
+
+
 def _version_string(ocp: OCP) -> str:
     """One line for NAME_version(): deterministic (no dates, no paths), so regenerating is byte-identical."""
     from importlib import metadata
@@ -211,6 +223,8 @@ def generate_ocp(ocp: OCP, out_dir: Path | str, name: str, progress: Progress | 
     generated_sources = [f"{header}.c" for header in headers]
     values = {
         "NAME": name, "UPPER": name.upper(), "SCENARIO": scenario.name, "SCENARIO_ARG": Path(str(scenario.source)).stem,
+        "SAFETY_ARGS": f"--safety {ocp.options.safety}" + (f" --safety-samples {ocp.options.safety_samples}" if ocp.options.safety_samples != 1 else ""),
+        "SAFETY_NOTE": _safety_note(ocp),
         "ABI_VERSION": str(ABI_VERSION), "VERSION_STRING": _version_string(ocp),
         "K": str(ocp.K), "N": str(ocp.N), "NX": str(ocp.nx), "NU": str(ocp.nu), "NQ": str(ocp.nq), "NG": str(ocp.ng),
         "NP": str(ocp.layout.size), "N_OBSTACLES": str(ocp.layout.n_obstacles), "N_DUALS": str(n_duals),
