@@ -99,6 +99,7 @@ def run_closed_loop(
         goal_index=np.array([r.goal_index for r in records]),
         fallback=np.array([r.fallback for r in records]),
         latency=np.array([r.latency for r in records]),
+        planned_clearance=np.array([r.planned_clearance for r in records]),
         skipped_updates=np.array(skipped),
     )
     return log

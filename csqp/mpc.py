@@ -9,6 +9,7 @@ back to the previous plan (read at its age), then to a gravity hold once that pl
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -48,6 +49,9 @@ class StepRecord:
     goal_index: int
     fallback: str  # "", "previous_plan" or "gravity_hold"
     latency: float = 0.0  # s from the measurement to the torque reaching the plant (harness latency mode)
+    # what the plan promises for its first interval, min over pairs: the lower bound on d over
+    # [t, t + dt] (swept rows) or d at t + dt (node rows); NaN without a plan or row values
+    planned_clearance: float = math.nan
 
 
 @dataclass
@@ -125,19 +129,28 @@ class MpcController:
         tic = time.perf_counter()
         result = self.solver.solve(x, params, warm, max_iter=self.max_iter, time_budget=self.time_budget)
         solve_time = time.perf_counter() - tic
-        fallback = ""
+        fallback, planned = "", math.nan
         if result.status.usable and np.all(np.isfinite(result.us)):
             self.plan, self.plan_age = result, 0
             tau = result.us[0].copy()
+            planned = self._planned_clearance(params)
             self.gain = self._checked_gain() if self.feedback else None
         else:
             tau, fallback = self._fallback(x)
             self.fallbacks[fallback] += 1
             self.gain = None
         record = StepRecord(t, solve_time, result.status.value, result.iterations, result.qp_iterations, result.kkt,
-                            goal_index(self.ocp.scenario, t), fallback)  # fmt: skip
+                            goal_index(self.ocp.scenario, t), fallback, planned_clearance=planned)  # fmt: skip
         self._prepare_next(t + self.ocp.scenario.simulation.mpc_period, x)
         return tau, record
+
+    def _planned_clearance(self, params) -> float:
+        """min over node 1's collision rows of row + eps_1 (solvers that expose their row values)."""
+        values = getattr(self.solver, "constraints", None)
+        if values is None or not self.ocp.ng:
+            return math.nan
+        eps = np.asarray(params.eps, dtype=float)
+        return float(np.min(values()[0]) + (eps[1] if eps.ndim else eps))
 
     def _prepare_next(self, t_next: float, x: np.ndarray) -> None:
         """With prepare_ahead: the solver's preparation for the step at t_next, from the warm start

@@ -133,6 +133,26 @@ def _goal_row(scenario: Scenario, robot: Robot, t: np.ndarray, q, name: str, t_s
     }
 
 
+def _first_interval(log: dict, true_min: np.ndarray, period: float) -> dict | None:
+    """The plan against the plant: per MPC step, the clearance its first interval promises
+    (StepRecord.planned_clearance) minus the true minimum over the period the plant then ran
+    (constrained pairs); > 0 means the plant came closer than planned (model-plant mismatch)."""
+    planned = np.asarray(log.get("planned_clearance", []), dtype=float)
+    if not planned.size or not np.any(np.isfinite(planned)):
+        return None
+    t, t_mpc = np.asarray(log["t"], dtype=float), np.asarray(log["t_mpc"], dtype=float)
+    start = np.searchsorted(t, t_mpc - 1e-9)
+    stop = np.searchsorted(t, t_mpc + period - 1e-9)
+    shortfall = np.array([p - true_min[a:b].min() if np.isfinite(p) and b > a else np.nan for p, a, b in zip(planned, start, stop)])
+    valid = shortfall[np.isfinite(shortfall)]
+    return {
+        "steps": int(valid.size),
+        "max_shortfall_m": float(valid.max()),
+        "p99_shortfall_m": float(np.percentile(valid, 99)),
+        "steps_short_by_1mm": int(np.count_nonzero(valid > 1e-3)),
+    }
+
+
 def summarize(log: dict, scenario: Scenario, robot: Robot, pairs: list[tuple[int, int]], eps: float) -> dict:
     """The numbers of `summary.json`: timing, solver status, clearance and goal accuracy.
 
@@ -171,6 +191,7 @@ def summarize(log: dict, scenario: Scenario, robot: Robot, pairs: list[tuple[int
         # latency mode (csqp.harness): measurement -> torque at the plant, and updates skipped while a solve ran on
         "latency_ms": _stats_ms(np.asarray(log["latency"])) if np.any(np.asarray(log.get("latency", [])) > 0) else None,
         "skipped_updates": int(log.get("skipped_updates", 0)),
+        "first_interval": _first_interval(log, selected.min(axis=1), scenario.simulation.mpc_period),
         "status_counts": dict(Counter(str(s) for s in log["status"])),
         "sqp_iterations_mean": float(np.mean(log["sqp_iterations"])) if solve_time.size else None,
         "qp_iterations_mean": float(np.mean(log["qp_iterations"])) if solve_time.size else None,

@@ -51,7 +51,7 @@ def run_one(scenario: str, variant: str, label: str, out: Path, latency: bool) -
         "time_to_reach_s": time_to_reach(log, sc.with_variant(variant), load_panda(sc), sc.simulation.success_position_tol),
         "solve_mean_ms": timing["mean"], "solve_p99_ms": timing["p99"], "solve_max_ms": timing["max"],
         "statuses": summary["status_counts"], "latency": latency, "latency_ms": summary.get("latency_ms"),
-        "skipped_updates": summary.get("skipped_updates", 0),
+        "skipped_updates": summary.get("skipped_updates", 0), "first_interval": summary.get("first_interval"),
     }  # fmt: skip
 
 

@@ -94,6 +94,18 @@ def test_success_needs_goals_and_no_contact(short, robot):
     assert summary["goals"][2]["complete"] is False and summary["success"] is False
 
 
+def test_first_interval_compares_the_plan_with_what_the_plant_did():
+    """Per MPC step: planned clearance minus the true minimum over the period that followed."""
+    t = np.arange(0.0, 0.03, 0.001)  # 30 samples, 3 MPC steps of 10 ms
+    true_min = np.full(t.size, 0.06)
+    true_min[12] = 0.049  # the second period dips 1.1 cm under its plan of 6 cm
+    log = {"t": t, "t_mpc": np.array([0.0, 0.01, 0.02]), "planned_clearance": np.array([0.05, 0.06, np.nan])}
+    result = report._first_interval(log, true_min, 0.01)
+    assert result["steps"] == 2 and result["steps_short_by_1mm"] == 1
+    assert result["max_shortfall_m"] == pytest.approx(0.011)
+    assert report._first_interval({**log, "planned_clearance": np.full(3, np.nan)}, true_min, 0.01) is None
+
+
 def test_goal_segments(scenario):
     assert report.goal_segments(scenario.simulation) == [("A", 0.0, 4.0), ("B", 4.0, 8.0), ("A", 8.0, 12.0)]
 
