@@ -44,8 +44,6 @@ def run_closed_loop(
 ) -> dict:
     """Run the MPC on `plant` (default: csqp.sim's simulator of the scenario's variant); return the
     log fields of csqp.report.save_log."""
-    if latency and controller.feedback:
-        raise ValueError("latency mode does not model the 1 kHz feedback yet: use one or the other")
     plant = Simulator(robot, scenario, variant) if plant is None else plant
     duration = scenario.simulation.duration if duration is None else duration
     steps = int(round(duration / plant.dt))
@@ -54,28 +52,29 @@ def run_closed_loop(
     records: list[StepRecord] = []
     x = np.concatenate([plant.q, plant.v])
     controller.initial_solve(x, plant.obstacle_poses())
-    held = np.zeros(robot.nv)
+    held, law = np.zeros(robot.nv), None  # the applied torque and the feedback law that came with it
     t_update, last_report = 0.0, -1.0
-    pending: tuple[int, np.ndarray] | None = None  # latency mode: (plant step it arrives at, torque)
+    # latency mode: (plant step it arrives at, torque, its feedback law, its measurement time)
+    pending: tuple[int, np.ndarray, object, float] | None = None
     skipped = 0
     for k in range(steps):
         x = np.concatenate([plant.q, plant.v])
         if pending is not None and k >= pending[0]:
-            held, pending = pending[1], None
+            _, held, law, t_update = pending
+            pending = None
         if k % per_update == 0:
             if pending is not None:  # the solver is still busy with the previous update
                 skipped += 1
             else:
                 torque, record = controller.step(plant.t, x, plant.obstacle_poses())
                 records.append(record)
-                t_update = plant.t
                 if latency:
                     delay = max(1, math.ceil(record.solve_time / plant.dt - 1e-9))
                     record.latency = delay * plant.dt
-                    pending = (k + delay, torque)
+                    pending = (k + delay, torque, controller.feedback_law(), plant.t)
                 else:
-                    held = torque
-        tau = controller.torque(held, x, plant.t - t_update)
+                    held, law, t_update = torque, controller.feedback_law(), plant.t
+        tau = controller.torque(held, x, plant.t - t_update, law)
         samples["t"].append(plant.t)
         samples["q"].append(plant.q)
         samples["v"].append(plant.v)

@@ -38,6 +38,15 @@ def goal_index(scenario: Scenario, t: float) -> int:
     return [g.name for g in scenario.goals].index(name)
 
 
+@dataclass(frozen=True)
+class FeedbackLaw:
+    """tau + gain (x - nominal(elapsed)), nominal from a plan's first interval (x0 -> x1)."""
+
+    gain: np.ndarray
+    x0: np.ndarray
+    x1: np.ndarray
+
+
 @dataclass
 class StepRecord:
     t: float
@@ -163,14 +172,23 @@ class MpcController:
         gain = self.solver.feedback_gain()
         return gain if np.all(np.isfinite(gain)) else None
 
-    def torque(self, tau: np.ndarray, x: np.ndarray, elapsed: float) -> np.ndarray:
-        """The torque at `elapsed` s after the last update: tau + K (x - x_plan(elapsed)) with the
-        gain, clipped to the effort limits; tau itself without one."""
-        if self.gain is None:
+    def feedback_law(self) -> FeedbackLaw | None:
+        """The current plan's 1 kHz correction (None while holding, or without feedback): what a
+        torque carries with it when it reaches the plant later (latency mode)."""
+        if self.gain is None or self.plan is None:
+            return None
+        return FeedbackLaw(self.gain, self.plan.xs[0].copy(), self.plan.xs[1].copy())
+
+    def torque(self, tau: np.ndarray, x: np.ndarray, elapsed: float, law: FeedbackLaw | None | str = "current") -> np.ndarray:
+        """The torque at `elapsed` s after the measurement its plan started from: tau + K (x -
+        x_plan(elapsed)) with the gain, clipped to the effort limits; tau itself without one. `law`:
+        the plan's FeedbackLaw when it is not the current one (latency mode), default the current."""
+        law = self.feedback_law() if isinstance(law, str) else law
+        if law is None:
             return tau
         nq = self.ocp.nq
-        x0, x1 = self.plan.xs[0], self.plan.xs[1]
-        acceleration = (x1[nq:] - x0[nq:]) / self.ocp.dt  # the plan's first interval, as the plant moves
-        nominal = np.concatenate([x0[:nq] + elapsed * x0[nq:] + 0.5 * elapsed**2 * acceleration, x0[nq:] + elapsed * acceleration])
+        acceleration = (law.x1[nq:] - law.x0[nq:]) / self.ocp.dt  # the plan's first interval, as the plant moves
+        nominal = np.concatenate([law.x0[:nq] + elapsed * law.x0[nq:] + 0.5 * elapsed**2 * acceleration,
+                                  law.x0[nq:] + elapsed * acceleration])  # fmt: skip
         limit = self.ocp.robot.effort_limit
-        return np.clip(tau + self.gain @ (x - nominal), -limit, limit)
+        return np.clip(tau + law.gain @ (x - nominal), -limit, limit)

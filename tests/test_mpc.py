@@ -269,6 +269,37 @@ def test_latency_mode_applies_each_torque_after_its_solve_time(scenario, robot, 
         assert np.all(log["latency"] == 0)
 
 
+def test_latency_mode_with_feedback_applies_each_gain_with_its_torque(scenario, robot, ocp_k2):
+    """Latency + 1 kHz feedback: a plan's gain and nominal reach the plant with its torque, after
+    the solve time, and correct it from then on, measured from the plan's own start; before that,
+    the previous torque with the previous law (here: none) stays."""
+    rng = np.random.default_rng(5)
+    x0 = np.concatenate([scenario.q0, scenario.v0])
+    plan = Result(np.tile(x0, (21, 1)), np.tile(np.array(ocp_k2.gravity(scenario.q0)).ravel(), (20, 1)), Status.CONVERGED,
+                  1, 1, 0.0, 0.0, 0.0)  # fmt: skip
+    gain = 1e-3 * rng.standard_normal((7, 14))
+
+    class _SlowGainSolver(_GainSolver):
+        def solve(self, *args, **kwargs):
+            import time
+
+            time.sleep(0.0035)
+            return self.plan
+
+    controller = MpcController(ocp_k2, _SlowGainSolver(plan, gain), max_iter=1, feedback=True)
+    log = run_closed_loop(scenario, robot, controller, duration=0.03, latency=True)
+    tau, q, v = log["tau"], log["q"], log["v"]
+    arrived = np.flatnonzero(np.any(tau != 0, axis=1))[0]  # the first torque reached the plant
+    assert 4 <= arrived < 10 and np.all(tau[:arrived] == 0)
+    for k in (arrived, arrived + 3, 15):  # corrected by its own plan's law, elapsed from t = 0 / 0.01
+        t_plan = 0.0 if k < 10 + arrived else 0.01
+        law = controller.feedback_law()
+        x = np.concatenate([q[k], v[k]])
+        elapsed = log["t"][k] - t_plan
+        nominal = np.concatenate([law.x0[:7] + elapsed * law.x0[7:], law.x0[7:]])  # the plan is at rest
+        np.testing.assert_allclose(tau[k], plan.us[0] + gain @ (x - nominal), atol=1e-9)
+
+
 def test_latency_mode_skips_updates_while_a_solve_runs_on(scenario, robot, ocp_k2):
     solver = _SlowSolver(ocp_k2, 0.015)  # 1.5 periods
     controller = MpcController(ocp_k2, solver, max_iter=10)
