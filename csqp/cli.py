@@ -37,8 +37,11 @@ def _print_summary(summary: dict, out: Path) -> None:
     print(f"  statuses: {summary['status_counts']}  fallbacks: {summary['configuration']['fallbacks']}")
     if summary.get("first_interval"):
         plan = summary["first_interval"]
-        print(f"  plan vs plant: the true distance came {plan['max_shortfall_m'] * 100:.2f} cm (max) under what the plan's first "
-              f"interval promised; {plan['steps_short_by_1mm']} of {plan['steps']} steps by more than 1 mm")
+        if plan["max_shortfall_m"] <= 0:
+            print(f"  plan vs plant: the true distance never came under what the plan's first interval promised ({plan['steps']} steps)")
+        else:
+            print(f"  plan vs plant: the true distance came {plan['max_shortfall_m'] * 100:.2f} cm (max) under what the plan's first "
+                  f"interval promised; {plan['steps_short_by_1mm']} of {plan['steps']} steps by more than 1 mm")
     if summary.get("latency_ms"):
         delay = summary["latency_ms"]
         print(f"  latency mode: torque reaches the plant {delay['mean']:.2f} ms (mean) / {delay['max']:.2f} ms (max) after the "
