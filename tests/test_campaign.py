@@ -204,7 +204,7 @@ def test_an_interrupted_campaign_resumes_without_duplicates(campaign, tmp_path):
     (directory / "scenes").mkdir(parents=True)
     for path in sorted((campaign / "scenes").glob("*.json")):
         (directory / "scenes" / path.name).write_bytes(path.read_bytes())  # solvers already in the cache
-    command = _campaign_command("run", str(directory), "--methods", "csqp", "--workers", "1", "--duration", "3")
+    command = _campaign_command("run", str(directory), "--methods", "csqp", "--workers", "1", "--duration", "6")  # long enough to interrupt
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     results = directory / "results.jsonl"
     deadline = time.monotonic() + 300
