@@ -205,7 +205,10 @@ def test_an_interrupted_campaign_resumes_without_duplicates(campaign, tmp_path):
     for path in sorted((campaign / "scenes").glob("*.json")):
         (directory / "scenes" / path.name).write_bytes(path.read_bytes())  # solvers already in the cache
     command = _campaign_command("run", str(directory), "--methods", "csqp", "--workers", "1", "--duration", "6")  # long enough to interrupt
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # a child inherits an ignored SIGINT (something earlier in a full test session may set it, as a
+    # background shell does): restore the default so that Python raises KeyboardInterrupt in it
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
     results = directory / "results.jsonl"
     deadline = time.monotonic() + 300
     while time.monotonic() < deadline and process.poll() is None:
