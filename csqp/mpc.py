@@ -38,9 +38,6 @@ def goal_index(scenario: Scenario, t: float) -> int:
     return [g.name for g in scenario.goals].index(name)
 
 
-_CURRENT = object()  # MpcController.torque's default: the current plan's feedback law
-
-
 @dataclass(frozen=True)
 class FeedbackLaw:
     """tau + gain (x - nominal(elapsed)), nominal from a plan's first interval (x0 -> x1)."""
@@ -182,11 +179,10 @@ class MpcController:
             return None
         return FeedbackLaw(self.gain, self.plan.xs[0].copy(), self.plan.xs[1].copy())
 
-    def torque(self, tau: np.ndarray, x: np.ndarray, elapsed: float, law: FeedbackLaw | None | object = _CURRENT) -> np.ndarray:
+    def torque(self, tau: np.ndarray, x: np.ndarray, elapsed: float, law: FeedbackLaw | None) -> np.ndarray:
         """The torque at `elapsed` s after the measurement its plan started from: tau + K (x -
-        x_plan(elapsed)) with the gain, clipped to the effort limits; tau itself without one. `law`:
-        the plan's FeedbackLaw when it is not the current one (latency mode), default the current."""
-        law = self.feedback_law() if law is _CURRENT else law
+        x_plan(elapsed)) with the plan's law (feedback_law() when it was computed), clipped to the
+        effort limits; tau itself without one."""
         if law is None:
             return tau
         nq = self.ocp.nq

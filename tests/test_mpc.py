@@ -193,16 +193,16 @@ def test_feedback_corrects_the_deviation_from_the_plan_and_respects_the_limits(s
     tau, _ = controller.step(0.0, x0, np.zeros((4, 12)))
     elapsed = 0.004
     on_plan = np.concatenate([x0[:7] + elapsed * x0[7:] + 0.5 * elapsed**2 * 2.0, x0[7:] + elapsed * 2.0])
-    np.testing.assert_allclose(controller.torque(tau, on_plan, elapsed), tau, atol=1e-12)
+    np.testing.assert_allclose(controller.torque(tau, on_plan, elapsed, controller.feedback_law()), tau, atol=1e-12)
     dx = 1e-3 * rng.standard_normal(14)
-    np.testing.assert_allclose(controller.torque(tau, on_plan + dx, elapsed), tau + gain @ dx, atol=1e-12)
+    np.testing.assert_allclose(controller.torque(tau, on_plan + dx, elapsed, controller.feedback_law()), tau + gain @ dx, atol=1e-12)
     limit = ocp_k2.robot.effort_limit
-    assert np.all(np.abs(controller.torque(tau, on_plan + 1e3, elapsed)) <= limit)
+    assert np.all(np.abs(controller.torque(tau, on_plan + 1e3, elapsed, controller.feedback_law())) <= limit)
     controller.solver = _FailingSolver(controller.solver)
     controller.solver.calls = 1  # the next solve fails: the fallback holds a torque with no gain
     held, record = controller.step(0.01, x0, np.zeros((4, 12)))
     assert record.fallback == "previous_plan" and controller.gain is None
-    np.testing.assert_array_equal(controller.torque(held, on_plan + dx, elapsed), held)
+    np.testing.assert_array_equal(controller.torque(held, on_plan + dx, elapsed, controller.feedback_law()), held)
 
 
 def test_simulate_with_feedback_logs_torques_that_vary_between_updates(tmp_path):

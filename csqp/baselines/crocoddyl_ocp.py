@@ -159,16 +159,13 @@ def check_against_pinocchio(built: CrocoddylOcp, robot: Robot, samples: int = 20
     return report
 
 
-def _one_pose_per_obstacle(poses) -> bool:
-    """Poses given once, or per node but the same at every node (held obstacles)."""
+def _held_poses(poses) -> np.ndarray | None:
+    """(n_obstacles, 12) from poses given once, or per node but the same at every node (held
+    obstacles, what crocoddyl's one placement per obstacle can represent); None otherwise."""
     poses = np.asarray(poses, dtype=float)
-    return poses.ndim == 2 or bool(np.all(poses == poses[:1]))
-
-
-def _held_poses(poses) -> np.ndarray:
-    """(n_obstacles, 12) from poses given once or per node (all nodes alike: _one_pose_per_obstacle)."""
-    poses = np.asarray(poses, dtype=float)
-    return poses if poses.ndim == 2 else poses[0]
+    if poses.ndim == 2:
+        return poses
+    return poses[0] if np.all(poses == poses[:1]) else None
 
 
 class CrocoddylSolver:
@@ -225,7 +222,7 @@ class CrocoddylSolver:
         x0 = np.asarray(x0, dtype=float)
         if np.any(np.abs(np.asarray(params.eps, dtype=float) - self.eps) > 1e-12):
             return self._failed(x0, warm_start, Status.BAD_INPUT, f"built for eps {self.eps}, got {params.eps}")
-        if not _one_pose_per_obstacle(params.obstacle_poses):
+        if _held_poses(params.obstacle_poses) is None:
             return self._failed(x0, warm_start, Status.BAD_INPUT, "the crocoddyl OCP holds one pose per obstacle for all nodes")
         if not np.all(np.isfinite(x0)):
             return self._failed(x0, warm_start, Status.BAD_INPUT, "x0 contains NaN or inf")
