@@ -32,12 +32,21 @@ _MASKS = {
     "LT": "{a} < {b}", "LE": "{a} <= {b}", "EQ": "{a} == {b}", "NE": "{a} != {b}", "NOT": "{a} == 0.0",
     "AND": "({a} != 0.0) & ({b} != 0.0)", "OR": "({a} != 0.0) | ({b} != 0.0)",
 }  # fmt: skip
-# libm calls, lane by lane (exact C semantics, NaN handling of fmin / fmax included)
+# libm functions with an exact bitwise / select form: fabs and copysign on the sign bit, fmin and
+# fmax as a lane select that keeps C's NaN rule (a NaN operand yields the other one). The
+# iterative distance forms run dozens of these per pair: lane-by-lane calls cost them 3x.
+_SELECTS = {
+    "FABS": "(vd)((vm){a} & ~sign)",
+    "COPYSIGN": "(vd)(((vm){a} & ~sign) | ((vm){b} & sign))",
+    "FMIN": "(vd)(((vm){a} & ((({a} < {b}) | ({b} != {b})))) | ((vm){b} & ~((({a} < {b}) | ({b} != {b})))))",
+    "FMAX": "(vd)(((vm){a} & ((({a} > {b}) | ({b} != {b})))) | ((vm){b} & ~((({a} > {b}) | ({b} != {b})))))",
+}
+# other libm calls, lane by lane (exact C semantics); sqrt has a vector instruction (VSQRT below,
+# correctly rounded like the scalar one)
 _CALLS = {
-    "SQRT": "sqrt", "SIN": "sin", "COS": "cos", "TAN": "tan", "ASIN": "asin", "ACOS": "acos", "ATAN": "atan",
-    "EXP": "exp", "LOG": "log", "FABS": "fabs", "TANH": "tanh", "FLOOR": "floor", "CEIL": "ceil",
-    "ATAN2": "atan2", "POW": "pow", "CONSTPOW": "pow", "FMIN": "fmin", "FMAX": "fmax", "COPYSIGN": "copysign",
-    "FMOD": "fmod", "HYPOT": "hypot",
+    "SIN": "sin", "COS": "cos", "TAN": "tan", "ASIN": "asin", "ACOS": "acos", "ATAN": "atan",
+    "EXP": "exp", "LOG": "log", "TANH": "tanh", "FLOOR": "floor", "CEIL": "ceil",
+    "ATAN2": "atan2", "POW": "pow", "CONSTPOW": "pow", "FMOD": "fmod", "HYPOT": "hypot",
 }  # fmt: skip
 _LOCALS_PER_LINE = 16
 
@@ -76,6 +85,10 @@ def _statement(function: ca.Function, k: int) -> str | None:
         return f"w{outputs[0]} = (vd)(({_MASKS[op].format(a=a, b=b)}) & (vm)one);"
     if op == "IF_ELSE_ZERO":
         return f"w{outputs[0]} = (vd)(({a} != 0.0) & (vm){b});"
+    if op == "SQRT":
+        return f"w{outputs[0]} = VSQRT({a});"
+    if op in _SELECTS:
+        return f"w{outputs[0]} = {_SELECTS[op].format(a=a, b=b)};"
     if op in _CALLS:
         args = f"{a}[l], {b}[l]" if b else f"{a}[l]"
         return f"for (l = 0; l < NL; ++l) w{outputs[0]}[l] = {_CALLS[op]}({args});"
@@ -164,6 +177,19 @@ int {name}(const double *const *arg, double *const *res)
             "#define NL 2",
             "#endif",
             "typedef double vd __attribute__((vector_size(8 * NL)));",
+            "#if defined(__AVX__)",
+            "#include <immintrin.h>",
+            "#define VSQRT(x) ((vd)_mm256_sqrt_pd((__m256d)(x)))",
+            "#elif defined(__SSE2__)",
+            "#include <emmintrin.h>",
+            "#define VSQRT(x) ((vd)_mm_sqrt_pd((__m128d)(x)))",
+            "#elif defined(__ARM_NEON) && defined(__aarch64__)",
+            "#include <arm_neon.h>",
+            "#define VSQRT(x) ((vd)vsqrtq_f64((float64x2_t)(x)))",
+            "#else",
+            "static inline vd csqp_vsqrt(vd x) { int l; for (l = 0; l < NL; ++l) x[l] = sqrt(x[l]); return x; }",
+            "#define VSQRT(x) csqp_vsqrt(x)",
+            "#endif",
             "typedef long long vm __attribute__((vector_size(8 * NL)));",
             _lane_macros(n_in, n_out),
             "",
@@ -172,8 +198,10 @@ int {name}(const double *const *arg, double *const *res)
             f"int {name}(const double *const *arg, double *const *res)",
             "{",
             "    const vd zero = {0}, one = zero + 1.0;",
+            "    const vm sign = (vm)(-zero);  /* -0.0: only the sign bit set, in every lane */",
             *body,
             "    (void)one;",
+            "    (void)sign;",
             "    return 0;",
             "}",
             "",

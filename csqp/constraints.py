@@ -11,7 +11,7 @@ or MX symbols) and is read by the Python reference (csqp.ocp) and by the C gener
   The interval is cut into `samples` pieces of half-width h = dt / (2 samples); at each piece's
   centre c the rows are d(q_c, o_c) - eps - T >= 0, T bounding how far d can fall within h of c:
 
-  * closed-form pairs, directional bound: with n the witness normal at c, the separation along
+  * sphere/capsule obstacles, directional bound: with n the witness normal at c, the separation along
     the fixed n (n.b(t) - max_i n.e_i(t) - radii, e_i the capsule segment's endpoints, b the
     obstacle's core) is a lower bound of d(t) for convex shapes and equals d(c) at c. Expanding
     e_i(t) to first order at c (exact velocity of the constant-velocity path) with a second-order
@@ -20,7 +20,8 @@ or MX symbols) and is read by the Python reference (csqp.ocp) and by the C gener
     per endpoint and sign, T = sigma n.(e_i' - w) h + P h^2/2: four smooth rows per pair with no
     kink and almost no curvature, so that the Gauss-Newton SQP converges on them as on node rows.
     Moving along an obstacle costs almost nothing; moving towards it costs its rate.
-  * coal pairs, isotropic bound (no derivative of coal's normal): one row per endpoint,
+  * any other obstacle (box, cylinder, ellipsoid, mesh), isotropic bound (no derivative of coal's
+    or the iterative forms' normal): one row per endpoint,
     T = h (|e_i'| + |w|) + P h^2/2, since |d'| is at most the fastest point's speed plus the obstacle's.
 
   Rows are ordered (piece, variant, pair). A row set that holds keeps d >= eps at every point of
@@ -37,6 +38,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from csqp.geometry.closed_form import has_smooth_normal, witness
 from csqp.geometry.pairs import POSE_SIZE, Pair, capsule_pose_expr, obstacle_pose_expr
 
 # (q, obstacle poses, with_jacobian) -> (d (K), dd/dq (K x nq) or None), on SX or MX symbols
@@ -110,8 +112,8 @@ class SweptClearance(CollisionConstraint):
         self.nx = 2 * self.nq
         self.n_obstacles = (slices.obstacles.stop - slices.obstacles.start) // POSE_SIZE
         self.name = f"{'swept' if bound else 'sampled'}{samples}"
-        # the directional bound needs the witness normal as an expression: closed-form pairs only
-        self.directional = all(pair.backend == "closed_form" for pair in pairs)
+        # the directional bound differentiates the witness normal: sphere/capsule obstacles only
+        self.directional = all(pair.backend == "closed_form" and has_smooth_normal(pair.shape_b) for pair in pairs)
         if bound:
             _check_revolute(symbolic.model)
         self._tightening = self._tightening_functions() if bound else None
@@ -235,13 +237,10 @@ class SweptClearance(CollisionConstraint):
 
     def _normal_and_pose_derivative(self, q_c, po_c, pair: Pair, axes, origins) -> tuple[object, list]:
         """The witness normal at q_c and dn/dq_k for each chain joint, through the capsule's pose."""
-        from csqp.geometry.closed_form import core_points, distance_and_normal
-
         position, rotation = capsule_pose_expr(self.symbolic, q_c, pair.capsule)
         p_s, r_s = ca.SX.sym("p", 3), ca.SX.sym("R", 3, 3)
         obstacle = [ca.SX.sym("po", 3), ca.SX.sym("Ro", 3, 3)]
-        points = core_points(pair.shape_a, p_s, r_s, pair.shape_b, *obstacle)
-        _, n_s = distance_and_normal(pair.shape_a, points[0], pair.shape_b, points[1])
+        _, _, n_s = witness(pair.shape_a, p_s, r_s, pair.shape_b, *obstacle)
         at_pose = ca.Function("normal", [p_s, r_s, *obstacle], [n_s, ca.jacobian(n_s, p_s), ca.jacobian(n_s, ca.vec(r_s))])
         normal, by_position, by_rotation = at_pose(position, rotation, *obstacle_pose_expr(po_c, pair.obstacle))
         d_normal = []

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from csqp.geometry.closed_form import closed_form_distance, supports
-from csqp.shapes import Box, Capsule, Sphere
+from csqp.shapes import Box, Capsule, ConvexMesh, Ellipsoid, Sphere
 
 SPHERE_A, SPHERE_B = Sphere(0.07), Sphere(0.11)
 CAPSULE_A, CAPSULE_B = Capsule(0.05, 0.4), Capsule(0.08, 0.25)
@@ -210,8 +210,11 @@ def test_zero_length_capsules_match_coal():
         assert np.abs(closed - _coal(point_capsule, shape_b, rows)[0]).max() <= COAL_TOLERANCE
 
 
-def test_supports_only_spheres_and_capsules():
+def test_supports_ball_swept_robot_shapes_and_primitive_obstacles():
     assert all(supports(a, b) for a, b in PAIRS.values())
-    assert not supports(Box((0.1, 0.1, 0.1)), SPHERE_A)
+    assert supports(CAPSULE_A, Box((0.1, 0.1, 0.1))) and supports(SPHERE_A, Ellipsoid((0.1, 0.2, 0.3)))
+    assert not supports(Box((0.1, 0.1, 0.1)), SPHERE_A)  # the robot side must be a sphere or capsule
+    mesh = ConvexMesh(np.eye(3))
+    assert not supports(CAPSULE_A, mesh)
     with pytest.raises(TypeError):
-        closed_form_distance(SPHERE_A, ca.SX.zeros(3), ca.SX.eye(3), Box((0.1, 0.1, 0.1)), ca.SX.zeros(3), ca.SX.eye(3))
+        closed_form_distance(SPHERE_A, ca.SX.zeros(3), ca.SX.eye(3), mesh, ca.SX.zeros(3), ca.SX.eye(3))

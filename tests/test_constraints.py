@@ -122,7 +122,7 @@ def test_unknown_form_and_bad_samples(scenario, robot):
 
 
 def test_isotropic_tightening_jacobian_matches_finite_differences(rng):
-    """Coal pairs (here a cylinder) get the isotropic bound, one row per endpoint; its written-out
+    """Obstacles other than spheres and capsules (here a cylinder) get the isotropic bound, one row per endpoint; its written-out
     Jacobian against central differences."""
     from pathlib import Path
 

@@ -37,7 +37,8 @@ def _recorded_calls(ocp: OCP) -> list[tuple[np.ndarray, Params, WarmStart]]:
 @pytest.mark.skipif(__import__("importlib").util.find_spec("coal") is None, reason="needs coal")
 def test_a_failed_coal_query_in_the_line_search_is_a_rejected_trial():
     scenario = load(DATA / "coal_failure_scene.json")
-    ocp = OCP(scenario, load_panda(scenario), OcpOptions(safety="swept"))
+    # the cylinder would take the iterative closed form under "auto": force the coal path
+    ocp = OCP(scenario, load_panda(scenario), OcpOptions(safety="swept", distance_backend="coal"))
     solver = native_solver(ocp, tolerance=scenario.solver.sqp_termination_tolerance)
     results = [solver.solve(x0, params, warm, max_iter=10) for x0, params, warm in _recorded_calls(ocp)]
     for result in results:

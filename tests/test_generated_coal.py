@@ -1,9 +1,10 @@
 """Generated C solvers with coal pairs: the node functions call the coal C++ external, the build
 compiles and links it (COAL_PREFIX), and the native solver agrees with the Python reference.
 
-The scenario is panda_sphere with the table sphere replaced by a box of about its size and only the
-two finger capsules, so that K = 3 gives two coal pairs (fingers vs box) and one closed-form pair
-(left finger vs a back sphere): both kinds in one node function, at a small build cost.
+The scenario is panda_sphere with the table sphere replaced by a box of about its size, given as a
+convex mesh (its 8 corners: the one obstacle kind only coal serves), and only the two finger
+capsules, so that K = 3 gives two coal pairs (fingers vs box) and one closed-form pair (left finger
+vs a back sphere): both kinds in one node function, at a small build cost.
 """
 
 from __future__ import annotations
@@ -38,7 +39,8 @@ K = 3
 def write_box_scenario(path: Path) -> Path:
     data = json.loads(resolve("panda_sphere").read_text())
     data["name"] = "panda_box_test"
-    data["obstacles"][0] = {"name": "box_table", "type": "box", "center": [0.5, 0.0, 0.045], "size": [0.3, 0.3, 0.35], "motion": {"type": "static"}}
+    corners = [[sx * 0.15, sy * 0.15, sz * 0.175] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]
+    data["obstacles"][0] = {"name": "box_table", "type": "convex_mesh", "center": [0.5, 0.0, 0.045], "vertices": corners, "motion": {"type": "static"}}
     motion = data["variants"]["moving_obstacle"]["obstacles_motion"]
     motion["box_table"] = motion.pop("sphere_table")
     data["robot_capsules"] = data["robot_capsules"][:2]  # the fingers
@@ -154,7 +156,7 @@ def test_generated_directory_has_the_external_and_is_deterministic(box_ocp, tmp_
     text = "".join((tmp_path / "a" / f).read_text() for f in first.files)
     assert str(tmp_path) not in text and str(cmeel_prefix()) not in text  # COAL_PREFIX is a build input
     table = (tmp_path / "a" / "coal_shapes.h").read_text()
-    assert table.count("{CSQP_CAPSULE, {0.013, 0.03, 0.0}") == table.count("{CSQP_BOX, {0.3, 0.3, 0.35}") == 2  # the coal pairs only
+    assert table.count("{CSQP_CAPSULE, {0.013, 0.03, 0.0}") == table.count("{CSQP_CONVEX, {0.0, 0.0, 0.0}, csqp_mesh_") == 2  # the coal pairs only
     assert "csqp_coal_distance(" in (tmp_path / "a" / "box_run_merit.c").read_text()
     qp_source = (tmp_path / "a" / "box_run_qp.c").read_text()  # one query (value + gradient) per coal pair
     assert qp_source.count("csqp_coal_distance_gradient(") >= 1 and "jac_csqp_coal_distance(" not in qp_source

@@ -83,7 +83,7 @@ def _every_operation() -> ca.Function:
     exprs = [
         a + b, a - b, a * b, a / b, -a, a**2, 2 * a, 1 / a, ca.sqrt(ca.fabs(a)), ca.sin(a), ca.cos(a), ca.tan(a),
         ca.asin(ca.tanh(a)), ca.acos(ca.tanh(b)), ca.atan(a), ca.exp(ca.tanh(a)), ca.log(ca.fabs(b) + 1), ca.floor(a),
-        ca.ceil(b), ca.atan2(a, b), ca.fabs(a) ** b, a**3, ca.fmin(a, b), ca.fmax(a, b), ca.fmod(a, b),
+        ca.ceil(b), ca.atan2(a, b), ca.fabs(a) ** b, a**3, ca.fmin(a, b), ca.fmax(a, b), ca.fmin(b, a), ca.fmax(b, a), ca.copysign(a, b), ca.fmod(a, b),
         a < b, a <= b, a == c, a != b, ca.logic_not(a), ca.logic_and(a, d), ca.logic_or(c, d),
         ca.if_else(a < b, c, d), ca.if_else(a < b, c, d, True), ca.SX(np.inf), ca.SX(-np.inf),
     ]  # fmt: skip
@@ -91,7 +91,7 @@ def _every_operation() -> ca.Function:
 
 
 def _draw_every_operation_inputs(rng: np.random.Generator):
-    specials = np.array([0.0, -0.0, 1.0, -1.0, 0.5, 3.0])
+    specials = np.array([0.0, -0.0, 1.0, -1.0, 0.5, 3.0, np.nan, np.inf, -np.inf])  # NaN: fmin / fmax keep the other operand
 
     def draw() -> list[np.ndarray]:
         x = rng.normal(size=4) * 2

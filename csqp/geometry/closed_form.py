@@ -1,5 +1,11 @@
-"""Closed-form signed distances between spheres and capsules, as CasADi expressions.
+"""Signed distances of the pairs served without coal, as CasADi expressions.
 
+Sphere/capsule pairs have the closed form below; a robot sphere or capsule against a box, cylinder
+or ellipsoid uses the fixed-iteration forms of `csqp.geometry.convex_obstacles`. Every pair gives
+the same witness data (`witness`): the distance, the closest point of the robot shape's core and
+the unit normal from the robot shape to the obstacle.
+
+Sphere/capsule pairs:
 Both shapes are balls swept along a core (a point, or a segment along the local z axis), so
 their signed distance is the core-to-core distance minus the two radii. That is exact whether
 the shapes are apart or penetrating, and it is the value coal's analytic routines return, so the
@@ -12,6 +18,8 @@ from __future__ import annotations
 
 import casadi as ca
 
+from csqp.geometry.convex_obstacles import obstacle_supported
+from csqp.geometry.convex_obstacles import witness as obstacle_witness
 from csqp.shapes import Capsule, Shape, Sphere
 
 # The core distance is sqrt(|v|^2 + _EPS^2): its gradient stays finite where the cores touch
@@ -24,9 +32,34 @@ _EPS = 1e-10
 _PARALLEL_SIN2 = 1e-20
 
 
+def _ball_swept(shape: Shape) -> bool:
+    return isinstance(shape, (Sphere, Capsule))
+
+
 def supports(shape_a: Shape, shape_b: Shape) -> bool:
-    """True for the pairs handled here: any combination of Sphere and Capsule."""
-    return isinstance(shape_a, (Sphere, Capsule)) and isinstance(shape_b, (Sphere, Capsule))
+    """True for the pairs served here: sphere/capsule with sphere/capsule, and a sphere/capsule
+    (the robot side, A) with a box, cylinder or ellipsoid."""
+    return _ball_swept(shape_a) and (_ball_swept(shape_b) or obstacle_supported(shape_b))
+
+
+def has_smooth_normal(shape_b: Shape) -> bool:
+    """True where the normal is a plain expression whose pose derivative CasADi can take cheaply
+    (sphere/capsule obstacles); the iterative forms' normal is only differentiable through their
+    iterations."""
+    return _ball_swept(shape_b)
+
+
+def witness(shape_a: Shape, pos_a, rot_a, shape_b: Shape, pos_b, rot_b):
+    """(d, point_a, n): signed distance, closest point of A's core (world) and unit normal A -> B.
+
+    dd/dq = -n^T J(point_a) with point_a moving with A's body (paper eq. 5 with a fixed obstacle)."""
+    if not supports(shape_a, shape_b):
+        raise TypeError(f"no closed form for {type(shape_a).__name__}-{type(shape_b).__name__}")
+    if not _ball_swept(shape_b):
+        return obstacle_witness(shape_a, pos_a, rot_a, shape_b, pos_b, rot_b)
+    point_a, point_b = core_points(shape_a, pos_a, rot_a, shape_b, pos_b, rot_b)
+    d, normal = distance_and_normal(shape_a, point_a, shape_b, point_b)
+    return d, point_a, normal
 
 
 def closed_form_distance(
@@ -34,10 +67,10 @@ def closed_form_distance(
 ) -> ca.SX:
     """Signed distance between two shapes whose world poses are given symbolically (pos: SX 3x1, rot: SX 3x3).
 
-    Negative values are the penetration depth (never clipped), as coal reports for these shapes.
+    Negative values mean penetration (never clipped): coal's depth for sphere/capsule pairs, a
+    bound of it for the iterative forms (`csqp.geometry.convex_obstacles`).
     """
-    point_a, point_b = core_points(shape_a, pos_a, rot_a, shape_b, pos_b, rot_b)
-    return distance_and_normal(shape_a, point_a, shape_b, point_b)[0]
+    return witness(shape_a, pos_a, rot_a, shape_b, pos_b, rot_b)[0]
 
 
 def core_points(
@@ -45,8 +78,8 @@ def core_points(
 ) -> tuple[ca.SX, ca.SX]:
     """The closest points of the two cores (centre or axis segment); the witness points are these
     moved by each radius along the normal."""
-    if not supports(shape_a, shape_b):
-        raise TypeError(f"no closed form for {type(shape_a).__name__}-{type(shape_b).__name__}")
+    if not (_ball_swept(shape_a) and _ball_swept(shape_b)):
+        raise TypeError(f"no core points for {type(shape_a).__name__}-{type(shape_b).__name__}")
     start_a, axis_a = _core(shape_a, pos_a, rot_a)
     start_b, axis_b = _core(shape_b, pos_b, rot_b)
     if axis_a is None and axis_b is None:

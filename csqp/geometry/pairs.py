@@ -118,7 +118,7 @@ def pair_distance_jacobians_from_pairs(
     n, which n^T (omega x .) does not see), and the clamped segment parameters drop out because the
     points minimise the distance. About a third of the instructions of differentiating the closed
     form, the same values to rounding (tests/test_pairs.py)."""
-    from csqp.geometry.closed_form import core_points, distance_and_normal
+    from csqp.geometry.closed_form import witness
 
     if any(pair.backend != "closed_form" for pair in pairs):
         raise ValueError("analytic distance Jacobians are built for closed-form pairs only")
@@ -126,8 +126,7 @@ def pair_distance_jacobians_from_pairs(
     distances, rows = [], []
     for pair in pairs:
         position, rotation = capsule_pose_expr(symbolic, q, pair.capsule)
-        point_a, point_b = core_points(pair.shape_a, position, rotation, pair.shape_b, *obstacle_pose_expr(p, pair.obstacle))
-        d, normal = distance_and_normal(pair.shape_a, point_a, pair.shape_b, point_b)
+        d, point_a, normal = witness(pair.shape_a, position, rotation, pair.shape_b, *obstacle_pose_expr(p, pair.obstacle))
         joint = symbolic.robot.capsules[pair.capsule].joint_id
         distances.append(d)
         rows.append(-normal.T @ symbolic.point_jacobian_expr(q, joint, point_a))

@@ -14,6 +14,19 @@
 #define NL 2
 #endif
 typedef double vd __attribute__((vector_size(8 * NL)));
+#if defined(__AVX__)
+#include <immintrin.h>
+#define VSQRT(x) ((vd)_mm256_sqrt_pd((__m256d)(x)))
+#elif defined(__SSE2__)
+#include <emmintrin.h>
+#define VSQRT(x) ((vd)_mm_sqrt_pd((__m128d)(x)))
+#elif defined(__ARM_NEON) && defined(__aarch64__)
+#include <arm_neon.h>
+#define VSQRT(x) ((vd)vsqrtq_f64((float64x2_t)(x)))
+#else
+static inline vd csqp_vsqrt(vd x) { int l; for (l = 0; l < NL; ++l) x[l] = sqrt(x[l]); return x; }
+#define VSQRT(x) csqp_vsqrt(x)
+#endif
 typedef long long vm __attribute__((vector_size(8 * NL)));
 #if NL == 4
 #define IN(i, k) ((vd){arg[0 + (i)][k], arg[3 + (i)][k], arg[6 + (i)][k], arg[9 + (i)][k]})
@@ -28,6 +41,7 @@ int panda_sphere_k5_run_merit_lanes_width(void) { return NL; }
 int panda_sphere_k5_run_merit_lanes(const double *const *arg, double *const *res)
 {
     const vd zero = {0}, one = zero + 1.0;
+    const vm sign = (vm)(-zero);  /* -0.0: only the sign bit set, in every lane */
     vd w0, w1, w2, w3, w4, w5, w6, w7, w8, w9, w10, w11, w12, w13, w14, w15;
     vd w16, w17, w18, w19, w20, w21, w22, w23, w24, w25, w26, w27, w28, w29, w30, w31;
     vd w32, w33, w34, w35, w36, w37, w38, w39, w40, w41, w42, w43, w44, w45, w46, w47;
@@ -4499,8 +4513,8 @@ int panda_sphere_k5_run_merit_lanes(const double *const *arg, double *const *res
     w124 = w124 - w5;
     w124 = w165 * w124;
     w102 = zero + -1.0;
-    for (l = 0; l < NL; ++l) w124[l] = fmax(w124[l], w102[l]);
-    for (l = 0; l < NL; ++l) w124[l] = fmin(w124[l], w5[l]);
+    w124 = (vd)(((vm)w124 & (((w124 > w102) | (w102 != w102)))) | ((vm)w102 & ~(((w124 > w102) | (w102 != w102)))));
+    w124 = (vd)(((vm)w124 & (((w124 < w5) | (w5 != w5)))) | ((vm)w5 & ~(((w124 < w5) | (w5 != w5)))));
     w79 = (vd)((w234 < w124) & (vm)one);
     w78 = w72 * w126;
     w39 = w47 * w23;
@@ -4565,7 +4579,7 @@ int panda_sphere_k5_run_merit_lanes(const double *const *arg, double *const *res
     w118 = w118 + w254;
     w254 = zero + 1e-300;
     w118 = w118 + w254;
-    for (l = 0; l < NL; ++l) w118[l] = sqrt(w118[l]);
+    w118 = VSQRT(w118);
     for (l = 0; l < NL; ++l) w117[l] = atan2(w118[l], w124[l]);
     w134 = w134 - w124;
     w130 = w130 - w124;
@@ -4594,8 +4608,8 @@ int panda_sphere_k5_run_merit_lanes(const double *const *arg, double *const *res
     w130 = w130 + w50;
     w124 = w5 - w124;
     w130 = w130 * w124;
-    for (l = 0; l < NL; ++l) w130[l] = fmax(w130[l], w254[l]);
-    for (l = 0; l < NL; ++l) w130[l] = sqrt(w130[l]);
+    w130 = (vd)(((vm)w130 & (((w130 > w254) | (w254 != w254)))) | ((vm)w254 & ~(((w130 > w254) | (w254 != w254)))));
+    w130 = VSQRT(w130);
     w240 = w240 / w130;
     w124 = (vd)((w92 != 0.0) & (vm)w229);
     w50 = (vd)((w247 != 0.0) & (vm)w93);
@@ -4676,7 +4690,7 @@ int panda_sphere_k5_run_merit_lanes(const double *const *arg, double *const *res
     w118 = (vd)((w147 == 0.0) & (vm)one);
     w92 = (vd)((w147 != 0.0) & (vm)w5);
     w191 = w191 + w254;
-    for (l = 0; l < NL; ++l) w191[l] = sqrt(w191[l]);
+    w191 = VSQRT(w191);
     w79 = (vd)((w79 != 0.0) & (vm)w191);
     w245 = (vd)((w245 != 0.0) & (vm)w117);
     w79 = w79 + w245;
@@ -5398,8 +5412,8 @@ int panda_sphere_k5_run_merit_lanes(const double *const *arg, double *const *res
     w217 = w101 * w101;
     w45 = w45 + w217;
     w199 = w199 / w45;
-    for (l = 0; l < NL; ++l) w199[l] = fmax(w199[l], w234[l]);
-    for (l = 0; l < NL; ++l) w199[l] = fmin(w199[l], w5[l]);
+    w199 = (vd)(((vm)w199 & (((w199 > w234) | (w234 != w234)))) | ((vm)w234 & ~(((w199 > w234) | (w234 != w234)))));
+    w199 = (vd)(((vm)w199 & (((w199 < w5) | (w5 != w5)))) | ((vm)w5 & ~(((w199 < w5) | (w5 != w5)))));
     w217 = w199 * w153;
     w108 = w108 + w217;
     w108 = w165 - w108;
@@ -5416,7 +5430,7 @@ int panda_sphere_k5_run_merit_lanes(const double *const *arg, double *const *res
     w217 = w217 + w199;
     w199 = zero + 1.0000000000000001e-20;
     w217 = w217 + w199;
-    for (l = 0; l < NL; ++l) w217[l] = sqrt(w217[l]);
+    w217 = VSQRT(w217);
     w95 = zero + 0.013;
     w143 = w217 - w95;
     w170 = zero + 0.175;
@@ -5607,8 +5621,8 @@ int panda_sphere_k5_run_merit_lanes(const double *const *arg, double *const *res
     w195 = w195 * w101;
     w3 = w3 + w195;
     w3 = w3 / w45;
-    for (l = 0; l < NL; ++l) w3[l] = fmax(w3[l], w234[l]);
-    for (l = 0; l < NL; ++l) w3[l] = fmin(w3[l], w5[l]);
+    w3 = (vd)(((vm)w3 & (((w3 > w234) | (w234 != w234)))) | ((vm)w234 & ~(((w3 > w234) | (w234 != w234)))));
+    w3 = (vd)(((vm)w3 & (((w3 < w5) | (w5 != w5)))) | ((vm)w5 & ~(((w3 < w5) | (w5 != w5)))));
     w153 = w3 * w153;
     w203 = w203 + w153;
     w203 = w165 - w203;
@@ -5624,7 +5638,7 @@ int panda_sphere_k5_run_merit_lanes(const double *const *arg, double *const *res
     w3 = w158 * w158;
     w153 = w153 + w3;
     w153 = w153 + w199;
-    for (l = 0; l < NL; ++l) w153[l] = sqrt(w153[l]);
+    w153 = VSQRT(w153);
     w95 = w153 - w95;
     w95 = w95 - w170;
     w95 = w95 - w6;
@@ -5799,8 +5813,8 @@ int panda_sphere_k5_run_merit_lanes(const double *const *arg, double *const *res
     w148 = w102 * w102;
     w175 = w175 + w148;
     w192 = w192 / w175;
-    for (l = 0; l < NL; ++l) w192[l] = fmax(w192[l], w234[l]);
-    for (l = 0; l < NL; ++l) w192[l] = fmin(w192[l], w5[l]);
+    w192 = (vd)(((vm)w192 & (((w192 > w234) | (w234 != w234)))) | ((vm)w234 & ~(((w192 > w234) | (w234 != w234)))));
+    w192 = (vd)(((vm)w192 & (((w192 < w5) | (w5 != w5)))) | ((vm)w5 & ~(((w192 < w5) | (w5 != w5)))));
     w124 = w192 * w124;
     w122 = w122 + w124;
     w122 = w165 - w122;
@@ -5816,7 +5830,7 @@ int panda_sphere_k5_run_merit_lanes(const double *const *arg, double *const *res
     w192 = w79 * w79;
     w124 = w124 + w192;
     w124 = w124 + w199;
-    for (l = 0; l < NL; ++l) w124[l] = sqrt(w124[l]);
+    w124 = VSQRT(w124);
     w192 = zero + 0.045;
     w192 = w124 - w192;
     w192 = w192 - w170;
@@ -6006,8 +6020,8 @@ int panda_sphere_k5_run_merit_lanes(const double *const *arg, double *const *res
     w175 = w152 * w152;
     w124 = w124 + w175;
     w14 = w14 / w124;
-    for (l = 0; l < NL; ++l) w14[l] = fmax(w14[l], w234[l]);
-    for (l = 0; l < NL; ++l) w14[l] = fmin(w14[l], w5[l]);
+    w14 = (vd)(((vm)w14 & (((w14 > w234) | (w234 != w234)))) | ((vm)w234 & ~(((w14 > w234) | (w234 != w234)))));
+    w14 = (vd)(((vm)w14 & (((w14 < w5) | (w5 != w5)))) | ((vm)w5 & ~(((w14 < w5) | (w5 != w5)))));
     w180 = w14 * w180;
     w45 = w45 + w180;
     w45 = w165 - w45;
@@ -6023,7 +6037,7 @@ int panda_sphere_k5_run_merit_lanes(const double *const *arg, double *const *res
     w14 = w94 * w94;
     w180 = w180 + w14;
     w180 = w180 + w199;
-    for (l = 0; l < NL; ++l) w180[l] = sqrt(w180[l]);
+    w180 = VSQRT(w180);
     w96 = w180 - w96;
     w96 = w96 - w170;
     w96 = w96 - w6;
@@ -6226,8 +6240,8 @@ int panda_sphere_k5_run_merit_lanes(const double *const *arg, double *const *res
     w208 = w147 * w147;
     w246 = w246 + w208;
     w44 = w44 / w246;
-    for (l = 0; l < NL; ++l) w44[l] = fmax(w44[l], w234[l]);
-    for (l = 0; l < NL; ++l) w44[l] = fmin(w44[l], w5[l]);
+    w44 = (vd)(((vm)w44 & (((w44 > w234) | (w234 != w234)))) | ((vm)w234 & ~(((w44 > w234) | (w234 != w234)))));
+    w44 = (vd)(((vm)w44 & (((w44 < w5) | (w5 != w5)))) | ((vm)w5 & ~(((w44 < w5) | (w5 != w5)))));
     w51 = w44 * w51;
     w152 = w152 + w51;
     w165 = w165 - w152;
@@ -6243,7 +6257,7 @@ int panda_sphere_k5_run_merit_lanes(const double *const *arg, double *const *res
     w101 = w163 * w163;
     w152 = w152 + w101;
     w152 = w152 + w199;
-    for (l = 0; l < NL; ++l) w152[l] = sqrt(w152[l]);
+    w152 = VSQRT(w152);
     w199 = zero + 0.06;
     w199 = w152 - w199;
     w199 = w199 - w170;
@@ -7052,6 +7066,7 @@ int panda_sphere_k5_run_merit_lanes(const double *const *arg, double *const *res
     w199 = w199 - w100;
     OUT(2, 19, w199);
     (void)one;
+    (void)sign;
     return 0;
 }
 

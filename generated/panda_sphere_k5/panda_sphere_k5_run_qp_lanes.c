@@ -14,6 +14,19 @@
 #define NL 2
 #endif
 typedef double vd __attribute__((vector_size(8 * NL)));
+#if defined(__AVX__)
+#include <immintrin.h>
+#define VSQRT(x) ((vd)_mm256_sqrt_pd((__m256d)(x)))
+#elif defined(__SSE2__)
+#include <emmintrin.h>
+#define VSQRT(x) ((vd)_mm_sqrt_pd((__m128d)(x)))
+#elif defined(__ARM_NEON) && defined(__aarch64__)
+#include <arm_neon.h>
+#define VSQRT(x) ((vd)vsqrtq_f64((float64x2_t)(x)))
+#else
+static inline vd csqp_vsqrt(vd x) { int l; for (l = 0; l < NL; ++l) x[l] = sqrt(x[l]); return x; }
+#define VSQRT(x) csqp_vsqrt(x)
+#endif
 typedef long long vm __attribute__((vector_size(8 * NL)));
 #if NL == 4
 #define IN(i, k) ((vd){arg[0 + (i)][k], arg[3 + (i)][k], arg[6 + (i)][k], arg[9 + (i)][k]})
@@ -28,6 +41,7 @@ int panda_sphere_k5_run_qp_lanes_width(void) { return NL; }
 int panda_sphere_k5_run_qp_lanes(const double *const *arg, double *const *res)
 {
     const vd zero = {0}, one = zero + 1.0;
+    const vm sign = (vm)(-zero);  /* -0.0: only the sign bit set, in every lane */
     vd w0, w1, w2, w3, w4, w5, w6, w7, w8, w9, w10, w11, w12, w13, w14, w15;
     vd w16, w17, w18, w19, w20, w21, w22, w23, w24, w25, w26, w27, w28, w29, w30, w31;
     vd w32, w33, w34, w35, w36, w37, w38, w39, w40, w41, w42, w43, w44, w45, w46, w47;
@@ -643,7 +657,7 @@ int panda_sphere_k5_run_qp_lanes(const double *const *arg, double *const *res)
     w3 = w3 + w189;
     w190 = zero + 0.1;
     w3 = w3 + w190;
-    for (l = 0; l < NL; ++l) w3[l] = sqrt(w3[l]);
+    w3 = VSQRT(w3);
     w191 = 1.0 / w3;
     w191 = w191 * w191;
     w192 = w15 * w22;
@@ -1428,7 +1442,7 @@ int panda_sphere_k5_run_qp_lanes(const double *const *arg, double *const *res)
     w79 = w79 + w190;
     w197 = w210 * w210;
     w79 = w79 - w197;
-    for (l = 0; l < NL; ++l) w79[l] = sqrt(w79[l]);
+    w79 = VSQRT(w79);
     w107 = w107 / w79;
     w197 = w107 * w107;
     w191 = w191 + w197;
@@ -1516,7 +1530,7 @@ int panda_sphere_k5_run_qp_lanes(const double *const *arg, double *const *res)
     w51 = w101 * w101;
     w66 = w66 + w51;
     w70 = w70 - w66;
-    for (l = 0; l < NL; ++l) w70[l] = sqrt(w70[l]);
+    w70 = VSQRT(w70);
     w129 = w129 / w70;
     w66 = w129 * w129;
     w191 = w191 + w66;
@@ -1624,7 +1638,7 @@ int panda_sphere_k5_run_qp_lanes(const double *const *arg, double *const *res)
     w272 = w117 * w117;
     w86 = w86 + w272;
     w93 = w93 - w86;
-    for (l = 0; l < NL; ++l) w93[l] = sqrt(w93[l]);
+    w93 = VSQRT(w93);
     w39 = w39 / w93;
     w86 = w39 * w39;
     w191 = w191 + w86;
@@ -1754,7 +1768,7 @@ int panda_sphere_k5_run_qp_lanes(const double *const *arg, double *const *res)
     w47 = w65 * w65;
     w49 = w49 + w47;
     w77 = w77 - w49;
-    for (l = 0; l < NL; ++l) w77[l] = sqrt(w77[l]);
+    w77 = VSQRT(w77);
     w268 = w268 / w77;
     w49 = w268 * w268;
     w191 = w191 + w49;
@@ -1908,7 +1922,7 @@ int panda_sphere_k5_run_qp_lanes(const double *const *arg, double *const *res)
     w307 = w304 * w304;
     w306 = w306 + w307;
     w305 = w305 - w306;
-    for (l = 0; l < NL; ++l) w305[l] = sqrt(w305[l]);
+    w305 = VSQRT(w305);
     w267 = w267 / w305;
     w306 = w267 * w267;
     w191 = w191 + w306;
@@ -2087,7 +2101,7 @@ int panda_sphere_k5_run_qp_lanes(const double *const *arg, double *const *res)
     w190 = w55 * w55;
     w309 = w309 + w190;
     w46 = w46 - w309;
-    for (l = 0; l < NL; ++l) w46[l] = sqrt(w46[l]);
+    w46 = VSQRT(w46);
     w3 = w3 / w46;
     w309 = w3 * w3;
     w191 = w191 + w309;
@@ -10065,8 +10079,8 @@ int panda_sphere_k5_run_qp_lanes(const double *const *arg, double *const *res)
     w163 = w163 - w9;
     w163 = w55 * w163;
     w140 = zero + -1.0;
-    for (l = 0; l < NL; ++l) w427[l] = fmax(w163[l], w140[l]);
-    for (l = 0; l < NL; ++l) w191[l] = fmin(w427[l], w9[l]);
+    w427 = (vd)(((vm)w163 & (((w163 > w140) | (w140 != w140)))) | ((vm)w140 & ~(((w163 > w140) | (w140 != w140)))));
+    w191 = (vd)(((vm)w427 & (((w427 < w9) | (w9 != w9)))) | ((vm)w9 & ~(((w427 < w9) | (w9 != w9)))));
     w79 = (vd)((w529 < w191) & (vm)one);
     w432 = w305 * w183;
     w594 = w65 * w174;
@@ -10131,7 +10145,7 @@ int panda_sphere_k5_run_qp_lanes(const double *const *arg, double *const *res)
     w512 = w512 + w150;
     w150 = zero + 1e-300;
     w512 = w512 + w150;
-    for (l = 0; l < NL; ++l) w515[l] = sqrt(w512[l]);
+    w515 = VSQRT(w512);
     for (l = 0; l < NL; ++l) w509[l] = atan2(w515[l], w191[l]);
     w505 = w162 - w191;
     w504 = w3 - w191;
@@ -10160,8 +10174,8 @@ int panda_sphere_k5_run_qp_lanes(const double *const *arg, double *const *res)
     w504 = w504 + w284;
     w284 = w9 - w191;
     w143 = w504 * w284;
-    for (l = 0; l < NL; ++l) w619[l] = fmax(w143[l], w150[l]);
-    for (l = 0; l < NL; ++l) w619[l] = sqrt(w619[l]);
+    w619 = (vd)(((vm)w143 & (((w143 > w150) | (w150 != w150)))) | ((vm)w150 & ~(((w143 > w150) | (w150 != w150)))));
+    w619 = VSQRT(w619);
     w499 = w499 / w619;
     w633 = (vd)((w506 != 0.0) & (vm)w615);
     w638 = (vd)((w600 != 0.0) & (vm)w601);
@@ -10242,7 +10256,7 @@ int panda_sphere_k5_run_qp_lanes(const double *const *arg, double *const *res)
     w473 = (vd)((w502 == 0.0) & (vm)one);
     w228 = (vd)((w502 != 0.0) & (vm)w9);
     w240 = w117 + w150;
-    for (l = 0; l < NL; ++l) w240[l] = sqrt(w240[l]);
+    w240 = VSQRT(w240);
     w399 = (vd)((w79 != 0.0) & (vm)w240);
     w586 = (vd)((w321 != 0.0) & (vm)w509);
     w399 = w399 + w586;
@@ -14124,8 +14138,8 @@ int panda_sphere_k5_run_qp_lanes(const double *const *arg, double *const *res)
     w8 = w629 * w629;
     w70 = w70 + w8;
     w93 = w93 / w70;
-    for (l = 0; l < NL; ++l) w8[l] = fmax(w93[l], w529[l]);
-    for (l = 0; l < NL; ++l) w509[l] = fmin(w8[l], w9[l]);
+    w8 = (vd)(((vm)w93 & (((w93 > w529) | (w529 != w529)))) | ((vm)w529 & ~(((w93 > w529) | (w529 != w529)))));
+    w509 = (vd)(((vm)w8 & (((w8 < w9) | (w9 != w9)))) | ((vm)w9 & ~(((w8 < w9) | (w9 != w9)))));
     w155 = w509 * w87;
     w174 = w174 + w155;
     w155 = w465 - w174;
@@ -14142,7 +14156,7 @@ int panda_sphere_k5_run_qp_lanes(const double *const *arg, double *const *res)
     w239 = w239 + w127;
     w127 = zero + 1.0000000000000001e-20;
     w239 = w239 + w127;
-    for (l = 0; l < NL; ++l) w239[l] = sqrt(w239[l]);
+    w239 = VSQRT(w239);
     w95 = zero + 0.013;
     w158 = w239 - w95;
     w64 = zero + 0.175;
@@ -14333,8 +14347,8 @@ int panda_sphere_k5_run_qp_lanes(const double *const *arg, double *const *res)
     w632 = w584 * w629;
     w228 = w228 + w632;
     w228 = w228 / w70;
-    for (l = 0; l < NL; ++l) w632[l] = fmax(w228[l], w529[l]);
-    for (l = 0; l < NL; ++l) w219[l] = fmin(w632[l], w9[l]);
+    w632 = (vd)(((vm)w228 & (((w228 > w529) | (w529 != w529)))) | ((vm)w529 & ~(((w228 > w529) | (w529 != w529)))));
+    w219 = (vd)(((vm)w632 & (((w632 < w9) | (w9 != w9)))) | ((vm)w9 & ~(((w632 < w9) | (w9 != w9)))));
     w226 = w219 * w87;
     w206 = w206 + w226;
     w226 = w465 - w206;
@@ -14350,7 +14364,7 @@ int panda_sphere_k5_run_qp_lanes(const double *const *arg, double *const *res)
     w575 = w18 * w18;
     w191 = w191 + w575;
     w191 = w191 + w127;
-    for (l = 0; l < NL; ++l) w191[l] = sqrt(w191[l]);
+    w191 = VSQRT(w191);
     w95 = w191 - w95;
     w95 = w95 - w64;
     w95 = w95 - w204;
@@ -14525,8 +14539,8 @@ int panda_sphere_k5_run_qp_lanes(const double *const *arg, double *const *res)
     w364 = w435 * w435;
     w307 = w307 + w364;
     w170 = w170 / w307;
-    for (l = 0; l < NL; ++l) w364[l] = fmax(w170[l], w529[l]);
-    for (l = 0; l < NL; ++l) w315[l] = fmin(w364[l], w9[l]);
+    w364 = (vd)(((vm)w170 & (((w170 > w529) | (w529 != w529)))) | ((vm)w529 & ~(((w170 > w529) | (w529 != w529)))));
+    w315 = (vd)(((vm)w364 & (((w364 < w9) | (w9 != w9)))) | ((vm)w9 & ~(((w364 < w9) | (w9 != w9)))));
     w384 = w315 * w176;
     w656 = w656 + w384;
     w384 = w465 - w656;
@@ -14542,7 +14556,7 @@ int panda_sphere_k5_run_qp_lanes(const double *const *arg, double *const *res)
     w666 = w316 * w316;
     w314 = w314 + w666;
     w314 = w314 + w127;
-    for (l = 0; l < NL; ++l) w314[l] = sqrt(w314[l]);
+    w314 = VSQRT(w314);
     w666 = zero + 0.045;
     w666 = w314 - w666;
     w666 = w666 - w64;
@@ -14732,8 +14746,8 @@ int panda_sphere_k5_run_qp_lanes(const double *const *arg, double *const *res)
     w395 = w636 * w636;
     w598 = w598 + w395;
     w148 = w148 / w598;
-    for (l = 0; l < NL; ++l) w395[l] = fmax(w148[l], w529[l]);
-    for (l = 0; l < NL; ++l) w398[l] = fmin(w395[l], w9[l]);
+    w395 = (vd)(((vm)w148 & (((w148 > w529) | (w529 != w529)))) | ((vm)w529 & ~(((w148 > w529) | (w529 != w529)))));
+    w398 = (vd)(((vm)w395 & (((w395 < w9) | (w9 != w9)))) | ((vm)w9 & ~(((w395 < w9) | (w9 != w9)))));
     w401 = w398 * w186;
     w231 = w231 + w401;
     w401 = w465 - w231;
@@ -14749,7 +14763,7 @@ int panda_sphere_k5_run_qp_lanes(const double *const *arg, double *const *res)
     w391 = w621 * w621;
     w660 = w660 + w391;
     w660 = w660 + w127;
-    for (l = 0; l < NL; ++l) w660[l] = sqrt(w660[l]);
+    w660 = VSQRT(w660);
     w417 = w660 - w417;
     w417 = w417 - w64;
     w417 = w417 - w204;
@@ -14951,8 +14965,8 @@ int panda_sphere_k5_run_qp_lanes(const double *const *arg, double *const *res)
     w353 = w135 * w135;
     w511 = w511 + w353;
     w17 = w17 / w511;
-    for (l = 0; l < NL; ++l) w353[l] = fmax(w17[l], w529[l]);
-    for (l = 0; l < NL; ++l) w457[l] = fmin(w353[l], w9[l]);
+    w353 = (vd)(((vm)w17 & (((w17 > w529) | (w529 != w529)))) | ((vm)w529 & ~(((w17 > w529) | (w529 != w529)))));
+    w457 = (vd)(((vm)w353 & (((w353 < w9) | (w9 != w9)))) | ((vm)w9 & ~(((w353 < w9) | (w9 != w9)))));
     w686 = w457 * w516;
     w230 = w230 + w686;
     w465 = w465 - w230;
@@ -14968,7 +14982,7 @@ int panda_sphere_k5_run_qp_lanes(const double *const *arg, double *const *res)
     w599 = w156 * w156;
     w686 = w686 + w599;
     w686 = w686 + w127;
-    for (l = 0; l < NL; ++l) w686[l] = sqrt(w686[l]);
+    w686 = VSQRT(w686);
     w127 = zero + 0.06;
     w127 = w686 - w127;
     w127 = w127 - w64;
@@ -22248,6 +22262,7 @@ int panda_sphere_k5_run_qp_lanes(const double *const *arg, double *const *res)
     w55 = w55 * w306;
     OUT(10, 0, w55);
     (void)one;
+    (void)sign;
     return 0;
 }
 

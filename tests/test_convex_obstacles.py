@@ -1,0 +1,178 @@
+"""Robot sphere/capsule against box, cylinder and ellipsoid obstacles without coal: values and
+normals against coal, convergence against many more iterations, penetration's sign and bound,
+and dd/dq on the Panda against central differences and the paper's witness formula."""
+
+from __future__ import annotations
+
+import json
+
+import casadi as ca
+import numpy as np
+import pytest
+
+import csqp.geometry.convex_obstacles as convex
+from csqp.geometry.coal_callback import distance_request
+from csqp.geometry.closed_form import witness
+from csqp.geometry.pairs import collision_pairs, pair_distance_jacobians_from_pairs, pair_distances_from_pairs
+from csqp.motion import pose_vector
+from csqp.robot import load_panda
+from csqp.scenario import load, resolve
+from csqp.shapes import Box, Capsule, Cylinder, Ellipsoid, Sphere, rpy_to_matrix
+from csqp.symbolic import SymbolicRobot
+from test_closed_form import _rotations, _rows
+from conftest import random_configurations
+
+ROBOT_SHAPES = {"capsule": Capsule(0.05, 0.3), "sphere": Sphere(0.06)}
+OBSTACLES = {
+    "box": Box((0.3, 0.1, 0.2)),
+    "slab": Box((1.0, 0.02, 0.5)),
+    "cylinder": Cylinder(0.1, 0.4),
+    "ellipsoid": Ellipsoid((0.15, 0.1, 0.075)),
+    "flat_ellipsoid": Ellipsoid((0.02, 0.3, 0.3)),
+    "long_ellipsoid": Ellipsoid((0.25, 0.1, 1.0)),
+}
+SAMPLES = 3000
+
+
+def _coal(shape_a, shape_b, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """coal's distances and normals with the solver's tight GJK request."""
+    import coal
+
+    geometry_a, geometry_b = shape_a.to_coal(), shape_b.to_coal()
+    distances, normals = np.empty(len(rows)), np.empty((len(rows), 3))
+    for i, row in enumerate(rows):
+        result = coal.DistanceResult()
+        tf_a = coal.Transform3s(row[3:12].reshape(3, 3, order="F"), row[0:3])
+        tf_b = coal.Transform3s(row[15:24].reshape(3, 3, order="F"), row[12:15])
+        coal.distance(geometry_a, tf_a, geometry_b, tf_b, distance_request(), result)
+        distances[i], normals[i] = result.min_distance, result.normal
+    return distances, normals
+
+
+def _witness_function(shape_a, shape_b) -> ca.Function:
+    x = ca.SX.sym("x", 24)
+    d, point_a, normal = witness(shape_a, x[0:3], ca.reshape(x[3:12], 3, 3), shape_b, x[12:15], ca.reshape(x[15:24], 3, 3))
+    return ca.Function("witness", [x], [d, point_a, normal])
+
+
+def _evaluate(function: ca.Function, rows: np.ndarray) -> list[np.ndarray]:
+    return [np.array(o) for o in function.map(rows.shape[0])(rows.T)]
+
+
+def _random_rows(seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return _rows(rng.uniform(-0.5, 0.5, (SAMPLES, 3)), _rotations(rng, SAMPLES), np.zeros((SAMPLES, 3)), _rotations(rng, SAMPLES))
+
+
+@pytest.fixture
+def converged(monkeypatch):
+    """The same forms with five times the iterations: the fixed counts must already be converged."""
+
+    def build(shape_a, shape_b):
+        with monkeypatch.context() as patch:
+            patch.setattr(convex, "SEGMENT_STEPS", {kind: (5 * n, every) for kind, (n, every) in convex.SEGMENT_STEPS.items()})
+            patch.setattr(convex, "ELLIPSOID_STEPS", 5 * convex.ELLIPSOID_STEPS)
+            patch.setattr(convex, "ELLIPSOID_POLISH", 5 * convex.ELLIPSOID_POLISH)
+            return _witness_function(shape_a, shape_b)
+
+    return build
+
+
+@pytest.mark.parametrize("robot_shape", ROBOT_SHAPES)
+@pytest.mark.parametrize("obstacle", OBSTACLES)
+def test_values_and_normals_match_coal_when_separated(robot_shape, obstacle, converged):
+    shape_a, shape_b = ROBOT_SHAPES[robot_shape], OBSTACLES[obstacle]
+    rows = _random_rows(len(robot_shape) * 31 + len(obstacle))
+    d, point_a, normal = _evaluate(_witness_function(shape_a, shape_b), rows)
+    d_ref, _, normal_ref = _evaluate(converged(shape_a, shape_b), rows)
+    d_coal, normal_coal = _coal(shape_a, shape_b, rows)
+    d, d_ref = d.ravel(), d_ref.ravel()
+    separated = d_coal > 1e-3
+    assert separated.sum() > SAMPLES / 4
+    np.testing.assert_allclose(d[separated], d_ref[separated], rtol=0, atol=2e-8)  # converged
+    # the normal is ill-conditioned where phi is flat along the segment (module docstring)
+    np.testing.assert_allclose(normal[:, separated], normal_ref[:, separated], rtol=0, atol=1e-3)
+    if isinstance(shape_b, Ellipsoid):
+        # coal's GJK stops up to ~2e-6 below the true distance on curved shapes (checked against a
+        # bisection of the closest-point equation); ours is the true value
+        assert np.all(d[separated] >= d_coal[separated] - 1e-10)
+        assert np.all(d[separated] <= d_coal[separated] + 5e-6)
+    else:  # coal is exact on boxes and cylinders
+        np.testing.assert_allclose(d[separated], d_coal[separated], rtol=0, atol=2e-8)
+    assert np.median(np.abs(normal[:, separated].T - normal_coal[separated])) < 1e-6
+    np.testing.assert_allclose(np.linalg.norm(normal[:, separated], axis=0), 1.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("obstacle", OBSTACLES)
+def test_penetration_has_coals_sign_and_never_undercuts_its_depth(obstacle):
+    shape_a, shape_b = ROBOT_SHAPES["capsule"], OBSTACLES[obstacle]
+    rng = np.random.default_rng(7)
+    rows = _rows(rng.uniform(-0.15, 0.15, (SAMPLES, 3)), _rotations(rng, SAMPLES), np.zeros((SAMPLES, 3)), _rotations(rng, SAMPLES))
+    d = _evaluate(_witness_function(shape_a, shape_b), rows)[0].ravel()
+    d_coal, _ = _coal(shape_a, shape_b, rows)
+    assert np.isfinite(d).all()
+    clear = np.abs(d_coal) > 1e-6
+    assert (d_coal < 0).sum() > SAMPLES / 4
+    np.testing.assert_array_equal(d[clear] < 0, d_coal[clear] < 0)
+    # the deepest segment point's depth, not EPA's translation (EPA itself is ~1e-6 off here)
+    assert np.all(d >= d_coal - 1e-5)
+
+
+def test_degenerate_poses_stay_finite():
+    """Segment through the centre, along an axis, parallel to a face, the point at the centre."""
+    eye = np.eye(3).ravel(order="F")
+    for shape_b in OBSTACLES.values():
+        f = _witness_function(ROBOT_SHAPES["capsule"], shape_b)
+        g = _witness_function(ROBOT_SHAPES["sphere"], shape_b)
+        for position in ([0, 0, 0], [0.3, 0, 0], [0, 0.3, 0], [0, 0, 0.6], [0.5, 0.5, 0.5]):
+            row = np.concatenate([position, eye, np.zeros(3), eye])
+            for function in (f, g):
+                assert all(np.isfinite(np.array(v)).all() for v in function(row)), (shape_b, position)
+
+
+def _obstacle_scenario(tmp_path):
+    """panda_sphere with its table sphere a box, and a cylinder and an ellipsoid near the path."""
+    data = json.loads(resolve("panda_sphere").read_text())
+    data["name"] = "panda_primitives_test"
+    data["obstacles"] = [
+        {"name": "box", "type": "box", "center": [0.5, 0.0, 0.1], "size": [0.3, 0.3, 0.2], "rpy": [0.1, 0.2, 0.3]},
+        {"name": "cylinder", "type": "cylinder", "center": [0.4, 0.3, 0.5], "radius": 0.05, "length": 0.4, "rpy": [0.5, 0, 0]},
+        {"name": "ellipsoid", "type": "ellipsoid", "center": [0.3, -0.3, 0.6], "radii": [0.1, 0.05, 0.15], "rpy": [0, 0.4, 0.2]},
+    ]
+    data["variants"] = {}
+    pairs = 3 * len(data["robot_capsules"])
+    data["collision_pairs"].update(default_K=pairs, max_K=pairs)
+    path = tmp_path / "primitives.json"
+    path.write_text(json.dumps(data, indent=1))
+    return load(path)
+
+
+@pytest.fixture(scope="module")
+def primitives(tmp_path_factory):
+    return _obstacle_scenario(tmp_path_factory.mktemp("primitives"))
+
+
+def test_panda_jacobian_matches_central_differences_and_coal(primitives):
+    scenario = primitives
+    robot = load_panda(scenario)
+    symbolic = SymbolicRobot(robot)
+    pairs = collision_pairs(robot, scenario, None, "auto")
+    assert {pair.backend for pair in pairs} == {"closed_form"}
+    n_obstacles = len(scenario.obstacles)
+    jacobians = pair_distance_jacobians_from_pairs(symbolic, pairs, n_obstacles)
+    distances = pair_distances_from_pairs(symbolic, pairs, n_obstacles)
+    coal_distances = pair_distances_from_pairs(symbolic, collision_pairs(robot, scenario, None, "coal"), n_obstacles)
+    p = np.concatenate([pose_vector(o.center, rpy_to_matrix(o.rpy)) for o in scenario.obstacles])
+    rng = np.random.default_rng(2)
+    h = 1e-6
+    for q in random_configurations(robot, rng, 12):
+        d, D = (np.array(v) for v in jacobians(q, p))
+        np.testing.assert_allclose(d, np.array(distances(q, p)), rtol=0, atol=1e-14)
+        d_coal = np.array(coal_distances(q, p)).ravel()
+        separated = d_coal > 1e-3
+        np.testing.assert_allclose(d.ravel()[separated], d_coal[separated], rtol=0, atol=5e-6)
+        numeric = np.column_stack([(np.array(distances(q + h * e, p)) - np.array(distances(q - h * e, p))).ravel() / (2 * h) for e in np.eye(robot.nq)])
+        # separated pairs: the distance is C1 there. Inside a box or cylinder the segment's deepest
+        # point sits on a kink of sd_B (two faces tie), and dd/dq is one face's one-sided derivative
+        np.testing.assert_allclose(D[separated], numeric[separated], rtol=0, atol=1e-6)
+        assert np.isfinite(D).all()
