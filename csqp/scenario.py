@@ -18,7 +18,7 @@ import numpy as np
 
 from csqp.shapes import Box, Capsule, ConvexMesh, Cylinder, Ellipsoid, Shape, Sphere
 
-BUNDLED = {"panda_sphere": "panda_sphere.json"}
+BUNDLED = {name: f"{name}.json" for name in ("panda_sphere", "colmpc_scene1", "colmpc_scene2", "colmpc_scene3")}
 DEFAULT_SCENARIO = "panda_sphere"
 
 

@@ -1,9 +1,11 @@
 #!/usr/bin/env python
 """Generated-solver cost with box, cylinder and ellipsoid obstacles against the same scene with spheres.
 
-Each sphere obstacle of the scenario is replaced, in turn, by a shape that its sphere encloses
-(a cube, a cylinder and an ellipsoid touching the sphere from inside), so the sphere row is the
-"enclosing sphere" scene of every other row. Every shape runs the same closed loop (same variant,
+Shapes (`--shapes`, each optionally `@coal` to force coal's external): `scene` is the scenario as
+it is; `sphere` turns every obstacle into its enclosing sphere (spheres stay); `box`, `cylinder`,
+`ellipsoid` replace each sphere by that shape inscribed in it (a cube, a cylinder and an ellipsoid
+touching the sphere from inside). So the `sphere` row is the enclosing-sphere scene of every other
+row, for the default scene (spheres) as for colmpc's (ellipsoids). Every shape runs the same closed loop (same variant,
 K, safety form, profile, 1 kHz simulator) through the generated C solver, with the iterative
 SX distance forms (`closed_form`) and with coal through its external (`coal`). Runs interleave
 (pass -> shape) and step times are minima over passes. Reported per shape: solve time per MPC
@@ -39,12 +41,31 @@ from csqp.robot import load_panda  # noqa: E402
 from csqp.scenario import DEFAULT_SCENARIO, load, resolve  # noqa: E402
 
 
-def inscribed(obstacle: dict, kind: str) -> dict:
-    """The obstacle with its sphere replaced by a `kind` that the sphere encloses (touching it)."""
-    r = float(obstacle["radius"])
-    out = {k: v for k, v in obstacle.items() if k != "radius"}
+def enclosing_sphere(obstacle: dict) -> dict:
+    """The smallest sphere about the obstacle's centre that contains it."""
+    kind = obstacle["type"]
     if kind == "sphere":
         return obstacle
+    if kind == "box":
+        radius = 0.5 * math.sqrt(sum(e * e for e in obstacle["size"]))
+    elif kind == "cylinder":
+        radius = math.hypot(obstacle["radius"], 0.5 * obstacle["length"])
+    elif kind == "ellipsoid":
+        radius = max(obstacle["radii"])
+    elif kind == "capsule":
+        radius = obstacle["radius"] + 0.5 * obstacle["length"]
+    else:
+        raise ValueError(f"no enclosing sphere for a {kind}")
+    keep = {k: v for k, v in obstacle.items() if k in ("name", "center", "motion")}
+    return {**keep, "type": "sphere", "radius": radius}
+
+
+def inscribed(obstacle: dict, kind: str) -> dict:
+    """The sphere obstacle replaced by a `kind` that the sphere encloses (touching it)."""
+    if obstacle["type"] != "sphere":
+        return obstacle
+    r = float(obstacle["radius"])
+    out = {k: v for k, v in obstacle.items() if k != "radius"}
     if kind == "box":  # a cube whose corners touch the sphere
         out.update(type="box", size=[2 * r / math.sqrt(3)] * 3)
     elif kind == "cylinder":  # radius = half length: the rims touch the sphere
@@ -60,7 +81,10 @@ def inscribed(obstacle: dict, kind: str) -> dict:
 def shape_scenario(base: Path, kind: str, directory: Path) -> Path:
     data = json.loads(base.read_text())
     data["name"] = f"{data['name']}_{kind}"
-    data["obstacles"] = [inscribed(o, kind) if o["type"] == "sphere" else o for o in data["obstacles"]]
+    if kind == "sphere":
+        data["obstacles"] = [enclosing_sphere(o) for o in data["obstacles"]]
+    elif kind != "scene":
+        data["obstacles"] = [inscribed(o, kind) for o in data["obstacles"]]
     path = directory / f"{data['name']}.json"
     path.write_text(json.dumps(data, indent=1))
     return path

@@ -118,6 +118,38 @@ def test_penetration_has_coals_sign_and_never_undercuts_its_depth(obstacle):
     assert np.all(d >= d_coal - 1e-5)
 
 
+def _dense_point_sd(shape_b, points: np.ndarray) -> np.ndarray:
+    """Exact signed distances of points (n, 3) in the obstacle's frame, for the box and the cylinder."""
+    if isinstance(shape_b, Box):
+        excess = np.abs(points) - 0.5 * np.asarray(shape_b.size)
+    else:
+        rho = np.hypot(points[:, 0], points[:, 1])
+        excess = np.stack([rho - shape_b.radius, np.abs(points[:, 2]) - 0.5 * shape_b.length], axis=1)
+    return np.linalg.norm(np.maximum(excess, 0), axis=1) + np.minimum(excess.max(axis=1), 0)
+
+
+@pytest.mark.parametrize("obstacle", ["box", "slab", "cylinder"])
+def test_segment_minimum_matches_a_dense_search_also_when_penetrating(obstacle):
+    """min over the segment of sd_B, against 4001 points per segment: exact when separated, and
+    the deepest point inside the obstacle to 1e-4 m (there sd_B is a maximum of faces, phi' a
+    step function, and the search's bisections bound its error)."""
+    shape_a, shape_b = ROBOT_SHAPES["capsule"], OBSTACLES[obstacle]
+    rng = np.random.default_rng(11)
+    count = 400
+    rows = _rows(rng.uniform(-0.3, 0.3, (count, 3)), _rotations(rng, count), np.zeros((count, 3)), np.tile(np.eye(3), (count, 1, 1)))
+    d = _evaluate(_witness_function(shape_a, shape_b), rows)[0].ravel()
+    s = np.linspace(0.0, 1.0, 4001)
+    for row, value in zip(rows, d):
+        axis = shape_a.length * row[3:12].reshape(3, 3, order="F")[:, 2]
+        points = row[0:3] - 0.5 * axis + s[:, None] * axis
+        dense = _dense_point_sd(shape_b, points).min() - shape_a.radius
+        grid = 1e-4  # the grid's own error: slope <= 1 times half a grid step of the 0.3 m segment
+        if dense > 0:
+            assert dense - grid <= value <= dense + 1e-9, (row, value, dense)
+        else:
+            assert dense - grid <= value <= dense + 1e-4, (row, value, dense)
+
+
 def test_degenerate_poses_stay_finite():
     """Segment through the centre, along an axis, parallel to a face, the point at the centre."""
     eye = np.eye(3).ravel(order="F")

@@ -59,24 +59,24 @@ def obstacle_supported(shape_b: Shape) -> bool:
 def witness(shape_a: Sphere | Capsule, pos_a, rot_a, shape_b: Box | Cylinder | Ellipsoid, pos_b, rot_b):
     """(d, point_a, n): the signed distance, the closest point of A's core (world) and the unit
     normal from A to B, for a robot sphere/capsule A and an obstacle B."""
-    point_sd = _point_distance(shape_b)
+    obstacle = _point_distance(shape_b)
     local = rot_b.T @ (pos_a - pos_b)
     state = None
     if isinstance(shape_a, Capsule) and shape_a.length > 0:
         axis = shape_a.length * (rot_b.T @ rot_a[:, 2])
         start = local - 0.5 * axis
-        s, state = _segment_minimiser(point_sd, start, axis, *SEGMENT_STEPS[type(shape_b)])
+        s, state = _segment_minimiser(obstacle, start, axis, *SEGMENT_STEPS[type(shape_b)])
         local = start + s * axis
-    value, gradient, _ = point_sd(local, state, polish=True)
+    value, gradient = obstacle.full(local, state)
     return value - shape_a.radius, pos_b + rot_b @ local, -(rot_b @ gradient)
 
 
-def _segment_minimiser(point_sd, origin, axis, steps: int, bisect_every: int):
+def _segment_minimiser(obstacle, origin, axis, steps: int, bisect_every: int):
     """(s*, state): argmin over s in [0, 1] of sd_B(origin + s axis), the sign change of phi'(s),
-    and the point distance's warm state there."""
-    _, g0, t_state = point_sd(origin, None)
-    _, g1, _ = point_sd(origin + axis, None)
-    f_lo, f_hi = ca.dot(g0, axis), ca.dot(g1, axis)
+    and the point distance's warm state there. Only the slope phi' is evaluated on the way."""
+    start_slope, state = obstacle.slope(origin, axis, None)
+    end_slope, _ = obstacle.slope(origin + axis, axis, None)
+    f_lo, f_hi = start_slope, end_slope
     lo, hi = ca.SX(0), ca.SX(1)
     kept = ca.SX(0)  # +1: hi was kept by the last step, -1: lo was kept (Illinois halving)
     for step in range(steps):
@@ -86,8 +86,7 @@ def _segment_minimiser(point_sd, origin, axis, steps: int, bisect_every: int):
             gap = f_hi - f_lo
             s = ca.if_else(gap > _TINY, (lo * f_hi - hi * f_lo) / ca.fmax(gap, _TINY), 0.5 * (lo + hi))
             s = ca.fmin(ca.fmax(s, lo), hi)
-        _, g, t_state = point_sd(origin + s * axis, t_state)
-        f = ca.dot(g, axis)
+        f, state = obstacle.slope(origin + s * axis, axis, state)
         right = f > 0  # the minimiser is left of s
         f_lo_new = ca.if_else(right, ca.if_else(kept < 0, 0.5 * f_lo, f_lo), f)
         f_hi_new = ca.if_else(right, f, ca.if_else(kept > 0, 0.5 * f_hi, f_hi))
@@ -95,79 +94,131 @@ def _segment_minimiser(point_sd, origin, axis, steps: int, bisect_every: int):
         lo, hi = ca.if_else(right, lo, s), ca.if_else(right, s, hi)
         f_lo, f_hi = f_lo_new, f_hi_new
     interior = ca.fmin(ca.fmax((lo * f_hi - hi * f_lo) / ca.fmax(f_hi - f_lo, _TINY), lo), hi)
-    start_slope, end_slope = ca.dot(g0, axis), ca.dot(g1, axis)
-    return ca.if_else(start_slope >= 0, 0, ca.if_else(end_slope <= 0, 1, interior)), t_state
+    return ca.if_else(start_slope >= 0, 0, ca.if_else(end_slope <= 0, 1, interior)), state
+
+
+class _Box:
+    """sd(y) = |y - clamp(y)| outside, max_i (|y_i| - h_i) inside (exact)."""
+
+    def __init__(self, shape: Box):
+        self.half = [0.5 * float(e) for e in shape.size]
+
+    def _parts(self, y):
+        excess = [ca.fabs(y[i]) - self.half[i] for i in range(3)]
+        offset = [y[i] - ca.fmin(ca.fmax(y[i], -self.half[i]), self.half[i]) for i in range(3)]
+        largest = ca.fmax(excess[0], ca.fmax(excess[1], excess[2]))
+        return excess, offset, largest
+
+    @staticmethod
+    def _face(excess, largest, candidates):
+        """The candidate of the face with the largest excess (the nearest face from inside)."""
+        return ca.if_else(excess[0] >= largest, candidates[0], ca.if_else(excess[1] >= largest, candidates[1], candidates[2]))
+
+    def slope(self, y, u, state):
+        excess, offset, largest = self._parts(y)
+        norm = ca.sqrt(ca.fmax(offset[0] * offset[0] + offset[1] * offset[1] + offset[2] * offset[2], _TINY * _TINY))
+        outside = (offset[0] * u[0] + offset[1] * u[1] + offset[2] * u[2]) / norm
+        inside = self._face(excess, largest, [u[i] * ca.copysign(1, y[i]) for i in range(3)])
+        return ca.if_else(largest > 0, outside, inside), state
+
+    def full(self, y, state):
+        excess, offset, largest = self._parts(y)
+        offset = ca.vertcat(*offset)
+        norm = ca.sqrt(ca.fmax(ca.dot(offset, offset), _TINY * _TINY))
+        axes = [ca.copysign(1, y[i]) * ca.DM.eye(3)[:, i] for i in range(3)]
+        inside = ca.vertcat(*[self._face(excess, largest, [axes[k][i] for k in range(3)]) for i in range(3)])
+        outside = largest > 0
+        return ca.if_else(outside, norm, largest), ca.if_else(outside, offset / norm, inside)
+
+
+class _Cylinder:
+    """Radial and axial extents: the box's rule on (rho - R, |z| - h), exact."""
+
+    def __init__(self, shape: Cylinder):
+        self.radius, self.half_length = float(shape.radius), 0.5 * float(shape.length)
+
+    def _parts(self, y):
+        rho = ca.sqrt(y[0] * y[0] + y[1] * y[1] + _TINY * _TINY)
+        radial, axial = rho - self.radius, ca.fabs(y[2]) - self.half_length
+        off_r, off_z = ca.fmax(radial, 0), ca.fmax(axial, 0)
+        norm = ca.sqrt(ca.fmax(off_r * off_r + off_z * off_z, _TINY * _TINY))
+        return rho, radial, axial, off_r, off_z, norm
+
+    def slope(self, y, u, state):
+        rho, radial, axial, off_r, off_z, norm = self._parts(y)
+        radial_slope = (y[0] * u[0] + y[1] * u[1]) / rho
+        axial_slope = u[2] * ca.copysign(1, y[2])
+        outside = (off_r * radial_slope + off_z * axial_slope) / norm
+        inside = ca.if_else(radial >= axial, radial_slope, axial_slope)
+        return ca.if_else(ca.fmax(radial, axial) > 0, outside, inside), state
+
+    def full(self, y, state):
+        rho, radial, axial, off_r, off_z, norm = self._parts(y)
+        radial_dir = ca.vertcat(y[0] / rho, y[1] / rho, 0)
+        axial_dir = ca.vertcat(0, 0, ca.copysign(1, y[2]))
+        largest = ca.fmax(radial, axial)
+        outside = largest > 0
+        gradient = ca.if_else(outside, (off_r * radial_dir + off_z * axial_dir) / norm, ca.if_else(radial >= axial, radial_dir, axial_dir))
+        return ca.if_else(outside, norm, largest), gradient
+
+
+class _Ellipsoid:
+    """Closest-point Newton on H(t) = 1 outside, the scaled-norm bound inside (module docstring)."""
+
+    def __init__(self, shape: Ellipsoid):
+        self.radii = [float(r) for r in shape.radii]
+        self.a2 = [r * r for r in self.radii]
+
+    def _closest(self, y, t, steps: int):
+        """(closest surface point, t) after `steps` Newton steps on H from max(t, lower bound).
+
+        With T = sum_i (a_i z_i / (t + a_i^2))^2 and S = sum_i (...)^2 / (t + a_i^2), H = T^(-1/2)
+        and the Newton step on H - 1 is (1 - sqrt(T)) T / S: one division for the three
+        reciprocals (through their product), one for the step, one square root."""
+        radii, a2 = self.radii, self.a2
+        z = [ca.fabs(y[i]) for i in range(3)]
+        # root >= a_k |y_k| - a_k^2 for each k (that term alone reaches 1 there), and > 0 outside
+        lower = ca.fmax(0, ca.fmax(radii[0] * z[0] - a2[0], ca.fmax(radii[1] * z[1] - a2[1], radii[2] * z[2] - a2[2])))
+        t = lower if t is None else ca.fmax(t, lower)
+        az = [radii[i] * z[i] for i in range(3)]
+        for _ in range(steps):
+            d = [t + a2[i] for i in range(3)]
+            pair = d[1] * d[2]
+            reciprocal = 1 / (d[0] * pair)
+            inv = [pair * reciprocal, d[0] * d[2] * reciprocal, d[0] * d[1] * reciprocal]
+            terms = [(az[i] * inv[i]) ** 2 for i in range(3)]
+            total = terms[0] + terms[1] + terms[2]
+            weighted = terms[0] * inv[0] + terms[1] * inv[1] + terms[2] * inv[2]
+            t = ca.fmax(t - (1 - ca.sqrt(total)) * total / ca.fmax(weighted, _TINY), lower)
+        return ca.vertcat(*[a2[i] * y[i] / (t + a2[i]) for i in range(3)]), t
+
+    def _inside(self, y):
+        """(a_min (|y/a| - 1), its gradient) and whether y is outside."""
+        scaled = ca.sqrt(sum((y[i] / self.radii[i]) ** 2 for i in range(3)))
+        a_min = min(self.radii)
+        gradient = a_min * ca.vertcat(*[y[i] / self.a2[i] for i in range(3)]) / ca.fmax(scaled, _TINY)  # norm <= 1
+        return a_min * (scaled - 1), gradient, scaled > 1
+
+    def slope(self, y, u, state):
+        closest, state = self._closest(y, state, ELLIPSOID_STEPS)
+        offset = y - closest
+        outside_slope = ca.dot(offset, u) / ca.sqrt(ca.fmax(ca.dot(offset, offset), _TINY * _TINY))
+        _, inside_gradient, outside = self._inside(y)
+        return ca.if_else(outside, outside_slope, ca.dot(inside_gradient, u)), state
+
+    def full(self, y, state):
+        closest, _ = self._closest(y, state, ELLIPSOID_POLISH)
+        offset = y - closest
+        distance = ca.sqrt(ca.fmax(ca.dot(offset, offset), _TINY * _TINY))
+        inside_value, inside_gradient, outside = self._inside(y)
+        return ca.if_else(outside, distance, inside_value), ca.if_else(outside, offset / distance, inside_gradient)
 
 
 def _point_distance(shape_b: Shape):
-    """sd(y, state, polish) -> (value, unit gradient, state) in B's frame; state is the
-    ellipsoid's Newton variable carried between calls (None elsewhere)."""
-    if isinstance(shape_b, Box):
-        half = [0.5 * float(e) for e in shape_b.size]
-        return lambda y, state, polish=False: (*_box(y, half), None)
-    if isinstance(shape_b, Cylinder):
-        return lambda y, state, polish=False: (*_cylinder(y, float(shape_b.radius), 0.5 * float(shape_b.length)), None)
-    if isinstance(shape_b, Ellipsoid):
-        radii = [float(r) for r in shape_b.radii]
-        return lambda y, state, polish=False: _ellipsoid(y, radii, state, ELLIPSOID_POLISH if polish else ELLIPSOID_STEPS)
+    """The obstacle's point distance: slope(y, u, state) -> (grad sd . u, state) for the segment
+    search, full(y, state) -> (sd, grad sd) at its end; state is the ellipsoid's warm Newton
+    variable (None elsewhere)."""
+    for kind, model in ((Box, _Box), (Cylinder, _Cylinder), (Ellipsoid, _Ellipsoid)):
+        if isinstance(shape_b, kind):
+            return model(shape_b)
     raise TypeError(f"no iterative distance for {type(shape_b).__name__}")
-
-
-def _sign(x):
-    return ca.if_else(x < 0, -1, 1)
-
-
-def _outside_inside(excess: list, unit_dirs: list):
-    """Combine per-extent excesses e_i (>0 outside along direction i) into sd and its gradient:
-    outside |max(e, 0)| along the clamped offsets, inside the largest (least negative) e_i."""
-    clipped = [ca.fmax(e, 0) for e in excess]
-    outside_norm = ca.sqrt(sum(c * c for c in clipped))
-    largest = excess[0]
-    for e in excess[1:]:
-        largest = ca.fmax(largest, e)
-    grad_out = sum((c * u for c, u in zip(clipped, unit_dirs)), ca.SX.zeros(3, 1)) / ca.fmax(outside_norm, _TINY)
-    grad_in = unit_dirs[-1]
-    for e, u in zip(reversed(excess[:-1]), reversed(unit_dirs[:-1])):
-        grad_in = ca.if_else(e >= largest, u, grad_in)
-    outside = largest > 0
-    return ca.if_else(outside, outside_norm, largest), ca.if_else(outside, grad_out, grad_in)
-
-
-def _box(y, half: list[float]):
-    excess = [ca.fabs(y[i]) - half[i] for i in range(3)]
-    dirs = [_sign(y[i]) * ca.DM.eye(3)[:, i] for i in range(3)]
-    return _outside_inside(excess, [ca.SX(d) for d in dirs])
-
-
-def _cylinder(y, radius: float, half_length: float):
-    rho = ca.sqrt(y[0] * y[0] + y[1] * y[1] + _TINY * _TINY)
-    radial = ca.vertcat(y[0] / rho, y[1] / rho, 0)
-    axial = ca.vertcat(0, 0, _sign(y[2]))
-    return _outside_inside([rho - radius, ca.fabs(y[2]) - half_length], [radial, axial])
-
-
-def _ellipsoid(y, radii: list[float], t, steps: int):
-    """Closest-point Newton on H(t) = 1 outside, the scaled-norm bound inside (module docstring)."""
-    a2 = [r * r for r in radii]
-    z = [ca.fabs(y[i]) for i in range(3)]
-    scaled = ca.sqrt(sum((z[i] / radii[i]) ** 2 for i in range(3)))
-    # root >= a_k |y_k| - a_k^2 for each k (one term of the sum alone reaches 1 there), and > 0 outside
-    lower = ca.fmax(0, ca.fmax(radii[0] * z[0] - a2[0], ca.fmax(radii[1] * z[1] - a2[1], radii[2] * z[2] - a2[2])))
-    t = lower if t is None else ca.fmax(t, lower)
-    for _ in range(steps):
-        inv = [1 / (t + a2[i]) for i in range(3)]
-        terms = [(radii[i] * z[i] * inv[i]) ** 2 for i in range(3)]
-        total = ca.fmax(terms[0] + terms[1] + terms[2], _TINY)
-        slope_sum = terms[0] * inv[0] + terms[1] * inv[1] + terms[2] * inv[2]
-        h = 1 / ca.sqrt(total)
-        t = ca.fmax(t - (h - 1) / ca.fmax(h * slope_sum / total, _TINY), lower)
-    closest = ca.vertcat(*[a2[i] * y[i] / (t + a2[i]) for i in range(3)])
-    offset = y - closest
-    distance = ca.sqrt(ca.dot(offset, offset))
-    grad_out = offset / ca.fmax(distance, _TINY)
-    a_min = min(radii)
-    inward = ca.vertcat(*[y[i] / a2[i] for i in range(3)])
-    grad_in = a_min * inward / ca.fmax(scaled, _TINY)  # the bound's own gradient, of norm <= 1
-    outside = scaled > 1
-    value = ca.if_else(outside, distance, a_min * (scaled - 1))
-    return value, ca.if_else(outside, grad_out, grad_in), t
