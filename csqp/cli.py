@@ -34,7 +34,8 @@ def _print_summary(summary: dict, out: Path) -> None:
     latency = " (feedback latency: the preparation between steps is not included)" if summary["configuration"].get("prepare_ahead") else ""
     print(f"  solve time ms: mean {timing.get('mean', float('nan')):.2f}  p50 {timing.get('p50', float('nan')):.2f}  "
           f"p99 {timing.get('p99', float('nan')):.2f}  max {timing.get('max', float('nan')):.2f}{latency}")
-    print(f"  statuses: {summary['status_counts']}  fallbacks: {summary['configuration']['fallbacks']}")
+    print(f"  statuses: {summary['status_counts']}  fallbacks: {summary['configuration']['fallbacks']}  "
+          f"torque clipped to the effort limits: {summary['configuration']['saturated_samples']} samples")
     if summary.get("first_interval"):
         plan = summary["first_interval"]
         if plan["max_shortfall_m"] <= 0:

@@ -121,6 +121,7 @@ def run(request: SimulationRequest, progress=stderr_progress, solver_factory: So
         "scenario": scenario.name, "variant": request.variant, "solver": request.solver, "pairs": len(pairs),
         "eps": eps, "profile": profile, "penalty": request.penalty, "time_budget": budget, "latency": request.latency,
         "feedback": request.feedback, "prepare_ahead": request.prepare_ahead, "fallbacks": controller.fallbacks,
+        "saturated_samples": controller.saturated_samples,
         "safety": request.safety, "safety_samples": request.safety_samples, "predictor": request.predictor,
         "lookahead": request.lookahead, "robust_margin": request.robust_margin,
     }  # fmt: skip

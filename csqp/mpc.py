@@ -78,6 +78,7 @@ class MpcController:
     plan: Result | None = None
     plan_age: int = 0  # MPC periods since `plan` was computed
     fallbacks: dict[str, int] = field(default_factory=lambda: {"previous_plan": 0, "gravity_hold": 0})
+    saturated_samples: int = 0  # plant samples whose torque was clipped to the effort limits
     gain: np.ndarray | None = None  # (nu, nx) feedback of the current plan, None when holding
     # obstacle poses over the horizon from the measured ones; default: held as measured
     predictor: ObstaclePredictor = field(default_factory=StaticPredictor)
@@ -181,13 +182,17 @@ class MpcController:
 
     def torque(self, tau: np.ndarray, x: np.ndarray, elapsed: float, law: FeedbackLaw | None) -> np.ndarray:
         """The torque at `elapsed` s after the measurement its plan started from: tau + K (x -
-        x_plan(elapsed)) with the plan's law (feedback_law() when it was computed), clipped to the
-        effort limits; tau itself without one."""
-        if law is None:
-            return tau
-        nq = self.ocp.nq
-        acceleration = (law.x1[nq:] - law.x0[nq:]) / self.ocp.dt  # the plan's first interval, as the plant moves
-        nominal = np.concatenate([law.x0[:nq] + elapsed * law.x0[nq:] + 0.5 * elapsed**2 * acceleration,
-                                  law.x0[nq:] + elapsed * acceleration])  # fmt: skip
+        x_plan(elapsed)) with the plan's law (feedback_law() when it was computed), tau itself
+        without one; clipped to the effort limits either way, as the robot's torque interface
+        would (a plan from inside an obstacle can ask for 1e5 N m; clipped samples are counted)."""
         limit = self.ocp.robot.effort_limit
-        return np.clip(tau + law.gain @ (x - nominal), -limit, limit)
+        if law is not None:
+            nq = self.ocp.nq
+            acceleration = (law.x1[nq:] - law.x0[nq:]) / self.ocp.dt  # the plan's first interval, as the plant moves
+            nominal = np.concatenate([law.x0[:nq] + elapsed * law.x0[nq:] + 0.5 * elapsed**2 * acceleration,
+                                      law.x0[nq:] + elapsed * acceleration])  # fmt: skip
+            tau = tau + law.gain @ (x - nominal)
+        clipped = np.clip(tau, -limit, limit)
+        if np.any(clipped != tau):
+            self.saturated_samples += 1
+        return clipped

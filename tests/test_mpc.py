@@ -205,6 +205,23 @@ def test_feedback_corrects_the_deviation_from_the_plan_and_respects_the_limits(s
     np.testing.assert_array_equal(controller.torque(held, on_plan + dx, elapsed, controller.feedback_law()), held)
 
 
+def test_a_plan_beyond_the_effort_limits_is_applied_saturated_and_counted(scenario, ocp_k2):
+    """From deep inside an obstacle a plan can ask for 1e5 N m (the simulator then diverged): the
+    applied torque is clipped to the limits, as the robot's torque interface would, and counted."""
+    x0 = np.concatenate([scenario.q0, np.zeros(7)])
+    limit = ocp_k2.robot.effort_limit
+    us = np.tile(1e5 * np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0, 0.0]), (20, 1))
+    plan = Result(np.tile(x0, (21, 1)), us, Status.MAX_ITER, 10, 100, np.nan, 0.0, 1.0)
+    controller = MpcController(ocp_k2, _GainSolver(plan, np.zeros((7, 14))), max_iter=1)
+    tau, _ = controller.step(0.0, x0, np.zeros((4, 12)))
+    applied = controller.torque(tau, x0, 0.001, controller.feedback_law())
+    np.testing.assert_array_equal(applied, np.clip(us[0], -limit, limit))
+    assert controller.saturated_samples == 1
+    within = 0.5 * limit
+    np.testing.assert_array_equal(controller.torque(within, x0, 0.002, None), within)
+    assert controller.saturated_samples == 1
+
+
 def test_simulate_with_feedback_logs_torques_that_vary_between_updates(tmp_path):
     request = SimulationRequest(scenario="panda_sphere", K=5, duration=0.1, out=tmp_path, animation=False, feedback=True)
     summary = simulate(request, progress=None)
