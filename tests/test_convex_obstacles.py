@@ -8,6 +8,7 @@ import json
 
 import casadi as ca
 import numpy as np
+import pinocchio as pin
 import pytest
 
 import csqp.geometry.convex_obstacles as convex
@@ -162,10 +163,13 @@ def test_degenerate_poses_stay_finite():
                 assert all(np.isfinite(np.array(v)).all() for v in function(row)), (shape_b, position)
 
 
-def _obstacle_scenario(tmp_path):
-    """panda_sphere with its table sphere a box, and a cylinder and an ellipsoid near the path."""
+def _obstacle_scenario(tmp_path, capsules: int | None = None):
+    """panda_sphere with its table sphere a box, and a cylinder and an ellipsoid near the path
+    (optionally only the first `capsules` robot capsules)."""
     data = json.loads(resolve("panda_sphere").read_text())
     data["name"] = "panda_primitives_test"
+    if capsules is not None:
+        data["robot_capsules"] = data["robot_capsules"][:capsules]
     data["obstacles"] = [
         {"name": "box", "type": "box", "center": [0.5, 0.0, 0.1], "size": [0.3, 0.3, 0.2], "rpy": [0.1, 0.2, 0.3]},
         {"name": "cylinder", "type": "cylinder", "center": [0.4, 0.3, 0.5], "radius": 0.05, "length": 0.4, "rpy": [0.5, 0, 0]},
@@ -174,7 +178,7 @@ def _obstacle_scenario(tmp_path):
     data["variants"] = {}
     pairs = 3 * len(data["robot_capsules"])
     data["collision_pairs"].update(default_K=pairs, max_K=pairs)
-    path = tmp_path / "primitives.json"
+    path = tmp_path / f"primitives_{capsules}.json"
     path.write_text(json.dumps(data, indent=1))
     return load(path)
 
@@ -208,3 +212,60 @@ def test_panda_jacobian_matches_central_differences_and_coal(primitives):
         # point sits on a kink of sd_B (two faces tie), and dd/dq is one face's one-sided derivative
         np.testing.assert_allclose(D[separated], numeric[separated], rtol=0, atol=1e-6)
         assert np.isfinite(D).all()
+
+
+@pytest.fixture(scope="module")
+def distal(tmp_path_factory):
+    """The three obstacles against the fingers and the hand: 9 pairs, every obstacle kind."""
+    return _obstacle_scenario(tmp_path_factory.mktemp("distal"), capsules=3)
+
+
+def _swept_rows(ocp):
+    x, p = ca.SX.sym("x", ocp.nx), ca.SX.sym("p", ocp.layout.size)
+    g, G = ocp._constraint_rows(x, p)
+    return ca.Function("rows", [x, p], [g, G])
+
+
+def _fast_state(scenario, rng):
+    q = 0.5 * (scenario.goal("A").q_ik + scenario.goal("B").q_ik) + 0.3 * rng.standard_normal(7)
+    return np.concatenate([q, 1.5 * rng.standard_normal(7)])
+
+
+def test_swept_rows_bound_the_interval_for_every_obstacle_kind(distal):
+    """Swept rows (the isotropic bound, two per pair) with eps at the tightest row's slack: coal's
+    distance stays >= eps at 60 points of the planned interval (q linear in t, obstacles
+    translating at their velocity)."""
+    import coal
+
+    from csqp.ocp import OCP, OcpOptions
+    from csqp.robot import capsule_placements
+
+    robot = load_panda(distal)
+    ocp = OCP(distal, robot, OcpOptions(K=9, safety="swept"))
+    assert not ocp.constraint.directional and ocp.ng == 2 * 9
+    rows = _swept_rows(ocp)
+    pairs = distal.collision_pairs(9)
+    rng = np.random.default_rng(9)
+    data = robot.model.createData()
+    kinds = set()
+    for _ in range(16):
+        x = _fast_state(distal, rng)
+        params = ocp.params("B", obstacle_velocities=0.4 * rng.standard_normal((3, 3)))
+        params.eps = 0.0
+        g = np.array(rows(x, params.vector(ocp.layout))[0]).ravel()
+        for k, (c, o) in enumerate(pairs):
+            slack = g[k::9].min()
+            if slack <= 0.01:
+                continue
+            obstacle = distal.obstacles[o]
+            for tau in np.linspace(0.0, ocp.dt, 60):
+                pin.forwardKinematics(robot.model, data, x[:7] - tau * x[7:])
+                placement = capsule_placements(robot, data)[c]
+                pose = params.obstacle_poses[o]
+                result = coal.DistanceResult()
+                coal.distance(robot.capsules[c].spec.shape.to_coal(), coal.Transform3s(placement.rotation, placement.translation),
+                              obstacle.shape.to_coal(), coal.Transform3s(pose[3:].reshape(3, 3, order="F"), pose[:3] - tau * params.obstacle_velocities[o]),
+                              distance_request(), result)  # fmt: skip
+                assert result.min_distance >= slack - 1e-6, (k, tau, result.min_distance, slack)
+            kinds.add(type(obstacle.shape).__name__)
+    assert kinds == {"Box", "Cylinder", "Ellipsoid"}
