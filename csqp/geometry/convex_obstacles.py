@@ -4,9 +4,11 @@ A capsule is a segment swept by a ball, so its distance to a convex obstacle B i
 min over the segment of sd_B(point) minus the radius, with sd_B the point's signed distance to B.
 Along the segment, phi(s) = sd_B(start + s axis) is unimodal (convex for the exact sd of a convex
 set), so its minimiser is the root of phi'(s) = grad sd_B . axis, which changes sign once on
-[0, 1]: a fixed number of bracketing secant steps (Illinois, with bisections for the box) finds it, and a clamp handles minima at the ends. Every iteration is straight-line SX (fmin, fmax,
-if_else), so the expressions generate to branch-free C and run in the SIMD lanes of the node
-functions like the sphere/capsule closed forms, with no coal call in the solver.
+[0, 1]: a fixed number of bracketing secant steps (Illinois, with bisections for the box and the
+cylinder) finds it, and a clamp handles minima at the ends. Only the slope is evaluated on the
+way. Every iteration is straight-line SX (fmin, fmax, copysign, if_else), so the expressions
+generate to branch-free C and run in the SIMD lanes of the node functions like the
+sphere/capsule closed forms, with no coal call (and no allocation) in the solver.
 
 Point distances sd_B, in B's frame (y the point, h the half extents):
 - box: the exact signed distance |max(|y| - h, 0)| + min(max_i (|y_i| - h_i), 0);
@@ -20,12 +22,13 @@ Point distances sd_B, in B's frame (y the point, h the half extents):
   below the true (negative) distance (E contains the scaled-down copy through y grown by
   a_min (1 - |y / a|)).
 
-The value is exact (to the iterations' convergence, ~1e-12 m) whenever the shapes are separated,
+The value is exact (to the iterations' convergence, 1e-8 m) whenever the shapes are separated,
 i.e. wherever a constraint d >= eps > 0 is active. When they penetrate it is negative, continuous
 and never below coal's penetration depth (it measures the deepest segment point, not the
 translation that separates the shapes): a correct sign and a usable gradient, not EPA's depth.
-Inside a box or cylinder the deepest point sits on a kink of sd_B where two faces tie, and dd/dq
-is one face's one-sided derivative (a subgradient).
+Inside a box or cylinder the deepest point sits on a kink of sd_B where two faces tie (phi' is a
+step function there: the search finds it to 1e-4 m), and dd/dq is one face's one-sided
+derivative (a subgradient).
 
 The witness data are those of the closed forms: `point_a` (the segment point, moving with the
 capsule) and the unit normal n from A to B (minus grad sd_B), so dd/dq = -n^T J(point_a) holds by
