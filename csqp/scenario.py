@@ -551,7 +551,7 @@ def _read_simulation(node: _Node, goal_names: set[str]) -> SimulationSpec:
         node.text(key, "")
     schedule = node.node("goal_schedule")
     sequence = schedule.raw("sequence")
-    if not isinstance(sequence, list) or not sequence or any(s not in goal_names for s in sequence):
+    if not isinstance(sequence, list) or not sequence or any(not isinstance(s, str) or s not in goal_names for s in sequence):
         raise schedule.error("sequence", f"must be a non-empty list of goal names from {sorted(goal_names)}")
     switch_period = schedule.number("switch_period", positive=True)
     schedule.done()

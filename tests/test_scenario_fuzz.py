@@ -1,0 +1,97 @@
+"""Loader fuzzing: mutated valid scenarios give a Scenario or a ScenarioError naming the field.
+
+hypothesis mutates the bundled scenarios (a value replaced by another type, an extreme or
+non-finite number, a huge or empty array, a unicode string; a key deleted or added), then the file
+goes through `csqp.scenario.load` as a user's would. Any other exception is a loader bug: a
+TypeError deep in numpy, a KeyError, an IndexError. The robot is loaded too when the scenario
+passes, since its fields (frames, capsules, limits) are only checked against the model there.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+
+import pytest
+
+hypothesis = pytest.importorskip("hypothesis")
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from csqp.robot import load_panda  # noqa: E402
+from csqp.scenario import ScenarioError, load, resolve  # noqa: E402
+
+BASES = {name: json.loads(resolve(name).read_text()) for name in ("panda_sphere", "colmpc_scene2")}
+
+NASTY_NUMBERS = st.sampled_from([0, -0.0, -1, 1e300, -1e300, 5e-324, math.nan, math.inf, -math.inf, 2**63, True, 0.5])
+JSON_VALUES = st.recursive(
+    st.none() | st.booleans() | NASTY_NUMBERS | st.floats(allow_nan=True) | st.integers() | st.text(max_size=8),
+    lambda children: st.lists(children, max_size=5) | st.dictionaries(st.text(max_size=6), children, max_size=3),
+    max_leaves=8,
+)
+REPLACEMENTS = JSON_VALUES | st.just([0.0] * 10_000) | st.just([]) | st.just({}) | st.just("Ωmega ☃ \u0000 name")
+
+
+def _paths(node, prefix=()):
+    """Every (path, value) in a JSON tree, containers included."""
+    yield prefix, node
+    if isinstance(node, dict):
+        for key, value in node.items():
+            yield from _paths(value, (*prefix, key))
+    elif isinstance(node, list) and len(node) <= 50:  # not into the huge arrays a mutation put in
+        for index, value in enumerate(node):
+            yield from _paths(value, (*prefix, index))
+
+
+@st.composite
+def mutated_scenarios(draw):
+    base = draw(st.sampled_from(sorted(BASES)))
+    data = copy.deepcopy(BASES[base])
+    for _ in range(draw(st.integers(1, 3))):
+        paths = [p for p, _ in _paths(data) if p]
+        path = draw(st.sampled_from(paths))
+        parent = data
+        for key in path[:-1]:
+            parent = parent[key]
+        action = draw(st.sampled_from(["replace", "delete", "add"]))
+        value = copy.deepcopy(draw(REPLACEMENTS))  # st.just hands out one shared object
+        if action == "replace":
+            parent[path[-1]] = value
+        elif action == "delete":
+            del parent[path[-1]]
+        elif isinstance(parent, dict):
+            parent[draw(st.text(min_size=1, max_size=8))] = value
+        else:
+            parent.append(value)
+    return data
+
+
+def _load(data) -> None:
+    with tempfile.TemporaryDirectory() as directory:
+        path = Path(directory) / "mutant.json"
+        path.write_text(json.dumps(data, allow_nan=True))
+        try:
+            scenario = load(path)
+            load_panda(scenario)
+        except ScenarioError as error:
+            assert "field '" in str(error), str(error)
+
+
+# CI: 1000 fixed examples; a longer, random search: CSQP_FUZZ_EXAMPLES=20000 CSQP_FUZZ_RANDOM=1
+@settings(max_examples=int(os.environ.get("CSQP_FUZZ_EXAMPLES", "1000")), deadline=None,
+          suppress_health_check=[HealthCheck.too_slow], derandomize="CSQP_FUZZ_RANDOM" not in os.environ)  # fmt: skip
+@given(mutated_scenarios())
+def test_mutated_scenarios_raise_only_scenario_errors(data):
+    _load(data)
+
+
+@pytest.mark.parametrize("text", ["", "[]", "null", "{", '{"name": 1e999}', "\u00ff\u00fe"])
+def test_unparsable_or_non_object_files_are_scenario_errors(text, tmp_path):
+    path = tmp_path / "bad.json"
+    path.write_text(text)
+    with pytest.raises(ScenarioError):
+        load(path)
