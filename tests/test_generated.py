@@ -116,6 +116,18 @@ def test_c_api_error_codes_and_no_allocation_in_solve(built):
     assert "FAIL" not in result.stdout and "allocations during solves: 0" in result.stdout
 
 
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_random_api_call_sequences_are_clean_under_sanitizers(built, seed):
+    """tests/c/api_fuzz.c: 3000 random calls with nasty doubles, bad indices and NULLs under
+    ASan + UBSan; documented codes only, finite outputs after usable statuses, no allocation."""
+    flags = ["-O1", "-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer",
+             "-Wl,--wrap=malloc,--wrap=calloc,--wrap=realloc", "-Wall", "-Wextra", "-Werror"]  # fmt: skip
+    program = _link(built, "api_fuzz", [str(REPO / "tests" / "c" / "api_fuzz.c")], flags)
+    result = subprocess.run([str(program), str(seed), "3000"], capture_output=True, text=True, timeout=600, check=False)
+    assert result.returncode == 0 and "runtime error" not in result.stderr, result.stdout[-2000:] + result.stderr[-3000:]
+    assert result.stdout.startswith("ok 3000 calls")
+
+
 @pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind not installed")
 def test_example_is_clean_under_valgrind(built):
     result = subprocess.run(["valgrind", "--error-exitcode=9", "--leak-check=full", "./example"], cwd=built,

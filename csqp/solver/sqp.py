@@ -192,6 +192,9 @@ class SQPSolver:
             P_values, A_values = np.array(P_dm.nonzeros()), np.array(A_dm.nonzeros())
             q, l, u, gaps, g = (np.array(v) for v in (q, l, u, gaps, g))
             q, l, u, cost = q.ravel(), l.ravel(), u.ravel(), float(cost)
+            if not (math.isfinite(cost) and np.all(np.isfinite(gaps)) and np.all(np.isfinite(g))):
+                status = Status.EVAL_FAILED  # overflowed values (e.g. a finite but absurd x0), as in the C solver
+                break
             timings["derivatives"] += time.perf_counter() - tic
             A_matrix = self.transcription.csc("A", A_values)
             kkt = self._kkt(q, A_matrix, y, gaps, g)

@@ -548,7 +548,7 @@ int csqp_sqp_prepare(csqp_sqp *s)
     start = now();
     s->prepared = 0;
     cost = eval_running(s, 1, s->m->N, &node0_cost) + eval_terminal(s);
-    if (isnan(cost))
+    if (!isfinite(cost))
         return CSQP_ERR_EVAL;
     s->prepared = 1, s->prepared_cost = cost;
     s->t_prepare = now() - start;
@@ -821,11 +821,13 @@ int csqp_sqp_solve(csqp_sqp *s, int max_iter, double budget)
     for (;;) {
         tic = now();
         cost = eval_qp(s);
-        if (isnan(cost)) { /* the iterate (the warm start, or the last accepted point) cannot be linearised */
+        v = current_violation(s);
+        /* the iterate (the warm start, or the last accepted point) cannot be linearised: a failed
+         * evaluation (NaN), or values that overflowed (a finite but absurd x0 such as 1e300) */
+        if (!isfinite(cost) || !isfinite(v.inf)) {
             status = CSQP_EVAL_FAILED;
             break;
         }
-        v = current_violation(s);
         kkt_value = kkt(s, v.inf);
         st->t_derivatives += now() - tic;
         if (!s->n_filter)
