@@ -183,7 +183,7 @@ class MpcController:
     def torque(self, tau: np.ndarray, x: np.ndarray, elapsed: float, law: FeedbackLaw | None) -> np.ndarray:
         """The torque at `elapsed` s after the measurement its plan started from: tau + K (x -
         x_plan(elapsed)) with the plan's law (feedback_law() when it was computed), tau itself
-        without one; clipped to the effort limits either way, as the robot's torque interface
+        without one or when the measurement is not finite; clipped to the effort limits either way, as the robot's torque interface
         would (a plan from inside an obstacle can ask for 1e5 N m; clipped samples are counted)."""
         limit = self.ocp.robot.effort_limit
         if law is not None:
@@ -191,7 +191,9 @@ class MpcController:
             acceleration = (law.x1[nq:] - law.x0[nq:]) / self.ocp.dt  # the plan's first interval, as the plant moves
             nominal = np.concatenate([law.x0[:nq] + elapsed * law.x0[nq:] + 0.5 * elapsed**2 * acceleration,
                                       law.x0[nq:] + elapsed * acceleration])  # fmt: skip
-            tau = tau + law.gain @ (x - nominal)
+            corrected = tau + law.gain @ (x - nominal)
+            if np.all(np.isfinite(corrected)):  # a NaN measurement keeps the plan's torque
+                tau = corrected
         clipped = np.clip(tau, -limit, limit)
         if np.any(clipped != tau):
             self.saturated_samples += 1

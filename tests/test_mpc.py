@@ -10,7 +10,7 @@ import pytest
 from csqp.closed_loop import SimulationRequest, simulate
 from csqp.harness import run_closed_loop
 from csqp.sim import Simulator
-from csqp.mpc import MpcController, goal_index, shift
+from csqp.mpc import FeedbackLaw, MpcController, goal_index, shift
 from csqp.ocp import OCP, OcpOptions
 from csqp.report import load_log
 from csqp.robot import capsule_placements
@@ -220,6 +220,8 @@ def test_a_plan_beyond_the_effort_limits_is_applied_saturated_and_counted(scenar
     within = 0.5 * limit
     np.testing.assert_array_equal(controller.torque(within, x0, 0.002, None), within)
     assert controller.saturated_samples == 1
+    law = FeedbackLaw(np.ones((7, 14)), x0, x0)  # a NaN measurement must not reach the torque
+    np.testing.assert_array_equal(controller.torque(within, np.full(14, np.nan), 0.002, law), within)
 
 
 def test_simulate_with_feedback_logs_torques_that_vary_between_updates(tmp_path):
