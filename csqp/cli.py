@@ -36,6 +36,10 @@ def _print_summary(summary: dict, out: Path) -> None:
           f"p99 {timing.get('p99', float('nan')):.2f}  max {timing.get('max', float('nan')):.2f}{latency}")
     print(f"  statuses: {summary['status_counts']}  fallbacks: {summary['configuration']['fallbacks']}  "
           f"torque clipped to the effort limits: {summary['configuration']['saturated_samples']} samples")
+    if summary["configuration"].get("faults"):
+        c = summary["configuration"]
+        print(f"  injected faults {c['faults']}: solver errors {c['solver_errors']}, "
+              f"obstacle measurements ignored {c['ignored_measurements']}")
     if summary.get("first_interval"):
         plan = summary["first_interval"]
         if plan["max_shortfall_m"] <= 0:
@@ -67,7 +71,7 @@ def _simulate(args: argparse.Namespace) -> int:
         profile=args.profile, penalty=args.penalty, duration=args.duration, time_budget=args.budget, out=out,
         animation=not args.no_animation, feedback=args.feedback, prepare_ahead=args.prepare_ahead,
         safety=args.safety, safety_samples=args.safety_samples, predictor=args.predictor, lookahead=args.lookahead,
-        latency=args.latency, robust_margin=args.robust_margin,
+        latency=args.latency, robust_margin=args.robust_margin, faults=args.faults,
     )  # fmt: skip
     _print_summary(simulate(request), out)
     return 0
@@ -186,6 +190,9 @@ def _add_simulate_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--eps", type=float, default=None, help="safety margin in m (scenario default)")
     parser.add_argument("--robust-margin", type=float, default=0.0,
                         help="m added to eps in the OCP only, for unmodelled pushes (safety is still judged against eps)")
+    parser.add_argument("--faults", default="",
+                        help="injected faults kind@start[:duration][=value],... (csqp.faults: state_nan, state_stale, "
+                             "obstacle_missing, obstacle_stale, obstacle_jump, solve_error, stall)")
     parser.add_argument("--profile", default=None, help="converge (up to 10 SQP iterations) or rti (1)")
     parser.add_argument("--penalty", type=float, default=None, help="replace the hard constraint by a barrier of weight W")
     parser.add_argument("--duration", type=float, default=None, help="simulated seconds (scenario default 12)")

@@ -10,12 +10,14 @@ from pathlib import Path
 
 from csqp import report
 from csqp.constraints import DEFAULT_SAFETY
+from csqp.faults import FaultyPlant, FaultySolver, parse_faults
 from csqp.harness import run_closed_loop, stderr_progress
 from csqp.mpc import MpcController
 from csqp.ocp import OCP, OcpOptions
 from csqp.prediction import DEFAULT_LOOKAHEAD, make_predictor
 from csqp.robot import Robot, load_panda
 from csqp.scenario import Scenario, load
+from csqp.sim import Simulator
 from csqp.solver import Solver
 from csqp.solver.sqp import SQPSolver, SqpOptions
 
@@ -45,6 +47,7 @@ class SimulationRequest:
     lookahead: float = DEFAULT_LOOKAHEAD  # s the velocity predictor extrapolates before holding
     latency: bool = False  # torques reach the plant after the measured solve time (csqp.harness)
     robust_margin: float = 0.0  # m the OCP adds to eps (pushes it does not model); the summary judges eps
+    faults: str = ""  # injected faults, csqp.faults.parse_faults (e.g. "state_nan@4.1:0.05")
 
 
 def make_solver(ocp: OCP, kind: str, tolerance: float) -> Solver:
@@ -105,6 +108,7 @@ def run(request: SimulationRequest, progress=stderr_progress, solver_factory: So
     request.solver by another back-end (e.g. a crocoddyl baseline) in the same loop."""
     if not (math.isfinite(request.robust_margin) and request.robust_margin >= 0):
         raise ValueError(f"robust margin must be a finite number >= 0, got {request.robust_margin}")
+    faults = parse_faults(request.faults)  # a bad spec fails before the build
     setup = prepare(request, solver_factory)
     scenario, robot, ocp, profile, solver = setup.scenario, setup.robot, setup.ocp, setup.profile, setup.solver
     eps = scenario.ocp.eps if request.eps is None else request.eps
@@ -114,14 +118,19 @@ def run(request: SimulationRequest, progress=stderr_progress, solver_factory: So
         budget = LATENCY_BUDGET_FRACTION * scenario.simulation.mpc_period
     controller = MpcController(ocp, solver, scenario.solver.profiles[profile], budget, eps + request.robust_margin, request.feedback,
                                prepare_ahead=request.prepare_ahead, predictor=make_predictor(request.predictor, variant.obstacles, request.lookahead))  # fmt: skip
-    log = run_closed_loop(scenario, robot, controller, request.variant, request.duration, progress, latency=request.latency)
+    plant = Simulator(robot, scenario, request.variant)
+    if faults:
+        plant = FaultyPlant(plant, faults)
+        controller.solver = FaultySolver(solver, faults, clock=lambda: plant.t)
+    log = run_closed_loop(scenario, robot, controller, request.variant, request.duration, progress, plant, request.latency)
     pairs = scenario.collision_pairs(request.K)
     summary = report.summarize(log, variant, robot, pairs, eps)
     summary["configuration"] = {
         "scenario": scenario.name, "variant": request.variant, "solver": request.solver, "pairs": len(pairs),
         "eps": eps, "profile": profile, "penalty": request.penalty, "time_budget": budget, "latency": request.latency,
         "feedback": request.feedback, "prepare_ahead": request.prepare_ahead, "fallbacks": controller.fallbacks,
-        "saturated_samples": controller.saturated_samples,
+        "saturated_samples": controller.saturated_samples, "faults": request.faults,
+        "solver_errors": controller.solver_errors, "ignored_measurements": controller.ignored_measurements,
         "safety": request.safety, "safety_samples": request.safety_samples, "predictor": request.predictor,
         "lookahead": request.lookahead, "robust_margin": request.robust_margin,
     }  # fmt: skip

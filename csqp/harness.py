@@ -2,7 +2,8 @@
 
 The plant runs at its own rate (1 kHz); the controller updates every MPC period and its torque is
 held (or corrected by its feedback gain) in between. The log holds what the plant measured, never
-what the controller believed.
+what the controller believed (with injected faults, csqp.faults: the true state, not the faulty
+measurement the controller got).
 
 Latency mode (`latency=True`) times the loop as a robot would: the torque computed from the state
 measured at t reaches the plant at the first plant step after t + the measured solve time (at
@@ -57,6 +58,8 @@ def run_closed_loop(
     # latency mode: (plant step it arrives at, torque, its feedback law, its measurement time)
     pending: tuple[int, np.ndarray, object, float] | None = None
     skipped = 0
+    faults: list[str] = []  # per MPC step: the injected faults active (csqp.faults), '' when none
+    truth = getattr(plant, "truth", plant)  # a fault-injecting plant measures wrong; the log holds the truth
     for k in range(steps):
         x = np.concatenate([plant.q, plant.v])
         if pending is not None and k >= pending[0]:
@@ -68,6 +71,7 @@ def run_closed_loop(
             else:
                 torque, record = controller.step(plant.t, x, plant.obstacle_poses())
                 records.append(record)
+                faults.append(plant.active_kinds() if hasattr(plant, "active_kinds") else "")
                 if latency:
                     delay = max(1, math.ceil(record.solve_time / plant.dt - 1e-9))
                     record.latency = delay * plant.dt
@@ -76,11 +80,11 @@ def run_closed_loop(
                     held, law, t_update = torque, controller.feedback_law(), plant.t
         tau = controller.torque(held, x, plant.t - t_update, law)
         samples["t"].append(plant.t)
-        samples["q"].append(plant.q)
-        samples["v"].append(plant.v)
+        samples["q"].append(truth.q)
+        samples["v"].append(truth.v)
         samples["tau"].append(tau)
-        samples["obstacle_poses"].append(plant.obstacle_poses())
-        samples["true_distances"].append(plant.true_distances())
+        samples["obstacle_poses"].append(truth.obstacle_poses())
+        samples["true_distances"].append(truth.true_distances())
         plant.step(tau)
         if progress and (plant.t - last_report >= 0.25 or k == steps - 1):
             last_report = plant.t
@@ -98,6 +102,7 @@ def run_closed_loop(
         goal_index=np.array([r.goal_index for r in records]),
         fallback=np.array([r.fallback for r in records]),
         latency=np.array([r.latency for r in records]),
+        faults=np.array(faults),
         planned_clearance=np.array([r.planned_clearance for r in records]),
         skipped_updates=np.array(skipped),
     )

@@ -79,6 +79,8 @@ class MpcController:
     plan_age: int = 0  # MPC periods since `plan` was computed
     fallbacks: dict[str, int] = field(default_factory=lambda: {"previous_plan": 0, "gravity_hold": 0})
     saturated_samples: int = 0  # plant samples whose torque was clipped to the effort limits
+    solver_errors: int = 0  # solves that raised (handled as failed solves)
+    ignored_measurements: int = 0  # non-finite obstacle measurements the predictor did not get
     gain: np.ndarray | None = None  # (nu, nx) feedback of the current plan, None when holding
     # obstacle poses over the horizon from the measured ones; default: held as measured
     predictor: ObstaclePredictor = field(default_factory=StaticPredictor)
@@ -111,10 +113,15 @@ class MpcController:
         return result
 
     def _observe(self, t: float, obstacle_poses: np.ndarray) -> None:
-        """Hand a measurement to the predictor once per time (initial_solve and step share t = 0)."""
+        """Hand a measurement to the predictor once per time (initial_solve and step share t = 0).
+        A non-finite one (a perception dropout) is ignored and counted: the predictor goes on from
+        the last good measurements."""
         if t != self._observed_at:
-            self.predictor.observe(t, obstacle_poses)
             self._observed_at = t
+            if not np.all(np.isfinite(obstacle_poses)):
+                self.ignored_measurements += 1
+                return
+            self.predictor.observe(t, obstacle_poses)
 
     def _warm_start(self, x: np.ndarray) -> WarmStart | None:
         if self.plan is None:
@@ -137,10 +144,14 @@ class MpcController:
         params = self.ocp.relax_first_interval(x, self._params(t))
         warm = self._warm_start(x)
         tic = time.perf_counter()
-        result = self.solver.solve(x, params, warm, max_iter=self.max_iter, time_budget=self.time_budget)
+        try:
+            result = self.solver.solve(x, params, warm, max_iter=self.max_iter, time_budget=self.time_budget)
+        except Exception:  # a solver that raises (a bug, an injected fault) never stops the loop
+            result = None
+            self.solver_errors += 1
         solve_time = time.perf_counter() - tic
         fallback, planned = "", math.nan
-        if result.status.usable and np.all(np.isfinite(result.us)):
+        if result is not None and result.status.usable and np.all(np.isfinite(result.us)):
             self.plan, self.plan_age = result, 0
             tau = result.us[0].copy()
             planned = self._planned_clearance(params)
@@ -149,8 +160,11 @@ class MpcController:
             tau, fallback = self._fallback(x)
             self.fallbacks[fallback] += 1
             self.gain = None
-        record = StepRecord(t, solve_time, result.status.value, result.iterations, result.qp_iterations, result.kkt,
-                            goal_index(self.ocp.scenario, t), fallback, planned_clearance=planned)  # fmt: skip
+        if result is None:
+            record = StepRecord(t, solve_time, "solver_error", 0, 0, math.nan, goal_index(self.ocp.scenario, t), fallback)
+        else:
+            record = StepRecord(t, solve_time, result.status.value, result.iterations, result.qp_iterations, result.kkt,
+                                goal_index(self.ocp.scenario, t), fallback, planned_clearance=planned)  # fmt: skip
         self._prepare_next(t + self.ocp.scenario.simulation.mpc_period, x)
         return tau, record
 
@@ -166,7 +180,7 @@ class MpcController:
         """With prepare_ahead: the solver's preparation for the step at t_next, from the warm start
         and parameters as far as known now (obstacles as predicted now). If they hold, that step's
         solve only evaluates node 0 before its first QP; otherwise it is solved as usual."""
-        if self.prepare_ahead and self.plan is not None:
+        if self.prepare_ahead and self.plan is not None and np.all(np.isfinite(x)):
             self.solver.prepare(self._params(t_next), self._warm_start(x))
 
     def _checked_gain(self) -> np.ndarray | None:

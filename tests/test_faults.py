@@ -1,0 +1,77 @@
+"""Injected faults (csqp.faults): the schedule parses or names the bad item, and the closed loop
+survives each fault with its documented response, finite torques within the effort limits and
+every fault in the log."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from csqp.closed_loop import SimulationRequest, run
+from csqp.faults import Fault, parse_faults
+
+
+def test_schedule_parses_defaults_and_values():
+    faults = parse_faults("state_nan@4.1:0.05, obstacle_jump@5=0.2,stall@6")
+    assert faults[0] == Fault("state_nan", 4.1, 0.05)
+    assert faults[1].value == 0.2 and faults[1].duration == 0.01
+    assert faults[2].value == 0.03
+    assert parse_faults("") == []
+    assert faults[0].active(4.1) and faults[0].active(4.149) and not faults[0].active(4.15)
+
+
+@pytest.mark.parametrize("spec, message", [("quake@1", "unknown kind"), ("state_nan@x", "could not convert"),
+                                           ("state_nan@1:-2", "duration > 0"), ("stall@1=nan", "finite"),
+                                           ("state_nan@nan", "start must be")])  # fmt: skip
+def test_bad_schedules_name_the_item(spec, message):
+    with pytest.raises(ValueError, match=message) as error:
+        parse_faults(spec)
+    assert repr(spec.split(",")[0]) in str(error.value)
+
+
+def _run(faults: str, **options):
+    request = SimulationRequest("panda_sphere", duration=1.4, faults=faults, animation=False, **options)
+    result = run(request, progress=None)
+    log, configuration = result.log, result.summary["configuration"]
+    limit = result.robot.effort_limit
+    assert np.isfinite(log["tau"]).all() and np.all(np.abs(log["tau"]) <= limit + 1e-12)
+    assert np.isfinite(log["q"]).all()  # the log holds the true state, not the faulty measurement
+    return log, configuration
+
+
+def _steps(log, kind: str) -> np.ndarray:
+    return np.array([kind in f for f in log["faults"]])
+
+
+def test_measurement_faults_fall_back_and_are_logged():
+    log, configuration = _run("state_nan@0.5:0.05,obstacle_missing@0.8:0.1", feedback=True)
+    nan_steps = _steps(log, "state_nan")
+    assert nan_steps.sum() == 5 and np.all(log["status"][nan_steps] == "bad_input")
+    assert np.all(log["fallback"][nan_steps] == "previous_plan")
+    assert _steps(log, "obstacle_missing").sum() == 10 and configuration["ignored_measurements"] == 10
+    assert np.all(log["fallback"][_steps(log, "obstacle_missing")] == "")  # the predictor carried on
+    assert np.all(log["fallback"][~nan_steps] == "")
+
+
+def test_a_raising_solver_is_a_failed_solve():
+    log, configuration = _run("solve_error@0.6:0.03")
+    errors = _steps(log, "solve_error")
+    assert errors.sum() == 3 and configuration["solver_errors"] == 3
+    assert np.all(log["status"][errors] == "solver_error") and np.all(log["fallback"][errors] == "previous_plan")
+
+
+def test_stale_and_jumping_measurements_are_used_as_measured():
+    log, _ = _run("state_stale@0.5:0.05,obstacle_stale@0.7:0.05,obstacle_jump@0.9:0.05=0.3")
+    for kind, steps in (("state_stale", 5), ("obstacle_stale", 5), ("obstacle_jump", 5)):
+        assert _steps(log, kind).sum() == steps
+    assert np.all(log["fallback"] == "")  # nothing tells the controller these are wrong
+
+
+def test_a_stalled_solver_skips_updates_in_latency_mode():
+    log, _ = _run("stall@0.5:0.03=0.025", latency=True)
+    stalled = _steps(log, "stall")
+    assert stalled.sum() >= 1
+    assert int(log["skipped_updates"]) >= 2  # each 25 ms stall outlasts two more 10 ms updates
+    assert np.all(log["latency"][stalled] >= 0.025 - 1e-9) and not math.isnan(float(log["latency"][stalled][0]))
