@@ -10,7 +10,7 @@ distances are never touched. Kinds (`kind@start[:duration][=value]`, times in s)
 | state_stale | q, v frozen at their value at `start` | solves from the stale state (nothing tells it); the log shows the cost |
 | obstacle_missing | obstacle poses are NaN | measurement ignored: the predictor extrapolates from the last good ones |
 | obstacle_stale | obstacle poses frozen at `start` | as measured (stale): prediction holds still |
-| obstacle_jump | obstacle poses offset by `value` m along x (default 0.3) | as measured: the predictor's speed cap drops the jump from the velocity |
+| obstacle_jump | obstacle poses offset by `value` m along x (default 0.3) | as measured: a jump faster than the predictor's speed cap restarts its history |
 | solve_error | the solver raises at each call | previous plan, then gravity hold (status solver_error) |
 | stall | each solve takes `value` s longer (default 0.03) | latency mode: late torques and skipped updates |
 
