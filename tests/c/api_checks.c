@@ -8,13 +8,7 @@
 
 #include "panda_sphere_k5.h"
 
-void *__real_malloc(size_t size);
-void *__real_calloc(size_t n, size_t size);
-void *__real_realloc(void *p, size_t size);
-static long allocations;
-void *__wrap_malloc(size_t size) { ++allocations; return __real_malloc(size); }
-void *__wrap_calloc(size_t n, size_t size) { ++allocations; return __real_calloc(n, size); }
-void *__wrap_realloc(void *p, size_t size) { ++allocations; return __real_realloc(p, size); }
+#include "malloc_count.h"
 
 static int failures;
 

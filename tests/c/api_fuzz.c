@@ -12,12 +12,10 @@
  * time_budget) every output is finite (the constraint values may be +inf, for an obstacle
  * placed at 1e300, never NaN); nothing allocates after create. Prints a summary and exits
  * 1 at the first violation (printing the call number, so a failing SEED replays it). */
-#include <limits.h>
 #include <math.h>
 #include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
-#include <string.h>
 
 #include "panda_sphere_k5.h"
 
@@ -30,13 +28,7 @@
 #define ND PANDA_SPHERE_K5_N_DUALS
 #define NO PANDA_SPHERE_K5_N_OBSTACLES
 
-void *__real_malloc(size_t size);
-void *__real_calloc(size_t n, size_t size);
-void *__real_realloc(void *p, size_t size);
-static long allocations;
-void *__wrap_malloc(size_t size) { ++allocations; return __real_malloc(size); }
-void *__wrap_calloc(size_t n, size_t size) { ++allocations; return __real_calloc(n, size); }
-void *__wrap_realloc(void *p, size_t size) { ++allocations; return __real_realloc(p, size); }
+#include "malloc_count.h"
 
 static uint64_t state;
 static uint64_t next(void)
