@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from csqp.shapes import Box, Capsule, ConvexMesh, Cylinder, Ellipsoid, Shape, Sphere
+from csqp.shapes import Box, Capsule, ConvexMesh, Cylinder, Ellipsoid, Shape, Sphere, matrix_to_rpy
 
 BUNDLED = {name: f"{name}.json" for name in ("panda_sphere", "colmpc_scene1", "colmpc_scene2", "colmpc_scene3")}
 DEFAULT_SCENARIO = "panda_sphere"
@@ -186,6 +186,8 @@ class Scenario:
     simulation: SimulationSpec
     variants: dict[str, Variant]
     open_loop: OpenLoopSpec
+    # (capsule, obstacle) indices in priority order when the file lists its pairs; None: the rule
+    pair_list: tuple[tuple[int, int], ...] | None = None
 
     def goal(self, name: str) -> Goal:
         for goal in self.goals:
@@ -194,9 +196,13 @@ class Scenario:
         raise KeyError(f"scenario {self.name!r} has no goal {name!r} (has {[g.name for g in self.goals]})")
 
     def collision_pairs(self, K: int | None = None) -> list[tuple[int, int]]:
-        """(capsule index, obstacle index) of the first K pairs, by the file's ordered-pair rule."""
+        """(capsule index, obstacle index) of the first K pairs: the file's explicit pair list, or
+        the ordered-pair rule (for each obstacle, each capsule in priority order)."""
         K = self.default_K if K is None else K
-        pairs = [(c, o) for o in range(len(self.obstacles)) for c in range(len(self.robot_capsules))]
+        if self.pair_list is not None:
+            pairs = list(self.pair_list)
+        else:
+            pairs = [(c, o) for o in range(len(self.obstacles)) for c in range(len(self.robot_capsules))]
         if not 1 <= K <= len(pairs):
             raise ValueError(f"K = {K} pairs requested; scenario {self.name!r} has 1..{len(pairs)}")
         return pairs[:K]
@@ -439,14 +445,60 @@ def _read_obstacle(node: _Node) -> Obstacle:
         name=name,
         shape=shape,
         center=node.vector("center", 3),
-        rpy=node.vector("rpy", 3, default=[0.0, 0.0, 0.0]),
+        rpy=_read_orientation(node),
         motion=_read_motion(node.node("motion", {"type": "static"})),
     )
     node.done()
     return obstacle
 
 
-def _read_goal(node: _Node, nq: int) -> Goal:
+def _read_pair_list(node: _Node, capsules: list[str], obstacles: list[str]) -> tuple[tuple[int, int], ...]:
+    """`pairs`: [[capsule name, obstacle name], ...] in priority order (the first K are used)."""
+    raw = node.raw("pairs")
+    if not isinstance(raw, list) or not raw:
+        raise node.error("pairs", "expected a non-empty list of [capsule, obstacle] name pairs")
+    out = []
+    for i, item in enumerate(raw):
+        if not (isinstance(item, list) and len(item) == 2 and all(isinstance(n, str) for n in item)):
+            raise node.error(f"pairs[{i}]", f"expected [capsule name, obstacle name], got {item!r}")
+        if item[0] not in capsules:
+            raise node.error(f"pairs[{i}]", f"unknown robot capsule {item[0]!r}; valid: {capsules}")
+        if item[1] not in obstacles:
+            raise node.error(f"pairs[{i}]", f"unknown obstacle {item[1]!r}; valid: {obstacles}")
+        pair = (capsules.index(item[0]), obstacles.index(item[1]))
+        if pair in out:
+            raise node.error(f"pairs[{i}]", f"{item!r} is listed twice")
+        out.append(pair)
+    return tuple(out)
+
+
+def _read_orientation(node: _Node) -> np.ndarray:
+    """The obstacle's orientation as rpy, from at most one of `rpy`, `quaternion_xyzw` or
+    `rotation_matrix` (identity without any)."""
+    given = [key for key in ("rpy", "quaternion_xyzw", "rotation_matrix") if node.has(key)]
+    if len(given) > 1:
+        raise node.error(given[1], f"give one orientation, not {' and '.join(given)}")
+    if not given or given[0] == "rpy":
+        return node.vector("rpy", 3, default=[0.0, 0.0, 0.0])
+    if given[0] == "quaternion_xyzw":
+        x, y, z, w = node.vector("quaternion_xyzw", 4)
+        norm = math.sqrt(x * x + y * y + z * z + w * w)
+        if abs(norm - 1.0) > 1e-6:
+            raise node.error("quaternion_xyzw", f"must have unit norm, got {norm}")
+        x, y, z, w = x / norm, y / norm, z / norm, w / norm
+        rotation = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                             [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                             [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])  # fmt: skip
+    else:
+        rotation = node.matrix("rotation_matrix", 3, 3)
+        if np.abs(rotation.T @ rotation - np.eye(3)).max() > 1e-6 or np.linalg.det(rotation) < 0:
+            raise node.error("rotation_matrix", "is not a rotation (R^T R != I or det < 0)")
+    rpy = matrix_to_rpy(rotation)
+    rpy.setflags(write=False)
+    return rpy
+
+
+def _read_goal(node: _Node, nq: int, ee_frame: str) -> Goal:
     rotation = node.matrix("rotation_matrix", 3, 3)
     if np.abs(rotation.T @ rotation - np.eye(3)).max() > 1e-6 or np.linalg.det(rotation) < 0:
         raise node.error("rotation_matrix", "is not a rotation (R^T R != I or det < 0)")
@@ -456,7 +508,7 @@ def _read_goal(node: _Node, nq: int) -> Goal:
             raise node.error("quaternion_xyzw", "must have unit norm")
     goal = Goal(
         name=node.text("name"),
-        frame=node.text("frame"),
+        frame=node.text("frame", choices=(ee_frame,)),  # the OCP's goal cost is on the end effector
         translation=node.vector("translation", 3),
         rotation=rotation,
         q_ik=node.vector("q_ik", nq) if node.has("q_ik") else None,
@@ -617,15 +669,16 @@ def _parse(data: Any, source: str) -> Scenario:
             raise root.error(key, f"names must be unique, got {names}")
     pairs = root.node("collision_pairs")
     pairs.text("rule", "")
-    max_K = len(capsules) * len(obstacles)
+    explicit = _read_pair_list(pairs, [c.name for c in capsules], [o.name for o in obstacles]) if pairs.has("pairs") else None
+    max_K = len(explicit) if explicit is not None else len(capsules) * len(obstacles)
     default_K = pairs.integer("default_K", minimum=1)
     declared_max = pairs.integer("max_K", max_K, minimum=1)
     if declared_max != max_K:
-        raise pairs.error("max_K", f"is {declared_max} but capsules x obstacles = {max_K}")
+        raise pairs.error("max_K", f"is {declared_max} but {'the pair list has' if explicit else 'capsules x obstacles ='} {max_K}")
     if default_K > max_K:
         raise pairs.error("default_K", f"must be <= {max_K}")
     pairs.done()
-    goals = tuple(_read_goal(n, nq) for n in root.items("goals"))
+    goals = tuple(_read_goal(n, nq, robot.end_effector_frame) for n in root.items("goals"))
     goal_names = {g.name for g in goals}
     if len(goal_names) != len(goals) or not goals:
         raise root.error("goals", "must be a non-empty list with unique names")
@@ -652,6 +705,7 @@ def _parse(data: Any, source: str) -> Scenario:
         obstacles=obstacles,
         default_K=default_K,
         max_K=max_K,
+        pair_list=explicit,
         q0=q0,
         v0=v0,
         goals=goals,

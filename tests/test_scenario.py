@@ -9,7 +9,7 @@ import pytest
 from csqp import robot as robot_module
 from csqp import scenario as scenario_module
 from csqp.scenario import ScenarioError
-from csqp.shapes import Box, ConvexMesh, Ellipsoid
+from csqp.shapes import Box, ConvexMesh, Ellipsoid, rpy_to_matrix
 
 
 @pytest.fixture(scope="module")
@@ -67,6 +67,13 @@ BAD_FILES = [
     ("schedule", lambda d: d["simulation"]["goal_schedule"].update(sequence=["A", "C"]), "simulation.goal_schedule.sequence", "goal names"),
     ("urdf", lambda d: d["robot"].update(urdf="ur5.urdf"), "robot.urdf", "not read yet"),
     ("push window", lambda d: d["variants"]["ee_push"]["external_force"].update(duration=-0.1), "variants.ee_push.external_force.duration", ">= 0"),
+    ("goal frame", lambda d: d["goals"][0].update(frame="panda_link7"), "goals[0].frame", "not one of ['panda_hand']"),
+    ("two orientations", lambda d: d["obstacles"][0].update(rpy=[0, 0, 0], quaternion_xyzw=[0, 0, 0, 1]), "obstacles[0].quaternion_xyzw", "give one"),
+    ("quaternion norm", lambda d: d["obstacles"][0].update(quaternion_xyzw=[0, 0, 0, 2]), "obstacles[0].quaternion_xyzw", "unit norm"),
+    ("obstacle rotation", lambda d: d["obstacles"][0].update(rotation_matrix=[[1, 0, 0], [0, 1, 0], [0, 0, -1]]), "obstacles[0].rotation_matrix", "not a rotation"),
+    ("pair capsule", lambda d: d["collision_pairs"].update(pairs=[["hand_cap", "sphere_table"], ["elbow", "sphere_table"]]), "collision_pairs.pairs[1]", "unknown robot capsule"),
+    ("pair twice", lambda d: d["collision_pairs"].update(pairs=[["hand_cap", "sphere_table"], ["hand_cap", "sphere_table"]], default_K=1, max_K=2), "collision_pairs.pairs[1]", "listed twice"),
+    ("pair count", lambda d: d["collision_pairs"].update(pairs=[["hand_cap", "sphere_table"]], default_K=1), "collision_pairs.max_K", "the pair list has 1"),
 ]
 
 
@@ -116,6 +123,34 @@ def test_every_obstacle_type_is_accepted(tmp_path, raw):
     shapes = [o.shape for o in scenario.obstacles]
     assert isinstance(shapes[4], Box) and isinstance(shapes[5], Ellipsoid) and isinstance(shapes[8], ConvexMesh)
     assert scenario.obstacles[8].motion.type == "waypoints"
+
+
+def test_obstacle_orientation_as_quaternion_or_matrix(tmp_path, raw):
+    rotation = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])  # pitch -pi/2: gimbal lock
+    rng = np.random.default_rng(0)
+    quaternion = rng.normal(size=4)
+    quaternion /= np.linalg.norm(quaternion)
+    x, y, z, w = quaternion
+    from_quaternion = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                                [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                                [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])  # fmt: skip
+    for key, value, expected in (("rotation_matrix", rotation.tolist(), rotation), ("quaternion_xyzw", quaternion.tolist(), from_quaternion)):
+        data = copy.deepcopy(raw)
+        data["obstacles"][0].pop("rpy", None)
+        data["obstacles"][0][key] = value
+        loaded = scenario_module.load(_write(tmp_path, data))
+        np.testing.assert_allclose(rpy_to_matrix(loaded.obstacles[0].rpy), expected, atol=1e-12)
+
+
+def test_explicit_pair_list_sets_the_pairs_and_their_order(tmp_path, raw):
+    data = copy.deepcopy(raw)
+    data["collision_pairs"].update(pairs=[["hand_cap", "sphere_overhead"], ["leftfinger_cap", "sphere_table"]], default_K=2, max_K=2)
+    scenario = scenario_module.load(_write(tmp_path, data))
+    names = [c.name for c in scenario.robot_capsules]
+    assert scenario.collision_pairs() == [(names.index("hand_cap"), 3), (names.index("leftfinger_cap"), 0)]
+    assert scenario.collision_pairs(1) == [(names.index("hand_cap"), 3)]
+    with pytest.raises(ValueError, match="1..2"):
+        scenario.collision_pairs(3)
 
 
 def test_variant_applies_motion(scenario):
