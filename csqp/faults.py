@@ -11,7 +11,7 @@ distances are never touched. Kinds (`kind@start[:duration][=value]`, times in s)
 | obstacle_missing | obstacle poses are NaN | measurement ignored: the predictor extrapolates from the last good ones |
 | obstacle_stale | obstacle poses frozen at `start` | as measured (stale): prediction holds still |
 | obstacle_jump | obstacle poses offset by `value` m along x (default 0.3) | as measured: a jump faster than the predictor's speed cap restarts its history |
-| solve_error | the solver raises at each call | previous plan, then gravity hold (status solver_error) |
+| solve_error | the solver raises at each call | previous plan, then gravity hold (status solver_error); at t = 0 no plan |
 | stall | each solve takes `value` s longer (default 0.03) | latency mode: late torques and skipped updates |
 
 Duration defaults to one MPC period (0.01 s). Every fault's active steps are in the log.

@@ -102,11 +102,16 @@ class MpcController:
         poses, velocities = self.predictor.predict(t + self.ocp.dt * np.arange(self.ocp.N + 1))
         return self.ocp.params(goal.name, obstacle_poses=poses, eps=self.eps, obstacle_velocities=velocities)
 
-    def initial_solve(self, x0: np.ndarray, obstacle_poses: np.ndarray) -> Result:
-        """One cold solve at t = 0 from the quasi-static guess (not part of the MPC statistics)."""
+    def initial_solve(self, x0: np.ndarray, obstacle_poses: np.ndarray) -> Result | None:
+        """One cold solve at t = 0 from the quasi-static guess (not part of the MPC statistics).
+        None when the solver raised: the loop starts without a plan (its first step solves cold)."""
         max_iter = self.ocp.scenario.solver.initial_solve_max_iters
         self._observe(0.0, obstacle_poses)
-        result = self.solver.solve(x0, self.ocp.relax_first_interval(x0, self._params(0.0)), None, max_iter=max_iter)
+        try:
+            result = self.solver.solve(x0, self.ocp.relax_first_interval(x0, self._params(0.0)), None, max_iter=max_iter)
+        except Exception:  # as in step: a raising solver never stops the loop
+            self.solver_errors += 1
+            return None
         if result.status != Status.BAD_INPUT and np.all(np.isfinite(result.us)):
             self.plan, self.plan_age = result, 0
         self._prepare_next(0.0, x0)  # the first MPC step is at t = 0 too
