@@ -38,8 +38,8 @@ _MASKS = {
 _SELECTS = {
     "FABS": "(vd)((vm){a} & ~sign)",
     "COPYSIGN": "(vd)(((vm){a} & ~sign) | ((vm){b} & sign))",
-    "FMIN": "(vd)(((vm){a} & ((({a} < {b}) | ({b} != {b})))) | ((vm){b} & ~((({a} < {b}) | ({b} != {b})))))",
-    "FMAX": "(vd)(((vm){a} & ((({a} > {b}) | ({b} != {b})))) | ((vm){b} & ~((({a} > {b}) | ({b} != {b})))))",
+    "FMIN": "lane_select(({a} < {b}) | ({b} != {b}), {a}, {b})",
+    "FMAX": "lane_select(({a} > {b}) | ({b} != {b}), {a}, {b})",
 }
 # other libm calls, lane by lane (exact C semantics); sqrt has a vector instruction (VSQRT below,
 # correctly rounded like the scalar one)
@@ -191,6 +191,7 @@ int {name}(const double *const *arg, double *const *res)
             "#define VSQRT(x) csqp_vsqrt(x)",
             "#endif",
             "typedef long long vm __attribute__((vector_size(8 * NL)));",
+            "static inline vd lane_select(vm mask, vd a, vd b) { return (vd)(((vm)a & mask) | ((vm)b & ~mask)); }",
             _lane_macros(n_in, n_out),
             "",
             f"int {name}_width(void) {{ return NL; }}",

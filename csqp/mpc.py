@@ -107,15 +107,22 @@ class MpcController:
         None when the solver raised: the loop starts without a plan (its first step solves cold)."""
         max_iter = self.ocp.scenario.solver.initial_solve_max_iters
         self._observe(0.0, obstacle_poses)
-        try:
-            result = self.solver.solve(x0, self.ocp.relax_first_interval(x0, self._params(0.0)), None, max_iter=max_iter)
-        except Exception:  # as in step: a raising solver never stops the loop
-            self.solver_errors += 1
+        result = self._solve(x0, self.ocp.relax_first_interval(x0, self._params(0.0)), None, max_iter)
+        if result is None:
             return None
         if result.status != Status.BAD_INPUT and np.all(np.isfinite(result.us)):
             self.plan, self.plan_age = result, 0
         self._prepare_next(0.0, x0)  # the first MPC step is at t = 0 too
         return result
+
+    def _solve(self, x, params, warm: WarmStart | None, max_iter: int, time_budget: float | None = None) -> Result | None:
+        """The solver's result, or None when it raised (counted): a raising solver (a bug, an
+        injected fault) is a failed solve, never the end of the loop."""
+        try:
+            return self.solver.solve(x, params, warm, max_iter=max_iter, time_budget=time_budget)
+        except Exception:
+            self.solver_errors += 1
+            return None
 
     def _observe(self, t: float, obstacle_poses: np.ndarray) -> None:
         """Hand a measurement to the predictor once per time (initial_solve and step share t = 0).
@@ -149,11 +156,7 @@ class MpcController:
         params = self.ocp.relax_first_interval(x, self._params(t))
         warm = self._warm_start(x)
         tic = time.perf_counter()
-        try:
-            result = self.solver.solve(x, params, warm, max_iter=self.max_iter, time_budget=self.time_budget)
-        except Exception:  # a solver that raises (a bug, an injected fault) never stops the loop
-            result = None
-            self.solver_errors += 1
+        result = self._solve(x, params, warm, self.max_iter, self.time_budget)
         solve_time = time.perf_counter() - tic
         fallback, planned = "", math.nan
         if result is not None and result.status.usable and np.all(np.isfinite(result.us)):
@@ -165,11 +168,10 @@ class MpcController:
             tau, fallback = self._fallback(x)
             self.fallbacks[fallback] += 1
             self.gain = None
-        if result is None:
-            record = StepRecord(t, solve_time, "solver_error", 0, 0, math.nan, goal_index(self.ocp.scenario, t), fallback)
-        else:
-            record = StepRecord(t, solve_time, result.status.value, result.iterations, result.qp_iterations, result.kkt,
-                                goal_index(self.ocp.scenario, t), fallback, planned_clearance=planned)  # fmt: skip
+        status, iterations, qp_iterations, kkt = ("solver_error", 0, 0, math.nan) if result is None else \
+            (result.status.value, result.iterations, result.qp_iterations, result.kkt)  # fmt: skip
+        record = StepRecord(t, solve_time, status, iterations, qp_iterations, kkt, goal_index(self.ocp.scenario, t), fallback,
+                            planned_clearance=planned)  # fmt: skip
         self._prepare_next(t + self.ocp.scenario.simulation.mpc_period, x)
         return tau, record
 

@@ -45,12 +45,13 @@ def _rows(pos_a, rot_a, pos_b, rot_b) -> np.ndarray:
     return np.concatenate([pos_a, vec(rot_a), pos_b, vec(rot_b)], axis=1)
 
 
-def _coal(shape_a, shape_b, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """coal distances and unit normals (from a to b) for every row."""
+def _coal(shape_a, shape_b, rows: np.ndarray, request=None) -> tuple[np.ndarray, np.ndarray]:
+    """coal distances and unit normals (from a to b) for every row (coal's default request unless given)."""
     geometry_a, geometry_b = shape_a.to_coal(), shape_b.to_coal()
+    request = coal.DistanceRequest() if request is None else request
     distances, normals = np.empty(len(rows)), np.empty((len(rows), 3))
     for i, row in enumerate(rows):
-        request, result = coal.DistanceRequest(), coal.DistanceResult()
+        result = coal.DistanceResult()
         tf_a = coal.Transform3s(row[3:12].reshape(3, 3, order="F"), row[0:3])
         tf_b = coal.Transform3s(row[15:24].reshape(3, 3, order="F"), row[12:15])
         coal.distance(geometry_a, tf_a, geometry_b, tf_b, request, result)

@@ -50,7 +50,7 @@ def test_row_jacobians_match_finite_differences(scenario, robot, rng, form, samp
         np.testing.assert_allclose(G, fd, atol=1e-6 * max(1.0, np.abs(G).max()))
 
 
-def _coal_distance(robot, scenario, pair, q, obstacle_pose) -> float:
+def _coal_distance(robot, scenario, pair, q, obstacle_pose, request=None) -> float:
     data = robot.model.createData()
     pin.forwardKinematics(robot.model, data, q)
     capsule, obstacle = pair
@@ -60,7 +60,7 @@ def _coal_distance(robot, scenario, pair, q, obstacle_pose) -> float:
         coal.Transform3s(placement.rotation, placement.translation),
         scenario.obstacles[obstacle].shape.to_coal(),
         coal.Transform3s(obstacle_pose[3:].reshape(3, 3, order="F"), obstacle_pose[:3]),
-        coal.DistanceRequest(),
+        coal.DistanceRequest() if request is None else request,
         coal.DistanceResult(),
     )
 

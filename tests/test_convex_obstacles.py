@@ -8,7 +8,6 @@ import json
 
 import casadi as ca
 import numpy as np
-import pinocchio as pin
 import pytest
 
 import csqp.geometry.convex_obstacles as convex
@@ -20,7 +19,10 @@ from csqp.robot import load_panda
 from csqp.scenario import load, resolve
 from csqp.shapes import Box, Capsule, Cylinder, Ellipsoid, Sphere, rpy_to_matrix
 from csqp.symbolic import SymbolicRobot
+from test_closed_form import _coal as closed_form_coal
 from test_closed_form import _rotations, _rows
+from test_constraints import _coal_distance, _random_state
+from test_constraints import _rows as _swept_rows
 from conftest import random_configurations
 
 ROBOT_SHAPES = {"capsule": Capsule(0.05, 0.3), "sphere": Sphere(0.06)}
@@ -37,17 +39,7 @@ SAMPLES = 3000
 
 def _coal(shape_a, shape_b, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """coal's distances and normals with the solver's tight GJK request."""
-    import coal
-
-    geometry_a, geometry_b = shape_a.to_coal(), shape_b.to_coal()
-    distances, normals = np.empty(len(rows)), np.empty((len(rows), 3))
-    for i, row in enumerate(rows):
-        result = coal.DistanceResult()
-        tf_a = coal.Transform3s(row[3:12].reshape(3, 3, order="F"), row[0:3])
-        tf_b = coal.Transform3s(row[15:24].reshape(3, 3, order="F"), row[12:15])
-        coal.distance(geometry_a, tf_a, geometry_b, tf_b, distance_request(), result)
-        distances[i], normals[i] = result.min_distance, result.normal
-    return distances, normals
+    return closed_form_coal(shape_a, shape_b, rows, distance_request())
 
 
 def _witness_function(shape_a, shape_b) -> ca.Function:
@@ -220,25 +212,11 @@ def distal(tmp_path_factory):
     return _obstacle_scenario(tmp_path_factory.mktemp("distal"), capsules=3)
 
 
-def _swept_rows(ocp):
-    x, p = ca.SX.sym("x", ocp.nx), ca.SX.sym("p", ocp.layout.size)
-    g, G = ocp._constraint_rows(x, p)
-    return ca.Function("rows", [x, p], [g, G])
-
-
-def _fast_state(scenario, rng):
-    q = 0.5 * (scenario.goal("A").q_ik + scenario.goal("B").q_ik) + 0.3 * rng.standard_normal(7)
-    return np.concatenate([q, 1.5 * rng.standard_normal(7)])
-
-
 def test_swept_rows_bound_the_interval_for_every_obstacle_kind(distal):
     """Swept rows (the isotropic bound, two per pair) with eps at the tightest row's slack: coal's
     distance stays >= eps at 60 points of the planned interval (q linear in t, obstacles
     translating at their velocity)."""
-    import coal
-
     from csqp.ocp import OCP, OcpOptions
-    from csqp.robot import capsule_placements
 
     robot = load_panda(distal)
     ocp = OCP(distal, robot, OcpOptions(K=9, safety="swept"))
@@ -246,10 +224,9 @@ def test_swept_rows_bound_the_interval_for_every_obstacle_kind(distal):
     rows = _swept_rows(ocp)
     pairs = distal.collision_pairs(9)
     rng = np.random.default_rng(9)
-    data = robot.model.createData()
     kinds = set()
     for _ in range(16):
-        x = _fast_state(distal, rng)
+        x = _random_state(distal, rng, 1.5)
         params = ocp.params("B", obstacle_velocities=0.4 * rng.standard_normal((3, 3)))
         params.eps = 0.0
         g = np.array(rows(x, params.vector(ocp.layout))[0]).ravel()
@@ -257,15 +234,10 @@ def test_swept_rows_bound_the_interval_for_every_obstacle_kind(distal):
             slack = g[k::9].min()
             if slack <= 0.01:
                 continue
-            obstacle = distal.obstacles[o]
             for tau in np.linspace(0.0, ocp.dt, 60):
-                pin.forwardKinematics(robot.model, data, x[:7] - tau * x[7:])
-                placement = capsule_placements(robot, data)[c]
-                pose = params.obstacle_poses[o]
-                result = coal.DistanceResult()
-                coal.distance(robot.capsules[c].spec.shape.to_coal(), coal.Transform3s(placement.rotation, placement.translation),
-                              obstacle.shape.to_coal(), coal.Transform3s(pose[3:].reshape(3, 3, order="F"), pose[:3] - tau * params.obstacle_velocities[o]),
-                              distance_request(), result)  # fmt: skip
-                assert result.min_distance >= slack - 1e-6, (k, tau, result.min_distance, slack)
-            kinds.add(type(obstacle.shape).__name__)
+                moved = params.obstacle_poses[o].copy()
+                moved[:3] -= tau * params.obstacle_velocities[o]
+                d = _coal_distance(robot, distal, (c, o), x[:7] - tau * x[7:], moved, distance_request())
+                assert d >= slack - 1e-6, (k, tau, d, slack)
+            kinds.add(type(distal.obstacles[o].shape).__name__)
     assert kinds == {"Box", "Cylinder", "Ellipsoid"}

@@ -4,6 +4,7 @@ import copy
 import json
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from csqp import robot as robot_module
@@ -131,9 +132,7 @@ def test_obstacle_orientation_as_quaternion_or_matrix(tmp_path, raw):
     quaternion = rng.normal(size=4)
     quaternion /= np.linalg.norm(quaternion)
     x, y, z, w = quaternion
-    from_quaternion = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                                [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                                [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])  # fmt: skip
+    from_quaternion = pin.Quaternion(w, x, y, z).toRotationMatrix()  # an independent oracle
     for key, value, expected in (("rotation_matrix", rotation.tolist(), rotation), ("quaternion_xyzw", quaternion.tolist(), from_quaternion)):
         data = copy.deepcopy(raw)
         data["obstacles"][0].pop("rpy", None)

@@ -128,8 +128,8 @@ class _Box:
         excess, offset, largest = self._parts(y)
         offset = ca.vertcat(*offset)
         norm = ca.sqrt(ca.fmax(ca.dot(offset, offset), _TINY * _TINY))
-        axes = [ca.copysign(1, y[i]) * ca.DM.eye(3)[:, i] for i in range(3)]
-        inside = ca.vertcat(*[self._face(excess, largest, [axes[k][i] for k in range(3)]) for i in range(3)])
+        signs = [ca.copysign(1, y[i]) for i in range(3)]  # inside: the nearest face's outward axis
+        inside = ca.vertcat(*[self._face(excess, largest, [signs[i] if k == i else 0 for k in range(3)]) for i in range(3)])
         outside = largest > 0
         return ca.if_else(outside, norm, largest), ca.if_else(outside, offset / norm, inside)
 

@@ -192,13 +192,15 @@ class SQPSolver:
             P_values, A_values = np.array(P_dm.nonzeros()), np.array(A_dm.nonzeros())
             q, l, u, gaps, g = (np.array(v) for v in (q, l, u, gaps, g))
             q, l, u, cost = q.ravel(), l.ravel(), u.ravel(), float(cost)
-            if not (math.isfinite(cost) and np.all(np.isfinite(gaps)) and np.all(np.isfinite(g))):
-                status = Status.EVAL_FAILED  # overflowed values (e.g. a finite but absurd x0), as in the C solver
+            infeasibility, _ = self._violation(gaps, g)
+            if not (math.isfinite(cost) and math.isfinite(infeasibility)):
+                # NaN, or values that overflowed (a finite but absurd x0 such as 1e300); a row at
+                # +inf (an obstacle at 1e300) is satisfied. The C solver's rule.
+                status = Status.EVAL_FAILED
                 break
             timings["derivatives"] += time.perf_counter() - tic
             A_matrix = self.transcription.csc("A", A_values)
             kkt = self._kkt(q, A_matrix, y, gaps, g)
-            infeasibility, _ = self._violation(gaps, g)
             if not accepted.entries:
                 accepted.add(cost, infeasibility)
             if kkt <= opts.tolerance:

@@ -28,6 +28,7 @@ static inline vd csqp_vsqrt(vd x) { int l; for (l = 0; l < NL; ++l) x[l] = sqrt(
 #define VSQRT(x) csqp_vsqrt(x)
 #endif
 typedef long long vm __attribute__((vector_size(8 * NL)));
+static inline vd lane_select(vm mask, vd a, vd b) { return (vd)(((vm)a & mask) | ((vm)b & ~mask)); }
 #if NL == 4
 #define IN(i, k) ((vd){arg[0 + (i)][k], arg[3 + (i)][k], arg[6 + (i)][k], arg[9 + (i)][k]})
 #define OUT(o, k, v) (res[0 + (o)][k] = (v)[0], res[3 + (o)][k] = (v)[1], res[6 + (o)][k] = (v)[2], res[9 + (o)][k] = (v)[3])
@@ -4513,8 +4514,8 @@ int panda_sphere_k5_run_merit_lanes(const double *const *arg, double *const *res
     w124 = w124 - w5;
     w124 = w165 * w124;
     w102 = zero + -1.0;
-    w124 = (vd)(((vm)w124 & (((w124 > w102) | (w102 != w102)))) | ((vm)w102 & ~(((w124 > w102) | (w102 != w102)))));
-    w124 = (vd)(((vm)w124 & (((w124 < w5) | (w5 != w5)))) | ((vm)w5 & ~(((w124 < w5) | (w5 != w5)))));
+    w124 = lane_select((w124 > w102) | (w102 != w102), w124, w102);
+    w124 = lane_select((w124 < w5) | (w5 != w5), w124, w5);
     w79 = (vd)((w234 < w124) & (vm)one);
     w78 = w72 * w126;
     w39 = w47 * w23;
@@ -4608,7 +4609,7 @@ int panda_sphere_k5_run_merit_lanes(const double *const *arg, double *const *res
     w130 = w130 + w50;
     w124 = w5 - w124;
     w130 = w130 * w124;
-    w130 = (vd)(((vm)w130 & (((w130 > w254) | (w254 != w254)))) | ((vm)w254 & ~(((w130 > w254) | (w254 != w254)))));
+    w130 = lane_select((w130 > w254) | (w254 != w254), w130, w254);
     w130 = VSQRT(w130);
     w240 = w240 / w130;
     w124 = (vd)((w92 != 0.0) & (vm)w229);
@@ -5412,8 +5413,8 @@ int panda_sphere_k5_run_merit_lanes(const double *const *arg, double *const *res
     w217 = w101 * w101;
     w45 = w45 + w217;
     w199 = w199 / w45;
-    w199 = (vd)(((vm)w199 & (((w199 > w234) | (w234 != w234)))) | ((vm)w234 & ~(((w199 > w234) | (w234 != w234)))));
-    w199 = (vd)(((vm)w199 & (((w199 < w5) | (w5 != w5)))) | ((vm)w5 & ~(((w199 < w5) | (w5 != w5)))));
+    w199 = lane_select((w199 > w234) | (w234 != w234), w199, w234);
+    w199 = lane_select((w199 < w5) | (w5 != w5), w199, w5);
     w217 = w199 * w153;
     w108 = w108 + w217;
     w108 = w165 - w108;
@@ -5621,8 +5622,8 @@ int panda_sphere_k5_run_merit_lanes(const double *const *arg, double *const *res
     w195 = w195 * w101;
     w3 = w3 + w195;
     w3 = w3 / w45;
-    w3 = (vd)(((vm)w3 & (((w3 > w234) | (w234 != w234)))) | ((vm)w234 & ~(((w3 > w234) | (w234 != w234)))));
-    w3 = (vd)(((vm)w3 & (((w3 < w5) | (w5 != w5)))) | ((vm)w5 & ~(((w3 < w5) | (w5 != w5)))));
+    w3 = lane_select((w3 > w234) | (w234 != w234), w3, w234);
+    w3 = lane_select((w3 < w5) | (w5 != w5), w3, w5);
     w153 = w3 * w153;
     w203 = w203 + w153;
     w203 = w165 - w203;
@@ -5813,8 +5814,8 @@ int panda_sphere_k5_run_merit_lanes(const double *const *arg, double *const *res
     w148 = w102 * w102;
     w175 = w175 + w148;
     w192 = w192 / w175;
-    w192 = (vd)(((vm)w192 & (((w192 > w234) | (w234 != w234)))) | ((vm)w234 & ~(((w192 > w234) | (w234 != w234)))));
-    w192 = (vd)(((vm)w192 & (((w192 < w5) | (w5 != w5)))) | ((vm)w5 & ~(((w192 < w5) | (w5 != w5)))));
+    w192 = lane_select((w192 > w234) | (w234 != w234), w192, w234);
+    w192 = lane_select((w192 < w5) | (w5 != w5), w192, w5);
     w124 = w192 * w124;
     w122 = w122 + w124;
     w122 = w165 - w122;
@@ -6020,8 +6021,8 @@ int panda_sphere_k5_run_merit_lanes(const double *const *arg, double *const *res
     w175 = w152 * w152;
     w124 = w124 + w175;
     w14 = w14 / w124;
-    w14 = (vd)(((vm)w14 & (((w14 > w234) | (w234 != w234)))) | ((vm)w234 & ~(((w14 > w234) | (w234 != w234)))));
-    w14 = (vd)(((vm)w14 & (((w14 < w5) | (w5 != w5)))) | ((vm)w5 & ~(((w14 < w5) | (w5 != w5)))));
+    w14 = lane_select((w14 > w234) | (w234 != w234), w14, w234);
+    w14 = lane_select((w14 < w5) | (w5 != w5), w14, w5);
     w180 = w14 * w180;
     w45 = w45 + w180;
     w45 = w165 - w45;
@@ -6240,8 +6241,8 @@ int panda_sphere_k5_run_merit_lanes(const double *const *arg, double *const *res
     w208 = w147 * w147;
     w246 = w246 + w208;
     w44 = w44 / w246;
-    w44 = (vd)(((vm)w44 & (((w44 > w234) | (w234 != w234)))) | ((vm)w234 & ~(((w44 > w234) | (w234 != w234)))));
-    w44 = (vd)(((vm)w44 & (((w44 < w5) | (w5 != w5)))) | ((vm)w5 & ~(((w44 < w5) | (w5 != w5)))));
+    w44 = lane_select((w44 > w234) | (w234 != w234), w44, w234);
+    w44 = lane_select((w44 < w5) | (w5 != w5), w44, w5);
     w51 = w44 * w51;
     w152 = w152 + w51;
     w165 = w165 - w152;

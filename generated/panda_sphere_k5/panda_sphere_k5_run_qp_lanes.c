@@ -28,6 +28,7 @@ static inline vd csqp_vsqrt(vd x) { int l; for (l = 0; l < NL; ++l) x[l] = sqrt(
 #define VSQRT(x) csqp_vsqrt(x)
 #endif
 typedef long long vm __attribute__((vector_size(8 * NL)));
+static inline vd lane_select(vm mask, vd a, vd b) { return (vd)(((vm)a & mask) | ((vm)b & ~mask)); }
 #if NL == 4
 #define IN(i, k) ((vd){arg[0 + (i)][k], arg[3 + (i)][k], arg[6 + (i)][k], arg[9 + (i)][k]})
 #define OUT(o, k, v) (res[0 + (o)][k] = (v)[0], res[11 + (o)][k] = (v)[1], res[22 + (o)][k] = (v)[2], res[33 + (o)][k] = (v)[3])
@@ -10079,8 +10080,8 @@ int panda_sphere_k5_run_qp_lanes(const double *const *arg, double *const *res)
     w163 = w163 - w9;
     w163 = w55 * w163;
     w140 = zero + -1.0;
-    w427 = (vd)(((vm)w163 & (((w163 > w140) | (w140 != w140)))) | ((vm)w140 & ~(((w163 > w140) | (w140 != w140)))));
-    w191 = (vd)(((vm)w427 & (((w427 < w9) | (w9 != w9)))) | ((vm)w9 & ~(((w427 < w9) | (w9 != w9)))));
+    w427 = lane_select((w163 > w140) | (w140 != w140), w163, w140);
+    w191 = lane_select((w427 < w9) | (w9 != w9), w427, w9);
     w79 = (vd)((w529 < w191) & (vm)one);
     w432 = w305 * w183;
     w594 = w65 * w174;
@@ -10174,7 +10175,7 @@ int panda_sphere_k5_run_qp_lanes(const double *const *arg, double *const *res)
     w504 = w504 + w284;
     w284 = w9 - w191;
     w143 = w504 * w284;
-    w619 = (vd)(((vm)w143 & (((w143 > w150) | (w150 != w150)))) | ((vm)w150 & ~(((w143 > w150) | (w150 != w150)))));
+    w619 = lane_select((w143 > w150) | (w150 != w150), w143, w150);
     w619 = VSQRT(w619);
     w499 = w499 / w619;
     w633 = (vd)((w506 != 0.0) & (vm)w615);
@@ -14138,8 +14139,8 @@ int panda_sphere_k5_run_qp_lanes(const double *const *arg, double *const *res)
     w8 = w629 * w629;
     w70 = w70 + w8;
     w93 = w93 / w70;
-    w8 = (vd)(((vm)w93 & (((w93 > w529) | (w529 != w529)))) | ((vm)w529 & ~(((w93 > w529) | (w529 != w529)))));
-    w509 = (vd)(((vm)w8 & (((w8 < w9) | (w9 != w9)))) | ((vm)w9 & ~(((w8 < w9) | (w9 != w9)))));
+    w8 = lane_select((w93 > w529) | (w529 != w529), w93, w529);
+    w509 = lane_select((w8 < w9) | (w9 != w9), w8, w9);
     w155 = w509 * w87;
     w174 = w174 + w155;
     w155 = w465 - w174;
@@ -14347,8 +14348,8 @@ int panda_sphere_k5_run_qp_lanes(const double *const *arg, double *const *res)
     w632 = w584 * w629;
     w228 = w228 + w632;
     w228 = w228 / w70;
-    w632 = (vd)(((vm)w228 & (((w228 > w529) | (w529 != w529)))) | ((vm)w529 & ~(((w228 > w529) | (w529 != w529)))));
-    w219 = (vd)(((vm)w632 & (((w632 < w9) | (w9 != w9)))) | ((vm)w9 & ~(((w632 < w9) | (w9 != w9)))));
+    w632 = lane_select((w228 > w529) | (w529 != w529), w228, w529);
+    w219 = lane_select((w632 < w9) | (w9 != w9), w632, w9);
     w226 = w219 * w87;
     w206 = w206 + w226;
     w226 = w465 - w206;
@@ -14539,8 +14540,8 @@ int panda_sphere_k5_run_qp_lanes(const double *const *arg, double *const *res)
     w364 = w435 * w435;
     w307 = w307 + w364;
     w170 = w170 / w307;
-    w364 = (vd)(((vm)w170 & (((w170 > w529) | (w529 != w529)))) | ((vm)w529 & ~(((w170 > w529) | (w529 != w529)))));
-    w315 = (vd)(((vm)w364 & (((w364 < w9) | (w9 != w9)))) | ((vm)w9 & ~(((w364 < w9) | (w9 != w9)))));
+    w364 = lane_select((w170 > w529) | (w529 != w529), w170, w529);
+    w315 = lane_select((w364 < w9) | (w9 != w9), w364, w9);
     w384 = w315 * w176;
     w656 = w656 + w384;
     w384 = w465 - w656;
@@ -14746,8 +14747,8 @@ int panda_sphere_k5_run_qp_lanes(const double *const *arg, double *const *res)
     w395 = w636 * w636;
     w598 = w598 + w395;
     w148 = w148 / w598;
-    w395 = (vd)(((vm)w148 & (((w148 > w529) | (w529 != w529)))) | ((vm)w529 & ~(((w148 > w529) | (w529 != w529)))));
-    w398 = (vd)(((vm)w395 & (((w395 < w9) | (w9 != w9)))) | ((vm)w9 & ~(((w395 < w9) | (w9 != w9)))));
+    w395 = lane_select((w148 > w529) | (w529 != w529), w148, w529);
+    w398 = lane_select((w395 < w9) | (w9 != w9), w395, w9);
     w401 = w398 * w186;
     w231 = w231 + w401;
     w401 = w465 - w231;
@@ -14965,8 +14966,8 @@ int panda_sphere_k5_run_qp_lanes(const double *const *arg, double *const *res)
     w353 = w135 * w135;
     w511 = w511 + w353;
     w17 = w17 / w511;
-    w353 = (vd)(((vm)w17 & (((w17 > w529) | (w529 != w529)))) | ((vm)w529 & ~(((w17 > w529) | (w529 != w529)))));
-    w457 = (vd)(((vm)w353 & (((w353 < w9) | (w9 != w9)))) | ((vm)w9 & ~(((w353 < w9) | (w9 != w9)))));
+    w353 = lane_select((w17 > w529) | (w529 != w529), w17, w529);
+    w457 = lane_select((w353 < w9) | (w9 != w9), w353, w9);
     w686 = w457 * w516;
     w230 = w230 + w686;
     w465 = w465 - w230;

@@ -568,7 +568,7 @@ static void add_gap(violation *v, double gap)
 
 static void add_g(violation *v, double g)
 {
-    if (g < 0)
+    if (!(g >= 0)) /* a NaN row is not satisfied: it makes the L1 sum NaN (as NumPy's minimum does) */
         add_gap(v, g);
 }
 
@@ -823,8 +823,9 @@ int csqp_sqp_solve(csqp_sqp *s, int max_iter, double budget)
         cost = eval_qp(s);
         v = current_violation(s);
         /* the iterate (the warm start, or the last accepted point) cannot be linearised: a failed
-         * evaluation (NaN), or values that overflowed (a finite but absurd x0 such as 1e300) */
-        if (!isfinite(cost) || !isfinite(v.inf)) {
+         * evaluation (NaN), or values that overflowed (a finite but absurd x0 such as 1e300); a
+         * row at +inf (an obstacle at 1e300) is satisfied */
+        if (!isfinite(cost) || !isfinite(v.l1)) {
             status = CSQP_EVAL_FAILED;
             break;
         }
