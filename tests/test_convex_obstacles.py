@@ -241,3 +241,33 @@ def test_swept_rows_bound_the_interval_for_every_obstacle_kind(distal):
                 assert d >= slack - 1e-6, (k, tau, d, slack)
             kinds.add(type(distal.obstacles[o].shape).__name__)
     assert kinds == {"Box", "Cylinder", "Ellipsoid"}
+
+
+def test_generated_solver_matches_the_python_reference_with_every_obstacle_kind(distal, build_cache):
+    """The iterative forms through the generated C (SIMD lanes, selects, vector sqrt) against the
+    CasADi-evaluated Python reference: the same converged open-loop solve with node rows, a pair on
+    the margin; and the swept rows' values in C equal the reference's at the C solver's iterate."""
+    from csqp.native import native_solver
+    from csqp.ocp import OCP, OcpOptions
+    from csqp.solver import Status
+    from csqp.solver.sqp import SQPSolver, SqpOptions
+
+    robot = load_panda(distal)
+    x0 = np.concatenate([distal.goal("A").q_ik, np.zeros(7)])
+    ocp = OCP(distal, robot, OcpOptions(K=9, safety="nodes"))
+    params = ocp.params("B")
+    ours = native_solver(ocp, max_iter=200, cache_dir=build_cache).solve(x0, params)
+    theirs = SQPSolver(ocp, SqpOptions(max_iter=200)).solve(x0, params)
+    assert ours.status == theirs.status == Status.CONVERGED and ours.iterations == theirs.iterations
+    assert ours.cost == pytest.approx(theirs.cost, rel=1e-8)  # observed: 4e-14, xs 4e-11, us 4e-10
+    assert np.abs(ours.xs - theirs.xs).max() < 1e-8 and np.abs(ours.us - theirs.us).max() < 1e-7
+    obstacles = params.vector(ocp.layout)[ocp.layout.obstacles]
+    d = np.array([np.array(ocp.distances(x[:7], obstacles)).ravel() for x in ours.xs[1:]])
+    assert d.min() >= params.eps - 1e-6 and (d <= params.eps + 1e-6).any()  # a pair rides the margin
+
+    swept = OCP(distal, robot, OcpOptions(K=9, safety="swept"))
+    solver = native_solver(swept, max_iter=3, cache_dir=build_cache)
+    result = solver.solve(x0, swept.params("B"))
+    p = swept.params("B").vector(swept.layout)
+    reference = np.concatenate([np.array(_swept_rows(swept)(x, p)[0]).ravel() for x in result.xs[1:]])
+    np.testing.assert_allclose(np.asarray(solver.constraints()).ravel(), reference, rtol=0, atol=1e-9)
