@@ -29,7 +29,7 @@ from codegen.functions import coal_pairs, node_functions
 from codegen.lanes import lanes_name, write_lanes
 from csqp.constraints import DEFAULT_SAFETY
 from csqp.ocp import OCP, OcpOptions
-from csqp.robot import load_panda
+from csqp.robot import load_robot
 from csqp.scenario import Scenario, load, resolve
 
 RUNTIME_DIR = Path(__file__).parent / "runtime"
@@ -145,7 +145,7 @@ def generate(
     scenario_arg = scenario if not isinstance(scenario, Scenario) else scenario.source
     scenario = scenario if isinstance(scenario, Scenario) else load(resolve(scenario))
     say(f"building the OCP of {scenario.name}")
-    ocp = OCP(scenario, load_panda(scenario), OcpOptions(K=K, safety=safety, safety_samples=safety_samples))
+    ocp = OCP(scenario, load_robot(scenario), OcpOptions(K=K, safety=safety, safety_samples=safety_samples))
     default_form = safety == DEFAULT_SAFETY and safety_samples == 1
     name = name or default_name(scenario_arg, ocp.K) + ("" if default_form else f"_{ocp.constraint.name}")
     return generate_ocp(ocp, Path("generated") / name if out_dir is None else out_dir, name, progress)

@@ -31,7 +31,7 @@ from csqp.constraints import DEFAULT_SAFETY
 from csqp.harness import run_closed_loop
 from csqp.mpc import MpcController
 from csqp.ocp import OCP, OcpOptions, Params
-from csqp.robot import Robot, load_panda
+from csqp.robot import Robot, load_robot
 from csqp.scenario import DEFAULT_SCENARIO, Scenario, load
 from csqp.solver import Result, Solver, WarmStart
 
@@ -212,7 +212,7 @@ def environment() -> dict:
 def run(config: BenchConfig, log: Callable[[str], None] = lambda text: print(text, file=sys.stderr)) -> dict:
     """Run the benchmark; write bench.json, bench.md and bench.png into config.out; return the JSON."""
     scenario = load(config.scenario)
-    robot = load_panda(scenario)
+    robot = load_robot(scenario)
     duration = config.duration or scenario.simulation.duration
     skipped = {}
     methods = []

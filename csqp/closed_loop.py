@@ -15,7 +15,7 @@ from csqp.harness import run_closed_loop, stderr_progress
 from csqp.mpc import MpcController
 from csqp.ocp import OCP, OcpOptions
 from csqp.prediction import DEFAULT_LOOKAHEAD, make_predictor
-from csqp.robot import Robot, load_panda
+from csqp.robot import Robot, load_robot
 from csqp.scenario import Scenario, load
 from csqp.sim import Simulator
 from csqp.solver import Solver
@@ -90,7 +90,7 @@ def prepare(request: SimulationRequest, solver_factory: SolverFactory | None = N
     scenario = load(request.scenario)
     if request.variant not in scenario.variants:
         raise ValueError(f"unknown variant {request.variant!r}; valid: {sorted(scenario.variants)}")
-    robot = load_panda(scenario)
+    robot = load_robot(scenario)
     profile = request.profile or scenario.solver.default_profile
     if profile not in scenario.solver.profiles:
         raise ValueError(f"unknown profile {profile!r}; valid: {sorted(scenario.solver.profiles)}")

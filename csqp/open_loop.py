@@ -9,7 +9,7 @@ import numpy as np
 from csqp.constraints import DEFAULT_SAFETY
 from csqp.ocp import OCP, OcpOptions
 from csqp.report import ee_poses
-from csqp.robot import load_panda
+from csqp.robot import load_robot
 from csqp.scenario import load
 
 
@@ -19,7 +19,7 @@ def solve_open_loop(scenario_path: str, K: int | None = None, eps: float | None 
     from csqp.closed_loop import make_solver
 
     scenario = load(scenario_path)
-    robot = load_panda(scenario)
+    robot = load_robot(scenario)
     ocp = OCP(scenario, robot, OcpOptions(K=K, safety=safety, safety_samples=safety_samples))
     start, target = scenario.goal(scenario.open_loop.start_goal), scenario.goal(scenario.open_loop.target_goal)
     if start.q_ik is None:

@@ -1,36 +1,21 @@
-"""The Panda as a reduced Pinocchio model (fingers locked), with the scenario's capsules attached.
+"""Any arm as a reduced Pinocchio model (locked joints removed), with the scenario's capsules attached.
 
-The URDF comes from the installed example-robot-data data package (located through its package
-metadata), so we never depend on `example-robot-data-loaders`, which pins an older data package.
+`load_robot` reads the robot source (csqp.robot_source), locks the scenario's joints, applies its
+armature and limits or the model's own where it gives none, and attaches the capsules: the
+scenario's, or fitted to the URDF's collision geometry (csqp.robot_capsules).
 """
 
 from __future__ import annotations
 
-import importlib.metadata
 from dataclasses import dataclass
-from functools import lru_cache
-from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 
-from csqp.scenario import RobotCapsule, Scenario, ScenarioError
+from csqp.robot_capsules import CapsuleFit, model_capsules
+from csqp.robot_source import LoadedRobot, RobotSourceError, load_files
+from csqp.scenario import RobotCapsule, RobotSpec, Scenario, ScenarioError
 from csqp.shapes import rpy_to_matrix
-
-PANDA_URDF_SUFFIX = "robots/panda_description/urdf/panda.urdf"
-
-
-@lru_cache(maxsize=1)
-def panda_urdf_path() -> Path:
-    """Path of panda.urdf inside the installed example-robot-data distribution."""
-    try:
-        files = importlib.metadata.files("example-robot-data") or []
-    except importlib.metadata.PackageNotFoundError:
-        raise RuntimeError("example-robot-data is not installed (pip install example-robot-data)") from None
-    for file in files:
-        if str(file).endswith(PANDA_URDF_SUFFIX):
-            return Path(file.locate())
-    raise RuntimeError(f"example-robot-data is installed but has no {PANDA_URDF_SUFFIX}")
 
 
 @dataclass(frozen=True)
@@ -49,7 +34,9 @@ class AttachedCapsule:
 
 @dataclass(frozen=True)
 class Robot:
+    name: str
     model: pin.Model
+    collision: pin.GeometryModel  # the URDF's collision geometry on the reduced model
     capsules: tuple[AttachedCapsule, ...]
     ee_frame: str
     ee_frame_id: int
@@ -67,64 +54,116 @@ class Robot:
         return self.model.nv
 
     def frame_id(self, name: str) -> int:
-        if not self.model.existFrame(name):
+        frame = find_frame(self.model, name)
+        if frame is None:
             raise KeyError(f"unknown frame {name!r}; e.g. {[f.name for f in self.model.frames][:6]} ...")
-        return self.model.getFrameId(name)
+        return frame
 
 
-def _reduced_model(scenario: Scenario) -> pin.Model:
-    full = pin.buildModelFromUrdf(str(panda_urdf_path()))
+def find_frame(model: pin.Model, name: str) -> int | None:
+    """Id of the frame called `name`; a link's body frame when a joint frame has the same name
+    (URDFs may name a fixed joint like its child link), None when there is none."""
+    matches = [i for i, frame in enumerate(model.frames) if frame.name == name]
+    bodies = [i for i in matches if model.frames[i].type == pin.FrameType.BODY]
+    return (bodies or matches or [None])[-1]
+
+
+def _lock(loaded: LoadedRobot, locked_joints: dict[str, float], source: str) -> tuple[pin.Model, pin.GeometryModel]:
+    """The model and collision geometry with the locked joints removed at their given values."""
+    full = loaded.model
     q_ref = pin.neutral(full)
     lock_ids = []
-    for name, value in scenario.robot.locked_joints.items():
-        if not full.existJointName(name):
-            raise ScenarioError(scenario.source, f"robot.locked_joints.{name}", "unknown joint in the Panda URDF")
-        joint_id = full.getJointId(name)
+    for name, value in locked_joints.items():
+        if not full.existJointName(loaded.joint_name(name)):
+            raise ScenarioError(source, f"robot.locked_joints.{name}", f"unknown joint; the URDF has {list(full.names)[1:]}")
+        joint_id = full.getJointId(loaded.joint_name(name))
         q_ref[full.joints[joint_id].idx_q] = value
         lock_ids.append(joint_id)
-    return pin.buildReducedModel(full, lock_ids, q_ref)
+    if not lock_ids:
+        return full.copy(), loaded.collision.copy()
+    return pin.buildReducedModel(full, loaded.collision, lock_ids, q_ref)
 
 
-def load_panda(scenario: Scenario) -> Robot:
-    """Reduced Panda model with the scenario's armature, limits, end effector and capsules."""
-    model = _reduced_model(scenario)
-    if model.nq != scenario.q0.size:
-        raise ScenarioError(
-            scenario.source, "initial_state.q", f"has {scenario.q0.size} entries, the reduced model has nq = {model.nq}"
-        )
-    model.armature = np.asarray(scenario.robot.armature, dtype=float).copy()
-    model.lowerPositionLimit = scenario.robot.position_lower.copy()
-    model.upperPositionLimit = scenario.robot.position_upper.copy()
-    model.effortLimit = scenario.robot.effort_limit.copy()
-    ee = scenario.robot.end_effector_frame
-    if not model.existFrame(ee):
-        raise ScenarioError(scenario.source, "robot.end_effector_frame", f"unknown frame {ee!r}")
-    for i, goal in enumerate(scenario.goals):
-        if not model.existFrame(goal.frame):
-            raise ScenarioError(scenario.source, f"goals[{i}].frame", f"unknown frame {goal.frame!r}")
-    for name, variant in scenario.variants.items():
-        if variant.external_force and not model.existFrame(variant.external_force.frame):
-            raise ScenarioError(
-                scenario.source, f"variants.{name}.external_force.frame", f"unknown frame {variant.external_force.frame!r}"
-            )
-    capsules = []
-    for i, spec in enumerate(scenario.robot_capsules):
-        if not model.existFrame(spec.frame):
-            raise ScenarioError(scenario.source, f"robot_capsules[{i}].frame", f"unknown frame {spec.frame!r}")
-        frame_id = model.getFrameId(spec.frame)
+def _files(spec: RobotSpec, source: str) -> LoadedRobot:
+    try:
+        return load_files(spec.urdf, spec.srdf)
+    except RobotSourceError as error:
+        raise ScenarioError(source, error.field, error.reason) from None
+
+
+def fitted_capsules(spec: RobotSpec, source: str = "<robot>", progress=None) -> list[CapsuleFit]:
+    """Capsules of every moving link, converted or fitted from the URDF collision geometry."""
+    model, collision = _lock(_files(spec, source), spec.locked_joints, source)
+    moving = {frame.name for frame in model.frames if frame.parentJoint > 0}
+    return model_capsules(model, collision, moving, progress)
+
+
+def _model_default(value: np.ndarray | None, model_value: np.ndarray, field: str, source: str, positive: bool = False) -> np.ndarray:
+    """The scenario's vector, or the model's when the scenario gives none (checked usable)."""
+    if value is not None:
+        return np.asarray(value, dtype=float).copy()
+    out = np.asarray(model_value, dtype=float).copy()
+    if not np.all(np.isfinite(out)) or (positive and np.any(out <= 0)):
+        raise ScenarioError(source, field, f"the URDF gives no usable value ({out.tolist()}); set it in the scenario")
+    return out
+
+
+def build_robot(spec: RobotSpec, capsules: tuple[RobotCapsule, ...], source: str = "<robot>") -> Robot:
+    """Reduced model with the spec's (or the URDF's) armature, limits and end effector, and the
+    capsules attached to their frames; errors name `source` and the field."""
+    model, collision = _lock(_files(spec, source), spec.locked_joints, source)
+    nq = model.nq
+    for key, value in (("armature", spec.armature), ("effort_limit_reference", spec.effort_limit),
+                       ("position_lower", spec.position_lower), ("position_upper", spec.position_upper)):  # fmt: skip
+        if value is not None and value.size != nq:
+            raise ScenarioError(source, f"robot.{key}", f"has {value.size} entries, the reduced model has nq = {nq}")
+    model.armature = _model_default(spec.armature, model.armature, "robot.armature", source)
+    model.lowerPositionLimit = _model_default(spec.position_lower, model.lowerPositionLimit, "robot.position_lower", source)
+    model.upperPositionLimit = _model_default(spec.position_upper, model.upperPositionLimit, "robot.position_upper", source)
+    model.effortLimit = _model_default(spec.effort_limit, model.effortLimit, "robot.effort_limit_reference", source, positive=True)
+    if np.any(model.lowerPositionLimit >= model.upperPositionLimit):
+        raise ScenarioError(source, "robot.position_lower", "must be below position_upper (with the URDF's limits where the scenario gives none)")
+    ee = spec.end_effector_frame
+    if find_frame(model, ee) is None:
+        raise ScenarioError(source, "robot.end_effector_frame", f"unknown frame {ee!r}")
+    attached = []
+    for i, capsule in enumerate(capsules):
+        frame_id = find_frame(model, capsule.frame)
+        if frame_id is None:
+            raise ScenarioError(source, f"robot_capsules[{i}].frame", f"unknown frame {capsule.frame!r}")
         frame = model.frames[frame_id]
-        in_frame = pin.SE3(rpy_to_matrix(spec.rpy), np.asarray(spec.translation, dtype=float))
-        capsules.append(AttachedCapsule(spec, frame_id, frame.parentJoint, frame.placement * in_frame))
+        in_frame = pin.SE3(rpy_to_matrix(capsule.rpy), np.asarray(capsule.translation, dtype=float))
+        attached.append(AttachedCapsule(capsule, frame_id, frame.parentJoint, frame.placement * in_frame))
     return Robot(
+        name=spec.name,
         model=model,
-        capsules=tuple(capsules),
+        collision=collision,
+        capsules=tuple(attached),
         ee_frame=ee,
-        ee_frame_id=model.getFrameId(ee),
+        ee_frame_id=find_frame(model, ee),
         position_lower=model.lowerPositionLimit.copy(),
         position_upper=model.upperPositionLimit.copy(),
         velocity_limit=model.velocityLimit.copy(),
         effort_limit=model.effortLimit.copy(),
     )
+
+
+def load_robot(scenario: Scenario) -> Robot:
+    """The scenario's robot, checked against the rest of the scenario (state size, frames)."""
+    robot = build_robot(scenario.robot, scenario.robot_capsules, scenario.source)
+    model = robot.model
+    if model.nq != scenario.q0.size:
+        joints = list(model.names)[1:]
+        raise ScenarioError(scenario.source, "initial_state.q", f"has {scenario.q0.size} entries, the reduced model has nq = {model.nq} ({joints})")
+    for i, goal in enumerate(scenario.goals):
+        if find_frame(model, goal.frame) is None:
+            raise ScenarioError(scenario.source, f"goals[{i}].frame", f"unknown frame {goal.frame!r}")
+    for name, variant in scenario.variants.items():
+        if variant.external_force and find_frame(model, variant.external_force.frame) is None:
+            raise ScenarioError(
+                scenario.source, f"variants.{name}.external_force.frame", f"unknown frame {variant.external_force.frame!r}"
+            )
+    return robot
 
 
 def capsule_placements(robot: Robot, data: pin.Data) -> list[pin.SE3]:

@@ -83,15 +83,20 @@ class Goal:
 
 @dataclass(frozen=True)
 class RobotSpec:
-    urdf: str
+    """Where the robot comes from and what the scenario overrides; None = the model's value."""
+
+    source: str  # "example-robot-data" (by name) or "urdf" (a file)
+    name: str  # the catalog name, or the URDF file's stem
+    urdf: Path
+    srdf: Path | None
     locked_joints: dict[str, float]
-    armature: np.ndarray
+    armature: np.ndarray | None
     end_effector_frame: str
     joint_limits_used_in_ocp: bool
     torque_limits_used_in_ocp: bool
-    effort_limit: np.ndarray
-    position_lower: np.ndarray
-    position_upper: np.ndarray
+    effort_limit: np.ndarray | None
+    position_lower: np.ndarray | None
+    position_upper: np.ndarray | None
 
 
 @dataclass(frozen=True)
@@ -341,32 +346,62 @@ class _Node:
 # ----------------------------------------------------------------------------------------------
 
 
-PANDA_URDF = "example-robot-data robots/panda_description/urdf/panda.urdf"
+ROBOT_SOURCES = ("example-robot-data", "urdf")
 
 
-def _read_robot(node: _Node, nq: int) -> RobotSpec:
-    node.text("source", "example-robot-data", choices=("example-robot-data",))
-    node.text("example_robot_data_name", "panda", choices=("panda",))
-    urdf = node.text("urdf", PANDA_URDF)
-    if urdf != PANDA_URDF:  # parsed and ignored would load the wrong robot silently
-        raise node.error("urdf", f"only the example-robot-data Panda can be loaded so far ({PANDA_URDF!r}); other URDFs are not read yet")
-    locked_node = node.node("locked_joints", {})
-    locked = {name: locked_node.number(name) for name in list(locked_node.data)}
+def robot_spec(data: dict, source: str = "<robot>", base_dir: str | Path | None = None) -> RobotSpec:
+    """A scenario's `robot` section on its own (e.g. {"example_robot_data_name": "ur5"}), validated."""
+    return _read_robot(_Node(source, "robot", data), None, Path(base_dir) if base_dir is not None else Path.cwd())
+
+
+def _read_robot(node: _Node, nq: int | None, base_dir: Path) -> RobotSpec:
+    from csqp.robot_source import CATALOG, catalog_files
+
+    source = node.text("source", "example-robot-data", choices=ROBOT_SOURCES)
+    if source == "example-robot-data":
+        name = node.text("example_robot_data_name", choices=tuple(sorted(CATALOG)))
+        legacy = f"example-robot-data robots/{CATALOG[name].urdf}"
+        if node.has("urdf") and node.text("urdf") != legacy:  # a second, different source would be ignored
+            raise node.error("urdf", f"with source example-robot-data the URDF is the catalog's ({legacy!r}); use source 'urdf' for a file")
+        try:
+            urdf, srdf = catalog_files(name)
+        except RuntimeError as error:  # example-robot-data missing
+            raise node.error("example_robot_data_name", str(error)) from None
+        if node.has("srdf"):
+            srdf = (base_dir / node.text("srdf")).resolve()
+    else:
+        if node.has("example_robot_data_name"):
+            raise node.error("example_robot_data_name", "is for source example-robot-data; this robot comes from robot.urdf")
+        urdf = (base_dir / node.text("urdf")).resolve()
+        srdf = (base_dir / node.text("srdf")).resolve() if node.has("srdf") else None
+        name = urdf.stem
+    for key, path in (("urdf", urdf), ("srdf", srdf)):
+        if path is not None and not path.is_file():
+            raise node.error(key, f"no such file: {path}")
+    locked_node = node.node("locked_joints", dict(CATALOG[name].locked_joints) if source == "example-robot-data" else {})
+    locked = {joint: locked_node.number(joint) for joint in list(locked_node.data) if not _is_free_text(joint)}
     locked_node.done()
+
+    def optional(key: str, positive: bool = False) -> np.ndarray | None:
+        return node.vector(key, nq, positive=positive) if node.has(key) else None
+
     spec = RobotSpec(
+        source=source,
+        name=name,
         urdf=urdf,
+        srdf=srdf,
         locked_joints=locked,
-        armature=node.vector("armature", nq),
-        end_effector_frame=node.text("end_effector_frame"),
+        armature=optional("armature"),
+        end_effector_frame=node.text("end_effector_frame", CATALOG[name].end_effector_frame if source == "example-robot-data" else ...),
         joint_limits_used_in_ocp=node.boolean("joint_limits_used_in_ocp", False),
         torque_limits_used_in_ocp=node.boolean("torque_limits_used_in_ocp", False),
-        effort_limit=node.vector("effort_limit_reference", nq, positive=True),
-        position_lower=node.vector("position_lower", nq),
-        position_upper=node.vector("position_upper", nq),
+        effort_limit=optional("effort_limit_reference", positive=True),
+        position_lower=optional("position_lower"),
+        position_upper=optional("position_upper"),
     )
-    if np.any(spec.armature < 0):
+    if spec.armature is not None and np.any(spec.armature < 0):
         raise node.error("armature", "must be >= 0")
-    if np.any(spec.position_lower >= spec.position_upper):
+    if spec.position_lower is not None and spec.position_upper is not None and np.any(spec.position_lower >= spec.position_upper):
         raise node.error("position_lower", "must be below position_upper")
     node.done()
     return spec
@@ -651,7 +686,18 @@ def _read_variant(name: str, node: _Node, obstacle_names: set[str]) -> Variant:
     return Variant(name, motions, force)
 
 
-def _parse(data: Any, source: str) -> Scenario:
+def _fitted_capsules(spec: RobotSpec, source: str) -> tuple[RobotCapsule, ...]:
+    """Capsules fitted to the robot's collision geometry (a scenario without `robot_capsules`)."""
+    from csqp.robot import fitted_capsules
+    from csqp.robot_source import RobotSourceError
+
+    try:
+        return tuple(RobotCapsule(f.name, f.frame, f.translation, f.rpy, f.radius, f.length) for f in fitted_capsules(spec))
+    except RobotSourceError as error:
+        raise ScenarioError(source, error.field, error.reason) from None
+
+
+def _parse(data: Any, source: str, base_dir: Path) -> Scenario:
     root = _Node(source, "", data)
     root.raw("conventions", {})
     initial = root.node("initial_state")
@@ -659,8 +705,11 @@ def _parse(data: Any, source: str) -> Scenario:
     nq = q0.size
     v0 = initial.vector("v", nq)
     initial.done()
-    robot = _read_robot(root.node("robot"), nq)
-    capsules = tuple(_read_capsule(n) for n in root.items("robot_capsules"))
+    robot = _read_robot(root.node("robot"), nq, base_dir)
+    if root.has("robot_capsules"):
+        capsules = tuple(_read_capsule(n) for n in root.items("robot_capsules"))
+    else:
+        capsules = _fitted_capsules(robot, source)
     obstacles = tuple(_read_obstacle(n) for n in root.items("obstacles"))
     for key, names in (("robot_capsules", [c.name for c in capsules]), ("obstacles", [o.name for o in obstacles])):
         if not names:
@@ -719,9 +768,10 @@ def _parse(data: Any, source: str) -> Scenario:
     return scenario
 
 
-def parse(data: Any, source: str = "<memory>") -> Scenario:
-    """Validate a scenario document already in memory (e.g. a generated scene); errors name `source`."""
-    return _parse(data, source)
+def parse(data: Any, source: str = "<memory>", base_dir: str | Path | None = None) -> Scenario:
+    """Validate a scenario document already in memory (e.g. a generated scene); errors name `source`.
+    Relative robot files resolve against `base_dir` (default: the current directory)."""
+    return _parse(data, source, Path(base_dir) if base_dir is not None else Path.cwd())
 
 
 def resolve(path_or_name: str | Path) -> Path:
@@ -747,5 +797,5 @@ def load(path: str | Path = DEFAULT_SCENARIO) -> Scenario:
             data = json.loads(text)
     except Exception as exc:  # parser errors of either format
         raise ScenarioError(source, "<file>", f"cannot parse: {exc}") from None
-    return _parse(data, source)
+    return _parse(data, source, file.parent)
 

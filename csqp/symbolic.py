@@ -305,9 +305,7 @@ class SymbolicRobot:
 
     def frame_placement(self, name: str) -> ca.Function:
         """Function q -> (R, p) of the named frame in the world."""
-        if not self.model.existFrame(name):
-            raise KeyError(f"unknown frame {name!r}; valid: {[f.name for f in self.model.frames]}")
-        placement = self.frame_world_placement(self.q, self.model.getFrameId(name))
+        placement = self.frame_world_placement(self.q, self.robot.frame_id(name))
         return ca.Function(f"placement_{name}", [self.q], [placement.R, placement.p], ["q"], ["R", "p"])
 
     def placement_in_joint(self, q: SX, joint_id: int, in_joint: pin.SE3) -> Placement:

@@ -16,7 +16,7 @@ from csqp.symbolic import SymbolicRobot
 def validate_dynamics(scenario_path: str, samples: int = 200, seed: int = 0) -> dict[str, float]:
     """Max relative errors of the compiled ABA, its Jacobians and g(q) vs Pinocchio at random states."""
     scenario = scenario_module.load(scenario_path)
-    robot = robot_module.load_panda(scenario)
+    robot = robot_module.load_robot(scenario)
     start = time.perf_counter()
     symbolic = SymbolicRobot(robot)
     functions = [symbolic.aba, symbolic.aba_derivatives, symbolic.gravity]

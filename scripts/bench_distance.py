@@ -42,7 +42,7 @@ from csqp.geometry.closed_form import closed_form_distance  # noqa: E402
 from csqp.geometry.coal_callback import distance_request  # noqa: E402
 from csqp.geometry.pairs import POSE_SIZE, capsule_pose_expr, collision_pairs, obstacle_pose_expr, pair_distances  # noqa: E402
 from csqp.motion import pose_vector  # noqa: E402
-from csqp.robot import load_panda  # noqa: E402
+from csqp.robot import load_robot  # noqa: E402
 from csqp.scenario import load  # noqa: E402
 from csqp.shapes import rpy_to_matrix  # noqa: E402
 from csqp.symbolic import SymbolicRobot  # noqa: E402
@@ -211,7 +211,7 @@ def main() -> int:
     args = parser.parse_args()
 
     scenario = load()
-    robot = load_panda(scenario)
+    robot = load_robot(scenario)
     symbolic = SymbolicRobot(robot)
     n_obstacles = len(scenario.obstacles)
     all_pairs = collision_pairs(robot, scenario, max(args.K), "auto")

@@ -85,7 +85,7 @@ def main() -> None:
     args = parser.parse_args()
 
     scenario = scenario_module.load()
-    robot = robot_module.load_panda(scenario)
+    robot = robot_module.load_robot(scenario)
     sym = SymbolicRobot(robot)
     q, v, tau = sym.q, sym.v, sym.tau
     a = sym.aba_expr(q, v, tau)

@@ -20,7 +20,7 @@ import numpy as np
 
 from csqp.closed_loop import SimulationRequest, simulate
 from csqp.report import load_log, time_to_reach
-from csqp.robot import load_panda
+from csqp.robot import load_robot
 from csqp.scenario import load
 
 FORMS = {  # label: (safety, samples, predictor, robust margin [m])
@@ -48,7 +48,7 @@ def run_one(scenario: str, variant: str, label: str, out: Path, latency: bool) -
         "form": label, "variant": variant, "min_true_distance": float(d.min()),
         "ms_below_eps": float(ms * np.sum(d < eps)), "ms_below_eps_minus_1mm": float(ms * np.sum(d < eps - 1e-3)),
         "collided": bool(summary["collided"]), "success": bool(summary["success"]),
-        "time_to_reach_s": time_to_reach(log, sc.with_variant(variant), load_panda(sc), sc.simulation.success_position_tol),
+        "time_to_reach_s": time_to_reach(log, sc.with_variant(variant), load_robot(sc), sc.simulation.success_position_tol),
         "solve_mean_ms": timing["mean"], "solve_p99_ms": timing["p99"], "solve_max_ms": timing["max"],
         "statuses": summary["status_counts"], "latency": latency, "latency_ms": summary.get("latency_ms"),
         "skipped_updates": summary.get("skipped_updates", 0), "first_interval": summary.get("first_interval"),

@@ -37,7 +37,7 @@ from csqp.constraints import DEFAULT_SAFETY  # noqa: E402
 from csqp.harness import run_closed_loop  # noqa: E402
 from csqp.mpc import MpcController  # noqa: E402
 from csqp.ocp import OCP, OcpOptions  # noqa: E402
-from csqp.robot import load_panda  # noqa: E402
+from csqp.robot import load_robot  # noqa: E402
 from csqp.scenario import DEFAULT_SCENARIO, load, resolve  # noqa: E402
 
 
@@ -128,7 +128,7 @@ def main() -> int:
     for label in args.shapes.split(","):
         kind, _, backend = label.partition("@")
         scenario = load(shape_scenario(base, kind, work))
-        robot = load_panda(scenario)
+        robot = load_robot(scenario)
         ocp = OCP(scenario, robot, OcpOptions(K=args.pairs, safety=args.safety, distance_backend=backend or "auto"))
         print(f"[{label}] building the generated solver ({', '.join(sorted({p.backend for p in ocp.pairs}))} pairs)", file=sys.stderr)
         tic = time.perf_counter()

@@ -29,7 +29,7 @@ from csqp.harness import run_closed_loop  # noqa: E402
 from csqp.mpc import MpcController  # noqa: E402
 from csqp.native import NativeLibrary, NativeSolver  # noqa: E402
 from csqp.ocp import OCP, OcpOptions  # noqa: E402
-from csqp.robot import load_panda  # noqa: E402
+from csqp.robot import load_robot  # noqa: E402
 from csqp.scenario import load  # noqa: E402
 from csqp.solver import Result, Solver  # noqa: E402
 from csqp.solver.sqp import SQPSolver, SqpOptions  # noqa: E402
@@ -141,7 +141,7 @@ def main() -> int:
     parser.add_argument("--out", default="out/bench_solver.json")
     args = parser.parse_args()
     scenario = load(args.scenario)
-    robot = load_panda(scenario)
+    robot = load_robot(scenario)
     start = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         cache = Path(args.cache) if args.cache else Path(tmp)

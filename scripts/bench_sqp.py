@@ -31,7 +31,7 @@ def main() -> None:
     args = parser.parse_args()
 
     scenario = scenario_module.load()
-    robot = robot_module.load_panda(scenario)
+    robot = robot_module.load_robot(scenario)
     spec = scenario.open_loop
     x0 = np.concatenate([scenario.goal(spec.start_goal).q_ik, np.zeros(robot.nq)])
     rows = []

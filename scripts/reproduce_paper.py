@@ -22,7 +22,7 @@ from matplotlib.figure import Figure  # noqa: E402
 from csqp.closed_loop import SimulationRequest, simulate  # noqa: E402
 from csqp.mpc import goal_index  # noqa: E402
 from csqp.report import ee_poses, load_log, time_to_reach  # noqa: E402
-from csqp.robot import load_panda  # noqa: E402
+from csqp.robot import load_robot  # noqa: E402
 from csqp.scenario import load  # noqa: E402
 
 CONFIGURATIONS = [(eps, penalty) for eps in (0.005, 0.05) for penalty in (None, 10.0, 100.0)]
@@ -40,7 +40,7 @@ def main() -> None:
     parser.add_argument("--solver", default="python", choices=("python", "native"))
     args = parser.parse_args()
     scenario = load(args.scenario)
-    robot = load_panda(scenario)
+    robot = load_robot(scenario)
     rows, logs = [], {}
     for eps, penalty in CONFIGURATIONS:
         name = label(eps, penalty)

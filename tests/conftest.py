@@ -16,7 +16,7 @@ def scenario():
 
 @pytest.fixture(scope="session")
 def robot(scenario):
-    return robot_module.load_panda(scenario)
+    return robot_module.load_robot(scenario)
 
 
 @pytest.fixture(scope="session")

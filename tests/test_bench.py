@@ -64,11 +64,11 @@ anchors = pytest.mark.skipif(bool(missing_anchor_packages()), reason="anchors on
 
 @pytest.fixture(scope="module")
 def panda():
-    from csqp.robot import load_panda
+    from csqp.robot import load_robot
     from csqp.scenario import DEFAULT_SCENARIO, load
 
     scenario = load(DEFAULT_SCENARIO)
-    return scenario, load_panda(scenario)
+    return scenario, load_robot(scenario)
 
 
 def _crossing(scenario, N, rng):

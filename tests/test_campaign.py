@@ -21,7 +21,7 @@ from csqp.campaign.spec import SpecError, load_spec
 from csqp.campaign.store import ResultsStore
 from csqp.campaign.tasks import SOLVE_BINS_MS
 from csqp.motion import motion_center
-from csqp.robot import load_panda
+from csqp.robot import load_robot
 from csqp.scenario import load
 from csqp.sim import Simulator
 
@@ -78,7 +78,7 @@ def test_generated_scenes_load_and_their_start_and_goals_clear_the_margin(tmp_pa
         assert VARIANT in scenario.variants
         assert scenario.default_K == len(scenario.robot_capsules) * len(scenario.obstacles)  # every pair constrained
         assert 1 <= len(scenario.obstacles) <= 3 and scenario.ocp.eps == spec["eps"]
-        robot = load_panda(scenario)
+        robot = load_robot(scenario)
         sim = Simulator(robot, scenario, VARIANT)  # an independent oracle: the plant's own coal distances
         assert sim.true_distances().min() >= margin
         for goal in scenario.goals:

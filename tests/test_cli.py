@@ -26,7 +26,7 @@ def test_solve_writes_a_solution_that_the_simulator_finds_clear(tmp_path):
 
     import numpy as np
 
-    from csqp.robot import load_panda
+    from csqp.robot import load_robot
     from csqp.scenario import load
     from csqp.sim import Simulator
 
@@ -35,7 +35,7 @@ def test_solve_writes_a_solution_that_the_simulator_finds_clear(tmp_path):
     report = json.loads((tmp_path / "solution.json").read_text())
     assert report["status"] == "converged" and "converged" in result.stdout
     scenario = load("panda_sphere")
-    robot = load_panda(scenario)
+    robot = load_robot(scenario)
     sim = Simulator(robot, scenario)  # the plant's own coal distances, independent of the OCP code
     pairs = scenario.collision_pairs()
     for x in np.asarray(report["xs"])[1:]:

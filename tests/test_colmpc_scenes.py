@@ -15,7 +15,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from csqp.robot import load_panda
+from csqp.robot import load_robot
 from csqp.scenario import load
 from csqp.shapes import rpy_to_matrix
 
@@ -72,7 +72,7 @@ def test_scene_starts_at_rest_at_goal_b_and_outside_the_obstacles(scene):
     from csqp.sim import Simulator
 
     scenario = load(f"colmpc_scene{scene}")
-    robot = load_panda(scenario)
+    robot = load_robot(scenario)
     np.testing.assert_array_equal(scenario.goal("B").q_ik, scenario.q0)
     data = robot.model.createData()
     pin.framesForwardKinematics(robot.model, data, scenario.q0)

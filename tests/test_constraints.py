@@ -126,11 +126,11 @@ def test_isotropic_tightening_jacobian_matches_finite_differences(rng):
     Jacobian against central differences."""
     from pathlib import Path
 
-    from csqp.robot import load_panda
+    from csqp.robot import load_robot
     from csqp.scenario import load
 
     scenario = load(Path(__file__).parent / "data" / "coal_failure_scene.json")
-    ocp = OCP(scenario, load_panda(scenario), OcpOptions(safety="swept"))
+    ocp = OCP(scenario, load_robot(scenario), OcpOptions(safety="swept"))
     constraint = ocp.constraint
     assert not constraint.directional and constraint.rows_per_pair == 2 and ocp.ng == 2 * ocp.K
     tightening = constraint._tightening[1]

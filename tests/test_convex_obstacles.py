@@ -15,7 +15,7 @@ from csqp.geometry.coal_callback import distance_request
 from csqp.geometry.closed_form import witness
 from csqp.geometry.pairs import collision_pairs, pair_distance_jacobians_from_pairs, pair_distances_from_pairs
 from csqp.motion import pose_vector
-from csqp.robot import load_panda
+from csqp.robot import load_robot
 from csqp.scenario import load, resolve
 from csqp.shapes import Box, Capsule, Cylinder, Ellipsoid, Sphere, rpy_to_matrix
 from csqp.symbolic import SymbolicRobot
@@ -182,7 +182,7 @@ def primitives(tmp_path_factory):
 
 def test_panda_jacobian_matches_central_differences_and_coal(primitives):
     scenario = primitives
-    robot = load_panda(scenario)
+    robot = load_robot(scenario)
     symbolic = SymbolicRobot(robot)
     pairs = collision_pairs(robot, scenario, None, "auto")
     assert {pair.backend for pair in pairs} == {"closed_form"}
@@ -218,7 +218,7 @@ def test_swept_rows_bound_the_interval_for_every_obstacle_kind(distal):
     translating at their velocity)."""
     from csqp.ocp import OCP, OcpOptions
 
-    robot = load_panda(distal)
+    robot = load_robot(distal)
     ocp = OCP(distal, robot, OcpOptions(K=9, safety="swept"))
     assert not ocp.constraint.directional and ocp.ng == 2 * 9
     rows = _swept_rows(ocp)
@@ -252,7 +252,7 @@ def test_generated_solver_matches_the_python_reference_with_every_obstacle_kind(
     from csqp.solver import Status
     from csqp.solver.sqp import SQPSolver, SqpOptions
 
-    robot = load_panda(distal)
+    robot = load_robot(distal)
     x0 = np.concatenate([distal.goal("A").q_ik, np.zeros(7)])
     ocp = OCP(distal, robot, OcpOptions(K=9, safety="nodes"))
     params = ocp.params("B")

@@ -17,7 +17,7 @@ import pytest
 from csqp.mpc import MpcController
 from csqp.native import native_solver
 from csqp.ocp import OCP, OcpOptions, Params
-from csqp.robot import load_panda
+from csqp.robot import load_robot
 from csqp.scenario import load
 from csqp.solver import Result, Status, WarmStart
 
@@ -38,7 +38,7 @@ def _recorded_calls(ocp: OCP) -> list[tuple[np.ndarray, Params, WarmStart]]:
 def test_a_failed_coal_query_in_the_line_search_is_a_rejected_trial():
     scenario = load(DATA / "coal_failure_scene.json")
     # the cylinder would take the iterative closed form under "auto": force the coal path
-    ocp = OCP(scenario, load_panda(scenario), OcpOptions(safety="swept", distance_backend="coal"))
+    ocp = OCP(scenario, load_robot(scenario), OcpOptions(safety="swept", distance_backend="coal"))
     solver = native_solver(ocp, tolerance=scenario.solver.sqp_termination_tolerance)
     results = [solver.solve(x0, params, warm, max_iter=10) for x0, params, warm in _recorded_calls(ocp)]
     for result in results:

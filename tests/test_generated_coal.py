@@ -28,7 +28,7 @@ from codegen.generate import generate_ocp
 from csqp.geometry.coal_callback import distance_request
 from csqp.native import NativeLibrary, NativeSolver
 from csqp.ocp import OCP, OcpOptions
-from csqp.robot import capsule_placements, load_panda
+from csqp.robot import capsule_placements, load_robot
 from csqp.scenario import load, resolve
 from csqp.solver import Status
 from csqp.solver.sqp import SQPSolver, SqpOptions
@@ -56,7 +56,7 @@ def box_scenario(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def box_robot(box_scenario):
-    return load_panda(box_scenario)
+    return load_robot(box_scenario)
 
 
 @pytest.fixture(scope="module")

@@ -66,7 +66,9 @@ BAD_FILES = [
      "variants.moving_obstacle.obstacles_motion.ghost", "unknown obstacle"),
     ("rotation", lambda d: d["goals"][1].update(rotation_matrix=[[1, 0, 0], [0, 1, 0], [0, 0, 2]]), "goals[1].rotation_matrix", "not a rotation"),
     ("schedule", lambda d: d["simulation"]["goal_schedule"].update(sequence=["A", "C"]), "simulation.goal_schedule.sequence", "goal names"),
-    ("urdf", lambda d: d["robot"].update(urdf="ur5.urdf"), "robot.urdf", "not read yet"),
+    ("urdf", lambda d: d["robot"].update(urdf="ur5.urdf"), "robot.urdf", "the catalog's"),
+    ("arm", lambda d: d["robot"].update(example_robot_data_name="ur42"), "robot.example_robot_data_name", "not one of"),
+    ("urdf file", lambda d: d["robot"].update(source="urdf", urdf="missing.urdf", example_robot_data_name=None) or d["robot"].pop("example_robot_data_name"), "robot.urdf", "no such file"),
     ("push window", lambda d: d["variants"]["ee_push"]["external_force"].update(duration=-0.1), "variants.ee_push.external_force.duration", ">= 0"),
     ("goal frame", lambda d: d["goals"][0].update(frame="panda_link7"), "goals[0].frame", "not one of ['panda_hand']"),
     ("two orientations", lambda d: d["obstacles"][0].update(rpy=[0, 0, 0], quaternion_xyzw=[0, 0, 0, 1]), "obstacles[0].quaternion_xyzw", "give one"),
@@ -92,7 +94,7 @@ def test_unknown_frame_is_reported_at_robot_load(tmp_path, raw):
     path = _write(tmp_path, _mutated(raw, lambda d: d["robot_capsules"][4].update(frame="panda_link99")))
     scenario = scenario_module.load(path)
     with pytest.raises(ScenarioError, match=r"robot_capsules\[4\].frame.*panda_link99"):
-        robot_module.load_panda(scenario)
+        robot_module.load_robot(scenario)
 
 
 def test_unparseable_and_missing_files(tmp_path):
@@ -163,7 +165,7 @@ def test_variant_applies_motion(scenario):
 
 
 def test_a_zero_push_is_an_explicit_no_push(tmp_path, raw):
-    from csqp.robot import load_panda
+    from csqp.robot import load_robot
     from csqp.sim import Simulator
 
     raw["variants"]["ee_push"]["external_force"].update(force_world=[0.0, 0.0, 0.0], duration=0.0)
@@ -171,7 +173,7 @@ def test_a_zero_push_is_an_explicit_no_push(tmp_path, raw):
     path.write_text(json.dumps(raw))
     scenario = scenario_module.load(path)
     assert scenario.variants["ee_push"].external_force.duration == 0.0
-    sim = Simulator(load_panda(scenario), scenario, "ee_push")
+    sim = Simulator(load_robot(scenario), scenario, "ee_push")
     for _ in range(4300):  # through the window's start at 4.15 s
         assert not sim.external_wrench_active()
         sim.step(np.zeros(7))

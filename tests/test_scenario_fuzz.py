@@ -22,7 +22,7 @@ hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from csqp.robot import load_panda  # noqa: E402
+from csqp.robot import load_robot  # noqa: E402
 from csqp.scenario import ScenarioError, load, resolve  # noqa: E402
 
 BASES = {name: json.loads(resolve(name).read_text()) for name in ("panda_sphere", "colmpc_scene2")}
@@ -76,7 +76,7 @@ def _load(data) -> None:
         path.write_text(json.dumps(data, allow_nan=True))
         try:
             scenario = load(path)
-            load_panda(scenario)
+            load_robot(scenario)
         except ScenarioError as error:
             assert "field '" in str(error), str(error)
 

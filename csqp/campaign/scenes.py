@@ -26,7 +26,7 @@ import numpy as np
 import pinocchio as pin
 
 from csqp.motion import motion_center
-from csqp.robot import Robot, capsule_placements, load_panda
+from csqp.robot import Robot, capsule_placements, load_robot
 from csqp.scenario import Motion, Scenario, load, parse, resolve
 from csqp.shapes import Box, Capsule, Cylinder, Sphere, rpy_to_matrix
 
@@ -69,7 +69,7 @@ def _choice(rng: np.random.Generator, weights: dict[str, float]) -> str:
 def solve_ik(robot: Robot, frame: str, target: pin.SE3, q_start: np.ndarray, iterations: int = 300) -> np.ndarray | None:
     """Damped least squares on log6, within the joint limits; None if it does not reach 1e-6."""
     model, data = robot.model, robot.model.createData()
-    frame_id = model.getFrameId(frame)
+    frame_id = robot.frame_id(frame)
     q = q_start.copy()
     for _ in range(iterations):
         pin.framesForwardKinematics(model, data, q)
@@ -114,7 +114,7 @@ class SceneGenerator:
         self.base_path = resolve(spec["base_scenario"])
         self.base_data = json.loads(self.base_path.read_text())
         self.base: Scenario = load(self.base_path)
-        self.robot = load_panda(self.base)
+        self.robot = load_robot(self.base)
         self.check = ClearanceCheck(self.robot)
         simulation = self.base.simulation
         self.duration = simulation.duration
