@@ -18,7 +18,7 @@ import numpy as np
 
 from csqp.shapes import Box, Capsule, ConvexMesh, Cylinder, Ellipsoid, Shape, Sphere, matrix_to_rpy
 
-BUNDLED = {name: f"{name}.json" for name in ("panda_sphere", "colmpc_scene1", "colmpc_scene2", "colmpc_scene3")}
+BUNDLED = {name: f"{name}.json" for name in ("panda_sphere", "colmpc_scene1", "colmpc_scene2", "colmpc_scene3", "ur5_shelf", "xarm7_table")}
 DEFAULT_SCENARIO = "panda_sphere"
 
 
