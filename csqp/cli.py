@@ -174,6 +174,32 @@ def _add_campaign_commands(commands) -> None:
     report.set_defaults(run=_campaign_report)
 
 
+def _robot_show(args: argparse.Namespace) -> int:
+    from csqp.robot_view import capsule_table, coverage_gap, resolve_view, write_html, write_png
+
+    view = resolve_view(args.robot)
+    robot = view.robot
+    print(f"{robot.name}: nq = {robot.nq}, joints {list(robot.model.names)[1:]}, end effector {robot.ee_frame}")
+    print(f"  effort limits {robot.effort_limit.tolist()}\n  position limits {robot.position_lower.round(3).tolist()} .. "
+          f"{robot.position_upper.round(3).tolist()}")
+    print(capsule_table(view))
+    gap = coverage_gap(view)
+    verdict = "every collision vertex is inside the capsules" if gap <= 1e-9 else f"collision geometry sticks out by {gap * 100:.2f} cm"
+    print(f"  at the configuration drawn: {verdict}")
+    out = Path(args.out or f"out/robot_{Path(args.robot).stem}")
+    print(f"drawings: {write_png(view, out / 'capsules.png')}, {write_html(view, out / 'capsules.html')}")
+    return 0
+
+
+def _add_robot_commands(commands) -> None:
+    robot = commands.add_parser("robot", help="an arm's model and collision capsules")
+    sub = robot.add_subparsers(dest="robot_command", required=True)
+    show = sub.add_parser("show", help="print and draw the capsules (fitted to the URDF collision geometry unless a scenario gives them)")
+    show.add_argument("robot", help="an example-robot-data arm (panda, ur5, xarm7, ...), a .urdf file or a scenario")
+    show.add_argument("--out", default=None, help="directory of the PNG and HTML (default out/robot_<name>)")
+    show.set_defaults(run=_robot_show)
+
+
 def _add_safety_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--safety", default=DEFAULT_SAFETY, choices=SAFETY_FORMS,
                         help="collision rows: swept (default: d >= eps guaranteed on the planned path between nodes), "
@@ -224,7 +250,7 @@ def build_parser() -> argparse.ArgumentParser:
     validate.add_argument("--samples", type=int, default=200)
     validate.set_defaults(run=_validate)
 
-    simulate = commands.add_parser("simulate", help="closed-loop MPC in the simulated Panda, with plots and animation")
+    simulate = commands.add_parser("simulate", help="closed-loop MPC in the simulated arm, with plots and animation")
     _add_simulate_arguments(simulate)
     simulate.set_defaults(run=_simulate)
 
@@ -264,6 +290,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--passes", type=int, default=2)
     bench.set_defaults(run=_bench)
     _add_campaign_commands(commands)
+    _add_robot_commands(commands)
     return parser
 
 

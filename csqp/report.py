@@ -335,7 +335,7 @@ def plot_all(
 # ----------------------------------------------------------------------------------------------
 
 
-class _StaticScene:
+class StaticScene:
     """Stands in for meshcat's ViewerWindow without its zmq/websocket server.
 
     meshcat 0.3.2 builds static HTML inside the server process (`get_scene`): it keeps a tree of
@@ -397,7 +397,7 @@ var viewer = new MeshCat.Viewer(document.getElementById("meshcat-pane"));
 """
 
 
-def _transform(rotation: np.ndarray, translation) -> np.ndarray:
+def transform(rotation: np.ndarray, translation) -> np.ndarray:
     matrix = np.eye(4)
     matrix[:3, :3], matrix[:3, 3] = rotation, translation
     return matrix
@@ -407,15 +407,15 @@ def _shape_parts(shape: Shape) -> list[tuple[object, np.ndarray]]:
     """meshcat geometries and their local placements that draw a scenario shape."""
     import meshcat.geometry as g
 
-    y_to_z = _transform(np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]]), np.zeros(3))  # meshcat cylinders: y
+    y_to_z = transform(np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]]), np.zeros(3))  # meshcat cylinders: y
     if isinstance(shape, Sphere):
         return [(g.Sphere(shape.radius), np.eye(4))]
     if isinstance(shape, Capsule):
         half = 0.5 * shape.length
         return [
             (g.Cylinder(shape.length, shape.radius), y_to_z),
-            (g.Sphere(shape.radius), _transform(np.eye(3), [0, 0, half])),
-            (g.Sphere(shape.radius), _transform(np.eye(3), [0, 0, -half])),
+            (g.Sphere(shape.radius), transform(np.eye(3), [0, 0, half])),
+            (g.Sphere(shape.radius), transform(np.eye(3), [0, 0, -half])),
         ]
     if isinstance(shape, Cylinder):
         return [(g.Cylinder(shape.length, shape.radius), y_to_z)]
@@ -430,7 +430,7 @@ def _shape_parts(shape: Shape) -> list[tuple[object, np.ndarray]]:
     raise TypeError(f"cannot draw {type(shape).__name__}")
 
 
-def _add_shape(vis, shape: Shape, color: int, opacity: float) -> None:
+def add_shape(vis, shape: Shape, color: int, opacity: float) -> None:
     import meshcat.geometry as g
 
     for k, (geometry, placement) in enumerate(_shape_parts(shape)):
@@ -439,7 +439,7 @@ def _add_shape(vis, shape: Shape, color: int, opacity: float) -> None:
 
 
 def _pose_matrix(pose: np.ndarray) -> np.ndarray:
-    return _transform(pose[3:].reshape(3, 3, order="F"), pose[:3])
+    return transform(pose[3:].reshape(3, 3, order="F"), pose[:3])
 
 
 def _node_transforms(robot: Robot, scenario: Scenario, data: pin.Data, q: np.ndarray, poses: np.ndarray) -> dict:
@@ -459,18 +459,18 @@ def write_animation(log: dict, robot: Robot, scenario: Scenario, out_path: str |
     import meshcat.geometry as g
     from meshcat.animation import Animation
 
-    vis = meshcat.Visualizer(window=_StaticScene())
+    vis = meshcat.Visualizer(window=StaticScene())
     vis["table"].set_object(g.Box([1.6, 1.6, 0.01]), g.MeshLambertMaterial(color=0xBBBBBB, opacity=0.5))
-    vis["table"].set_transform(_transform(np.eye(3), [0.3, 0.0, -0.005]))
+    vis["table"].set_transform(transform(np.eye(3), [0.3, 0.0, -0.005]))
     for k, capsule in enumerate(robot.capsules):
-        _add_shape(vis[f"robot/{capsule.name}"], capsule.spec.shape, 0xE69F00 if k % 2 else 0xD08000, 0.9)
+        add_shape(vis[f"robot/{capsule.name}"], capsule.spec.shape, 0xE69F00 if k % 2 else 0xD08000, 0.9)
     for obstacle in scenario.obstacles:
-        _add_shape(vis[f"obstacles/{obstacle.name}"], obstacle.shape, 0xCC3333, 0.6)
+        add_shape(vis[f"obstacles/{obstacle.name}"], obstacle.shape, 0xCC3333, 0.6)
     for k, goal in enumerate(scenario.goals):
         color = (0x2266DD, 0x22AA44, 0x8844CC)[k % 3]
         vis[f"goals/{goal.name}/marker"].set_object(g.Sphere(0.015), g.MeshLambertMaterial(color=color))
         vis[f"goals/{goal.name}/axes"].set_object(g.triad(0.08))
-        vis[f"goals/{goal.name}"].set_transform(_transform(goal.rotation, goal.translation))
+        vis[f"goals/{goal.name}"].set_transform(transform(goal.rotation, goal.translation))
 
     t, q, poses = np.asarray(log["t"], dtype=float), np.asarray(log["q"], dtype=float), log["obstacle_poses"]
     samples = np.minimum(np.searchsorted(t, np.arange(t[0], t[-1] + 1e-9, 1.0 / fps) - 1e-9), len(t) - 1)

@@ -55,3 +55,18 @@ def test_bad_arguments_are_one_line_errors():
     assert result.returncode == 2 and "unknown variant 'wobble'" in result.stderr and "Traceback" not in result.stderr
     result = _csqp("solve", "no_such_scenario.json")
     assert result.returncode == 2 and "bad scenario" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_robot_show_prints_and_draws_the_fitted_capsules(tmp_path):
+    result = _csqp("robot", "show", "ur5", "--out", str(tmp_path))
+    assert result.returncode == 0, result.stderr
+    assert "forearm_link_cap" in result.stdout and "every collision vertex is inside the capsules" in result.stdout
+    assert (tmp_path / "capsules.png").stat().st_size > 10_000
+    from pathlib import Path
+
+    from meshcat.servers.zmqserver import VIEWER_ROOT
+
+    viewer = (Path(VIEWER_ROOT) / "main.min.js").stat().st_size  # the page without a scene
+    assert (tmp_path / "capsules.html").stat().st_size > viewer + 100_000  # the meshes and capsules
+    unknown = _csqp("robot", "show", "ur42")
+    assert unknown.returncode == 2 and "Traceback" not in unknown.stderr and "neither an arm" in unknown.stderr
