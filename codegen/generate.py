@@ -138,6 +138,7 @@ def generate(
     progress: Progress | None = None,
     safety: str = DEFAULT_SAFETY,
     safety_samples: int = 1,
+    self_pairs: int | None = None,
 ) -> Generated:
     """Write the solver for `scenario` with K pairs (None: its default) into out_dir (None: generated/NAME);
     `safety` selects the collision rows (csqp.constraints), named in NAME unless they are the default (csqp.constraints.DEFAULT_SAFETY, one piece)."""
@@ -145,14 +146,22 @@ def generate(
     scenario_arg = scenario if not isinstance(scenario, Scenario) else scenario.source
     scenario = scenario if isinstance(scenario, Scenario) else load(resolve(scenario))
     say(f"building the OCP of {scenario.name}")
-    ocp = OCP(scenario, load_robot(scenario), OcpOptions(K=K, safety=safety, safety_samples=safety_samples))
+    ocp = OCP(scenario, load_robot(scenario), OcpOptions(K=K, safety=safety, safety_samples=safety_samples, self_pairs=self_pairs))
     default_form = safety == DEFAULT_SAFETY and safety_samples == 1
-    name = name or default_name(scenario_arg, ocp.K) + ("" if default_form else f"_{ocp.constraint.name}")
+    name = name or default_name(scenario_arg, ocp.K) + _self_suffix(ocp) + ("" if default_form else f"_{ocp.constraint.name}")
     return generate_ocp(ocp, Path("generated") / name if out_dir is None else out_dir, name, progress)
 
 
 def _safety_note(ocp: OCP) -> str:
     """What the collision rows of this solver guarantee, for its README."""
+    note = _obstacle_safety_note(ocp)
+    if ocp.self_pairs:
+        note += (f"; then {ocp.ng - ocp.n_obstacle_rows} self-collision rows ({len(ocp.self_pairs)} pairs of the arm's own "
+                 f"capsules kept {ocp.scenario.self_collision.eps} m apart, same form; csqp.constraints.SelfClearance)")
+    return note
+
+
+def _obstacle_safety_note(ocp: OCP) -> str:
     if ocp.options.safety == "nodes":
         return "hard constraints d - eps >= 0 at nodes 1..N"
     if ocp.options.safety == "sampled":
@@ -182,8 +191,12 @@ def _version_string(ocp: OCP) -> str:
 
 
 def solver_name(ocp: OCP) -> str:
-    """`<scenario file stem>_k<K>`, with `_pen` for the penalty formulation."""
-    return default_name(ocp.scenario.source, ocp.K) + ("" if ocp.hard else "_pen")
+    """`<scenario file stem>_k<K>`, with `_s<pairs>` for self-collision pairs and `_pen` for the penalty formulation."""
+    return default_name(ocp.scenario.source, ocp.K) + _self_suffix(ocp) + ("" if ocp.hard else "_pen")
+
+
+def _self_suffix(ocp: OCP) -> str:
+    return f"_s{len(ocp.self_pairs)}" if ocp.self_pairs else ""
 
 
 def generate_ocp(ocp: OCP, out_dir: Path | str, name: str, progress: Progress | None = None) -> Generated:

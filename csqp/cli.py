@@ -54,6 +54,9 @@ def _print_summary(summary: dict, out: Path) -> None:
     print(f"  min true distance: constrained pairs {summary['min_distance_selected'] * 100:.2f} cm (eps "
           f"{summary['eps'] * 100:.1f} cm, {summary['time_below_eps_ms']:.0f} ms below), all capsules "
           f"{summary['min_distance_all'] * 100:.2f} cm; collided: {summary['collided']}")
+    if summary.get("min_self_distance") is not None:
+        print(f"  arm against itself: min true distance {summary['min_self_distance'] * 100:.2f} cm over its non-adjacent "
+              f"capsule pairs ({summary['configuration'].get('self_pairs', 0)} constrained to {summary['self_eps'] * 100:.1f} cm)")
     for goal in (g for g in summary["goals"] if g["complete"]):
         print(f"  goal {goal['goal']} at {goal['t_end']:.1f} s: position error {goal['position_error'] * 100:.2f} cm, "
               f"rotation error {goal['rotation_error']:.3f} rad, reached: {goal['reached']}")
@@ -71,7 +74,7 @@ def _simulate(args: argparse.Namespace) -> int:
         profile=args.profile, penalty=args.penalty, duration=args.duration, time_budget=args.budget, out=out,
         animation=not args.no_animation, feedback=args.feedback, prepare_ahead=args.prepare_ahead,
         safety=args.safety, safety_samples=args.safety_samples, predictor=args.predictor, lookahead=args.lookahead,
-        latency=args.latency, robust_margin=args.robust_margin, faults=args.faults,
+        latency=args.latency, robust_margin=args.robust_margin, faults=args.faults, self_pairs=args.self_pairs,
     )  # fmt: skip
     _print_summary(simulate(request), out)
     return 0
@@ -81,7 +84,7 @@ def _solve(args: argparse.Namespace) -> int:
     from csqp.open_loop import solve_open_loop
 
     report = solve_open_loop(args.scenario, K=args.pairs, eps=args.eps, solver=args.solver, safety=args.safety,
-                             safety_samples=args.safety_samples)
+                             safety_samples=args.safety_samples, self_pairs=args.self_pairs)
     for key in ("status", "iterations", "qp_iterations", "kkt", "cost", "solve_time_s", "min_node_distance",
                 "terminal_position_error"):  # fmt: skip
         print(f"  {key:24s} {report[key]}")
@@ -106,7 +109,7 @@ def _generate(args: argparse.Namespace) -> int:
         print(message, flush=True)
 
     generated = generate(args.scenario, args.pairs, args.out, args.name, progress=say, safety=args.safety,
-                         safety_samples=args.safety_samples)
+                         safety_samples=args.safety_samples, self_pairs=args.self_pairs)
     print(f"generation: {generated.seconds:.1f} s")
     if not args.no_build:
         cflags = args.cflags or PORTABLE_CFLAGS
@@ -205,6 +208,8 @@ def _add_safety_arguments(parser: argparse.ArgumentParser) -> None:
                         help="collision rows: swept (default: d >= eps guaranteed on the planned path between nodes), "
                              "nodes (at the nodes only: the paper, CSQP) or sampled (denser samples, no bound)")
     parser.add_argument("--safety-samples", type=int, default=1, help="pieces per interval of the swept / sampled forms")
+    parser.add_argument("--self-pairs", type=int, default=None,
+                        help="self-collision pairs between the arm's own capsules (default: the scenario's self_collision.pairs)")
 
 
 def _add_simulate_arguments(parser: argparse.ArgumentParser) -> None:

@@ -43,6 +43,7 @@ class SimulationRequest:
     prepare_ahead: bool = False  # run the solver's preparation phase between steps (native): solve time = latency
     safety: str = DEFAULT_SAFETY  # collision rows: csqp.constraints.SAFETY_FORMS
     safety_samples: int = 1
+    self_pairs: int | None = None  # self-collision pairs; None: the scenario's self_collision.pairs
     predictor: str = "velocity"  # obstacle prediction over the horizon: csqp.prediction.PREDICTORS
     lookahead: float = DEFAULT_LOOKAHEAD  # s the velocity predictor extrapolates before holding
     latency: bool = False  # torques reach the plant after the measured solve time (csqp.harness)
@@ -94,7 +95,8 @@ def prepare(request: SimulationRequest, solver_factory: SolverFactory | None = N
     profile = request.profile or scenario.solver.default_profile
     if profile not in scenario.solver.profiles:
         raise ValueError(f"unknown profile {profile!r}; valid: {sorted(scenario.solver.profiles)}")
-    options = OcpOptions(K=request.K, penalty_weight=request.penalty, safety=request.safety, safety_samples=request.safety_samples)
+    options = OcpOptions(K=request.K, penalty_weight=request.penalty, safety=request.safety, safety_samples=request.safety_samples,
+                         self_pairs=request.self_pairs)
     ocp = OCP(scenario, robot, options)
     if solver_factory is None:
         solver = make_solver(ocp, request.solver, scenario.solver.sqp_termination_tolerance)
@@ -132,7 +134,7 @@ def run(request: SimulationRequest, progress=stderr_progress, solver_factory: So
         "saturated_samples": controller.saturated_samples, "faults": request.faults,
         "solver_errors": controller.solver_errors, "ignored_measurements": controller.ignored_measurements,
         "safety": request.safety, "safety_samples": request.safety_samples, "predictor": request.predictor,
-        "lookahead": request.lookahead, "robust_margin": request.robust_margin,
+        "lookahead": request.lookahead, "robust_margin": request.robust_margin, "self_pairs": len(ocp.self_pairs),
     }  # fmt: skip
     return ClosedLoop(summary, log, variant, robot, pairs, eps, solver)
 

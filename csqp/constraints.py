@@ -162,7 +162,7 @@ class SweptClearance(CollisionConstraint):
             for pair in self.pairs:
                 w = p[self.slices.obstacle_velocities][3 * pair.obstacle : 3 * pair.obstacle + 3]
                 rates = self._rates(q_c, v, po_c, w, pair, tau)
-                curvature, d_curvature = self._second_derivative_bound(v, pair.capsule)
+                curvature, d_curvature = second_derivative_bound(self.symbolic, v, pair.capsule)
                 terms.append((rates, curvature * h * h / 2, ca.horzcat(ca.SX(1, self.nq), d_curvature * h * h / 2)))
             for variant in range(self.rows_per_pair):
                 endpoint, sign = divmod(variant, 2) if self.directional else (variant, 0)
@@ -177,62 +177,24 @@ class SweptClearance(CollisionConstraint):
         jacobian = ca.Function("swept_tightening_jac", [x, p], [t, T])
         return value, jacobian
 
-    def _chain(self, capsule: int) -> list[int]:
-        """Joint ids from the base to the capsule's joint."""
-        chain, j = [], self.symbolic.robot.capsules[capsule].joint_id
-        while j > 0:
-            chain.append(j)
-            j = self.symbolic.model.parents[j]
-        return chain[::-1]
-
     def _rates(self, q_c, v, po_c, w, pair: Pair, tau: float) -> list[tuple]:
         """[(rate, d rate / dx (1 x nx)) per segment endpoint]: rate = h n.(e' - w) (directional) or
-        h (|e'| + |w|) (isotropic), at the piece centre q_c = q - tau v.
+        h (|e'| + |w|) (isotropic), at the piece centre q_c = q - tau v (`endpoint_motion`).
 
-        With world joint axes a_k, origins o_k and c_k = a_k x (e - o_k) (so e' = sum_k c_k v_k):
-        de'/dq_k = a_k x sum_{j>k} c_j v_j + (sum_{j<=k} a_j v_j) x c_k (joints after k move e and
-        the later axes rigidly), and the normal moves with the capsule's pose (p, R):
-        dn/dq_k = dn/dp (a_k x (p - o_k)) + dn/dR (a_k x R). Then d rate/dq = d rate/dq_c and
-        d rate/dv = -tau d rate/dq_c + h n.c (the velocity's own contribution)."""
-        symbolic, model, h = self.symbolic, self.symbolic.model, self.half_width
-        capsule = symbolic.robot.capsules[pair.capsule]
-        world = symbolic.joint_world_placements(q_c)
-        chain = self._chain(pair.capsule)
-        axes = [world[j].R @ self.symbolic.kinds[j - 1].subspace[3:] for j in chain]
-        origins = [world[j].p for j in chain]
-        columns = [model.joints[j].idx_v for j in chain]
-        speeds = [v[i] for i in columns]
-        spin = []  # sum_{j<=k} a_j v_j
-        for axis, speed in zip(axes, speeds):
-            spin.append(axis * speed if not spin else spin[-1] + axis * speed)
-        body = world[capsule.joint_id]
-        if self.directional:
-            normal, d_normal = self._normal_and_pose_derivative(q_c, po_c, pair, axes, origins)
+        The normal moves with the capsule's pose (p, R): dn/dq_k = dn/dp (a_k x (p - o_k)) +
+        dn/dR (a_k x R). Then d rate/dq = d rate/dq_c and d rate/dv = -tau d rate/dq_c + h n.c
+        (the velocity's own contribution)."""
+        h = self.half_width
+        motions = endpoint_motion(self.symbolic, pair.capsule, q_c, v)
+        if not self.directional:
+            return [(h * rate + h * _smooth_norm(w), h * d_rate) for rate, d_rate in endpoint_speeds(motions, self.nq, tau)]
+        normal, d_normal = self._normal_and_pose_derivative(q_c, po_c, pair, motions[0].axes, motions[0].origins)
         out = []
-        for local in self._endpoints_in_joint(pair.capsule):
-            e = body.p + body.R @ ca.DM(local)
-            c = [ca.cross(axis, e - origin) for axis, origin in zip(axes, origins)]
-            later = [None] * len(c)  # sum_{j>k} c_j v_j
-            acc = ca.SX.zeros(3, 1)
-            for k in range(len(c) - 1, -1, -1):
-                later[k] = acc
-                acc = acc + c[k] * speeds[k]
-            de = acc
-            d_de = [ca.cross(axes[k], later[k]) + ca.cross(spin[k], c[k]) for k in range(len(c))]
-            if self.directional:
-                rate = h * ca.dot(normal, de - w)
-                by_q = [h * (ca.dot(d_normal[k], de - w) + ca.dot(normal, d_de[k])) for k in range(len(c))]
-                by_v = [h * ca.dot(normal, c[k]) for k in range(len(c))]
-            else:
-                speed = _smooth_norm(de)
-                rate = h * (speed + _smooth_norm(w))
-                by_q = [h * ca.dot(de, d_de[k]) / speed for k in range(len(c))]
-                by_v = [h * ca.dot(de, c[k]) / speed for k in range(len(c))]
-            d_rate = ca.SX(1, self.nx)
-            for k, column in enumerate(columns):
-                d_rate[0, column] = by_q[k]
-                d_rate[0, self.nq + column] = by_v[k] - tau * by_q[k]
-            out.append((rate, d_rate))
+        for m in motions:
+            rate = h * ca.dot(normal, m.velocity - w)
+            by_q = [h * (ca.dot(d_normal[k], m.velocity - w) + ca.dot(normal, m.d_velocity[k])) for k in range(len(m.columns))]
+            by_v = [h * ca.dot(normal, m.lever[k]) for k in range(len(m.columns))]
+            out.append((rate, _row(by_q, by_v, m.columns, self.nq, tau)))
         return out
 
     def _normal_and_pose_derivative(self, q_c, po_c, pair: Pair, axes, origins) -> tuple[object, list]:
@@ -248,32 +210,6 @@ class SweptClearance(CollisionConstraint):
             turned = ca.horzcat(*[ca.cross(axis, rotation[:, i]) for i in range(3)])
             d_normal.append(by_position @ ca.cross(axis, position - origin) + by_rotation @ ca.vec(turned))
         return normal, d_normal
-
-    def _endpoints_in_joint(self, capsule: int) -> list[np.ndarray]:
-        c = self.symbolic.robot.capsules[capsule]
-        half = 0.5 * c.spec.shape.length
-        return [c.placement_in_joint.act(np.array([0.0, 0.0, s])) for s in (-half, half)]
-
-    def _second_derivative_bound(self, v, capsule: int) -> tuple[object, object]:
-        """A smooth bound on |p''| for any segment point along q(t) = q + t v, and its v-gradient.
-
-        With joint axes a_j, d^2 p / dq_a dq_b = a_a x (a_b x (p - o_b)) for a before b in the chain,
-        of norm at most rho_b, the chain length from joint b to the farthest endpoint. So
-        |p''| <= sum_ab rho_max(a,b) |v_a| |v_b| <= sum_a v_a^2 sum_b rho_max(a,b) (as
-        |v_a| |v_b| <= (v_a^2 + v_b^2) / 2): a quadratic with constant Hessian, zero at rest."""
-        model = self.symbolic.model
-        chain = self._chain(capsule)
-        tip = max(float(np.linalg.norm(point)) for point in self._endpoints_in_joint(capsule))
-        links = [float(np.linalg.norm(model.jointPlacements[joint].translation)) for joint in chain]
-        rho = [sum(links[a + 1 :]) + tip for a in range(len(chain))]
-        weights = [sum(rho[max(a, b)] for b in range(len(chain))) for a in range(len(chain))]
-        gradient = ca.SX(1, self.nq)
-        bound = 0
-        for weight, joint in zip(weights, chain):
-            speed = v[model.joints[joint].idx_v]
-            bound = bound + weight * speed**2
-            gradient[0, model.joints[joint].idx_v] = 2 * weight * speed
-        return bound, gradient
 
     def _plain_rows(self, x, p, source, with_jacobian: bool):
         """d(q_c, o_c) per piece, repeated for each row variant, and its x-Jacobian."""
@@ -301,10 +237,226 @@ class SweptClearance(CollisionConstraint):
         return g, G
 
 
+@dataclass
+class EndpointMotion:
+    """One capsule segment endpoint e moving with the constant-velocity path through q_c:
+    e' = sum_k c_k v_k over the chain joints k (world axes a_k, origins o_k, c_k = a_k x (e - o_k)),
+    and de'/dq_k = a_k x sum_{j>k} c_j v_j + (sum_{j<=k} a_j v_j) x c_k (joints after k move e
+    and the later axes rigidly)."""
+
+    velocity: object
+    d_velocity: list
+    lever: list  # c_k = de/dq_k
+    columns: list[int]  # v indices of the chain joints
+    axes: list
+    origins: list
+
+
+def chain(symbolic, capsule: int) -> list[int]:
+    """Joint ids from the base to the capsule's joint."""
+    out, j = [], symbolic.robot.capsules[capsule].joint_id
+    while j > 0:
+        out.append(j)
+        j = symbolic.model.parents[j]
+    return out[::-1]
+
+
+def endpoints_in_joint(symbolic, capsule: int) -> list[np.ndarray]:
+    c = symbolic.robot.capsules[capsule]
+    half = 0.5 * c.spec.shape.length
+    return [c.placement_in_joint.act(np.array([0.0, 0.0, s])) for s in (-half, half)]
+
+
+def endpoint_motion(symbolic, capsule: int, q_c, v) -> list[EndpointMotion]:
+    """EndpointMotion of both endpoints of a capsule's segment at q_c with joint velocity v."""
+    model = symbolic.model
+    joints = chain(symbolic, capsule)
+    world = symbolic.joint_world_placements(q_c)
+    axes = [world[j].R @ symbolic.kinds[j - 1].subspace[3:] for j in joints]
+    origins = [world[j].p for j in joints]
+    columns = [model.joints[j].idx_v for j in joints]
+    speeds = [v[i] for i in columns]
+    spin = []  # sum_{j<=k} a_j v_j
+    for axis, speed in zip(axes, speeds):
+        spin.append(axis * speed if not spin else spin[-1] + axis * speed)
+    body = world[symbolic.robot.capsules[capsule].joint_id]
+    out = []
+    for local in endpoints_in_joint(symbolic, capsule):
+        e = body.p + body.R @ ca.DM(local)
+        lever = [ca.cross(axis, e - origin) for axis, origin in zip(axes, origins)]
+        later = [None] * len(lever)  # sum_{j>k} c_j v_j
+        acc = ca.SX.zeros(3, 1)
+        for k in range(len(lever) - 1, -1, -1):
+            later[k] = acc
+            acc = acc + lever[k] * speeds[k]
+        d_velocity = [ca.cross(axes[k], later[k]) + ca.cross(spin[k], lever[k]) for k in range(len(lever))]
+        out.append(EndpointMotion(acc, d_velocity, lever, columns, axes, origins))
+    return out
+
+
+def _row(by_q: list, by_v: list, columns: list[int], nq: int, tau: float):
+    """1 x nx row from derivatives by q_c and by v at the chain columns (q_c = q - tau v)."""
+    row = ca.SX(1, 2 * nq)
+    for k, column in enumerate(columns):
+        row[0, column] = by_q[k]
+        row[0, nq + column] = by_v[k] - tau * by_q[k]
+    return row
+
+
+def endpoint_speeds(motions: list[EndpointMotion], nq: int, tau: float) -> list[tuple]:
+    """[(smooth |e'|, its x-derivative)] per endpoint, at q_c = q - tau v."""
+    out = []
+    for m in motions:
+        speed = _smooth_norm(m.velocity)
+        by_q = [ca.dot(m.velocity, d) / speed for d in m.d_velocity]
+        by_v = [ca.dot(m.velocity, c) / speed for c in m.lever]
+        out.append((speed, _row(by_q, by_v, m.columns, nq, tau)))
+    return out
+
+
+def second_derivative_bound(symbolic, v, capsule: int) -> tuple[object, object]:
+    """A smooth bound on |p''| for any segment point along q(t) = q + t v, and its v-gradient.
+
+    With joint axes a_j, d^2 p / dq_a dq_b = a_a x (a_b x (p - o_b)) for a before b in the chain,
+    of norm at most rho_b, the chain length from joint b to the farthest endpoint. So
+    |p''| <= sum_ab rho_max(a,b) |v_a| |v_b| <= sum_a v_a^2 sum_b rho_max(a,b) (as
+    |v_a| |v_b| <= (v_a^2 + v_b^2) / 2): a quadratic with constant Hessian, zero at rest."""
+    model = symbolic.model
+    joints = chain(symbolic, capsule)
+    tip = max(float(np.linalg.norm(point)) for point in endpoints_in_joint(symbolic, capsule))
+    links = [float(np.linalg.norm(model.jointPlacements[joint].translation)) for joint in joints]
+    rho = [sum(links[a + 1 :]) + tip for a in range(len(joints))]
+    weights = [sum(rho[max(a, b)] for b in range(len(joints))) for a in range(len(joints))]
+    gradient = ca.SX(1, symbolic.nq)
+    bound = 0
+    for weight, joint in zip(weights, joints):
+        speed = v[model.joints[joint].idx_v]
+        bound = bound + weight * speed**2
+        gradient[0, model.joints[joint].idx_v] = 2 * weight * speed
+    return bound, gradient
+
+
 def _check_revolute(model) -> None:
     for joint in model.joints[1:]:
         if not joint.shortname().startswith(("JointModelR", "JointModelRevolute")):
             raise ValueError(f"the swept clearance bound assumes revolute joints; {joint.shortname()} is not")
+
+
+class SelfClearance(CollisionConstraint):
+    """d_ab >= eps_self between pairs of the arm's own capsules, in the safety form of the obstacle
+    rows: at the node ('nodes'), over the planned interval ('swept'), or plain samples ('sampled').
+
+    Swept, directional bound with both bodies moving: with n the witness normal at the piece
+    centre c, the separation along the fixed n, min_j n.b_j(t) - max_i n.a_i(t) - radii (a_i, b_j
+    the two segments' endpoints), is a lower bound of d(t) for convex shapes and equals d(c) at c.
+    To first order it falls by at most h (max_i |n.a_i'| + max_j |n.b_j'|), with the second-order
+    remainder (P_A + P_B) h^2/2. Each max of absolute values is split into its four (endpoint,
+    sign) cases, so a pair gives 16 smooth rows per piece, each linear in v at fixed q (the
+    isotropic form |a'| + |b'| made the Gauss-Newton SQP crawl: 79 iterations to 1e-4 on a folding
+    UR5, against 8 for node rows). The normal's q-derivative is CasADi's, through both capsule
+    poses. The rows read no parameters: the margin is fixed when the solver is generated."""
+
+    def __init__(self, symbolic, pairs, form: str, samples: int, dt: float, eps: float):
+        from csqp.geometry.self_pairs import self_distance_functions, self_normal_function
+
+        self.symbolic, self.pairs, self.form = symbolic, pairs, form
+        self.samples = 1 if form == "nodes" else int(samples)
+        self.dt, self.eps, self.nq = float(dt), float(eps), symbolic.nq
+        self.name = f"self_{form}"
+        self._jacobians = self_distance_functions(symbolic, pairs)[1]
+        if form == "swept":
+            _check_revolute(symbolic.model)
+            self._normals = self_normal_function(symbolic, pairs)
+        self._rows = self._row_functions()
+
+    @property
+    def rows_per_pair(self) -> int:
+        return 16 if self.form == "swept" else 1
+
+    def size(self, K: int) -> int:
+        return self.samples * self.rows_per_pair * len(self.pairs)
+
+    def _offsets(self) -> list[float]:
+        return [0.0] if self.form == "nodes" else [self.dt * (2 * j + 1) / (2 * self.samples) for j in range(self.samples)]
+
+    def _side_rates(self, motions: list[EndpointMotion], normal, d_normal, tau: float, h: float) -> list[tuple]:
+        """[(sign h n.e', its x-derivative)] for each (endpoint, sign) of one capsule."""
+        out = []
+        for m in motions:
+            rate = h * ca.dot(normal, m.velocity)
+            by_q = [h * (ca.dot(d_normal[:, column], m.velocity) + ca.dot(normal, m.d_velocity[k])) for k, column in enumerate(m.columns)]
+            by_v = [h * ca.dot(normal, m.lever[k]) for k in range(len(m.columns))]
+            # the normal also moves with joints outside this capsule's chain (the other body's)
+            row = _row(by_q, by_v, m.columns, self.nq, tau)
+            others = [c for c in range(self.nq) if c not in m.columns]
+            for column in others:
+                row[0, column] = h * ca.dot(d_normal[:, column], m.velocity)
+                row[0, self.nq + column] = -tau * row[0, column]
+            out += [(rate, row), (-rate, -row)]
+        return out
+
+    def _row_functions(self) -> tuple[ca.Function, ca.Function]:
+        """SX x -> g and x -> (g, dg/dx), rows ordered (piece, bound variant, pair)."""
+        x = ca.SX.sym("x", 2 * self.nq)
+        q, v = x[: self.nq], x[self.nq :]
+        h = self.dt / (2 * self.samples)
+        values, jacobians = [], []
+        for tau in self._offsets():
+            q_c = q - tau * v
+            d, D = self._jacobians(q_c)
+            plain = ca.horzcat(D, -tau * D)
+            if self.form != "swept":
+                values.append(d - self.eps)
+                jacobians.append(plain)
+                continue
+            normals = self._normals(q_c)
+            bounds = []
+            for k, pair in enumerate(self.pairs):
+                normal, d_normal = normals[2 * k], normals[2 * k + 1]
+                rates_a = self._side_rates(endpoint_motion(self.symbolic, pair.capsule_a, q_c, v), -normal, -d_normal, tau, h)
+                rates_b = self._side_rates(endpoint_motion(self.symbolic, pair.capsule_b, q_c, v), normal, d_normal, tau, h)
+                curve_a, grad_a = second_derivative_bound(self.symbolic, v, pair.capsule_a)
+                curve_b, grad_b = second_derivative_bound(self.symbolic, v, pair.capsule_b)
+                curvature = (curve_a + curve_b) * h * h / 2
+                d_curvature = ca.horzcat(ca.SX(1, self.nq), (grad_a + grad_b) * h * h / 2)
+                bounds.append([(ra + rb + curvature, da + db + d_curvature) for ra, da in rates_a for rb, db in rates_b])
+            for variant in range(self.rows_per_pair):
+                for k, pair_bounds in enumerate(bounds):
+                    t, T = pair_bounds[variant]
+                    values.append(d[k] - self.eps - t)
+                    jacobians.append(plain[k, :] - T)
+        g = ca.vertcat(*values) if values else ca.SX(0, 1)
+        G = ca.vertcat(*jacobians) if jacobians else ca.SX(0, 2 * self.nq)
+        return ca.Function("self_rows", [x], [g]), ca.Function("self_rows_jac", [x], [g, G])
+
+    def value(self, x, p, source):
+        return self._rows[0](x)
+
+    def value_and_jacobian(self, x, p, source):
+        return self._rows[1](x)
+
+
+class ConstraintStack(CollisionConstraint):
+    """The obstacle rows followed by the self-collision rows of one node."""
+
+    def __init__(self, obstacle: CollisionConstraint, self_rows: SelfClearance):
+        self.obstacle, self.self_rows = obstacle, self_rows
+        self.name = obstacle.name
+
+    @property
+    def rows_per_pair(self) -> int:
+        return self.obstacle.rows_per_pair
+
+    def size(self, K: int) -> int:
+        return self.obstacle.size(K) + self.self_rows.size(K)
+
+    def value(self, x, p, source):
+        return ca.vertcat(self.obstacle.value(x, p, source), self.self_rows.value(x, p, source))
+
+    def value_and_jacobian(self, x, p, source):
+        g, G = self.obstacle.value_and_jacobian(x, p, source)
+        g_s, G_s = self.self_rows.value_and_jacobian(x, p, source)
+        return ca.vertcat(g, g_s), ca.vertcat(G, G_s)
 
 
 SAFETY_FORMS = ("nodes", "swept", "sampled")

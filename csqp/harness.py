@@ -60,6 +60,9 @@ def run_closed_loop(
     skipped = 0
     faults: list[str] = []  # per MPC step: the injected faults active (csqp.faults), '' when none
     truth = getattr(plant, "truth", plant)  # a fault-injecting plant measures wrong; the log holds the truth
+    self_distances = hasattr(truth, "true_self_distances")  # optional in the Plant protocol
+    if self_distances:
+        samples["true_self_distances"] = []
     for k in range(steps):
         x = np.concatenate([plant.q, plant.v])
         if pending is not None and k >= pending[0]:
@@ -85,6 +88,8 @@ def run_closed_loop(
         samples["tau"].append(tau)
         samples["obstacle_poses"].append(truth.obstacle_poses())
         samples["true_distances"].append(truth.true_distances())
+        if self_distances:
+            samples["true_self_distances"].append(truth.true_self_distances())
         plant.step(tau)
         if progress and (plant.t - last_report >= 0.25 or k == steps - 1):
             last_report = plant.t

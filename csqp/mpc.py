@@ -176,12 +176,12 @@ class MpcController:
         return tau, record
 
     def _planned_clearance(self, params) -> float:
-        """min over node 1's collision rows of row + eps_1 (solvers that expose their row values)."""
+        """min over node 1's obstacle rows of row + eps_1 (solvers that expose their row values)."""
         values = getattr(self.solver, "constraints", None)
-        if values is None or not self.ocp.ng:
+        if values is None or not self.ocp.n_obstacle_rows:
             return math.nan
         eps = np.asarray(params.eps, dtype=float)
-        return float(np.min(values()[0]) + (eps[1] if eps.ndim else eps))
+        return float(np.min(values()[0][: self.ocp.n_obstacle_rows]) + (eps[1] if eps.ndim else eps))
 
     def _prepare_next(self, t_next: float, x: np.ndarray) -> None:
         """With prepare_ahead: the solver's preparation for the step at t_next, from the warm start

@@ -19,8 +19,9 @@ from functools import cached_property
 import casadi as ca
 import numpy as np
 
-from csqp.constraints import CollisionConstraint, ParamSlices, make_constraint
+from csqp.constraints import CollisionConstraint, ConstraintStack, ParamSlices, SelfClearance, make_constraint
 from csqp.geometry.pairs import POSE_SIZE, Pair, collision_pairs, pair_distance_jacobians_from_pairs, pair_distances_from_pairs
+from csqp.geometry.self_pairs import SelfPair, self_pairs
 from csqp.robot import Robot
 from csqp.scenario import CostTerms, Scenario
 from csqp.motion import obstacle_poses_at
@@ -126,6 +127,7 @@ class OcpOptions:
     torque_limits: bool | None = None
     safety: str = "nodes"  # collision rows: 'nodes' (the paper's), 'swept' (guaranteed between nodes) or 'sampled'
     safety_samples: int = 1  # pieces per interval of the swept / sampled forms
+    self_pairs: int | None = None  # self-collision pairs; None: the scenario's self_collision.pairs
 
 
 def _residual_weights(terms: CostTerms, scale: float, nq: int) -> tuple[float, np.ndarray, np.ndarray]:
@@ -155,9 +157,14 @@ class OCP:
         self.hard = options.penalty_weight is None
         self.layout = ParamLayout(self.nx, len(scenario.obstacles))
         slices = ParamSlices(self.layout.eps, self.layout.obstacles, self.layout.obstacle_velocities)
-        self.constraint: CollisionConstraint = make_constraint(
-            options.safety, options.safety_samples, self.symbolic, self.pairs, slices, self.dt
-        )
+        obstacle_rows = make_constraint(options.safety, options.safety_samples, self.symbolic, self.pairs, slices, self.dt)
+        self.self_pairs: list[SelfPair] = self_pairs(robot, scenario, options.self_pairs)
+        self.constraint: CollisionConstraint = obstacle_rows
+        if self.self_pairs:
+            rows = SelfClearance(self.symbolic, self.self_pairs, options.safety, options.safety_samples, self.dt, scenario.self_collision.eps)
+            self.constraint = ConstraintStack(obstacle_rows, rows)
+        # the obstacle rows come first in g; the self-collision rows (which read no eps parameter) after
+        self.n_obstacle_rows = obstacle_rows.size(self.K) if self.hard else 0
         self.ng = self.constraint.size(self.K) if self.hard else 0
         self.joint_limits = scenario.robot.joint_limits_used_in_ocp if options.joint_limits is None else options.joint_limits
         self.torque_limits = scenario.robot.torque_limits_used_in_ocp if options.torque_limits is None else options.torque_limits
@@ -383,7 +390,7 @@ class OCP:
             return params
         matrix = params.matrix(self.layout, self.N)
         rest = np.concatenate([np.asarray(x0, dtype=float)[: self.nq], np.zeros(self.nx - self.nq)])
-        worst = float(np.min(np.array(self.constraint_values(rest, matrix[1]))))
+        worst = float(np.min(np.array(self.constraint_values(rest, matrix[1]))[: self.n_obstacle_rows]))
         if not worst < 0:  # clear (or NaN: the solver reports bad input itself)
             return params
         eps = matrix[:, self.layout.eps].copy()

@@ -14,13 +14,13 @@ from csqp.scenario import load
 
 
 def solve_open_loop(scenario_path: str, K: int | None = None, eps: float | None = None, solver: str = "python",
-                    safety: str = DEFAULT_SAFETY, safety_samples: int = 1) -> dict:
+                    safety: str = DEFAULT_SAFETY, safety_samples: int = 1, self_pairs: int | None = None) -> dict:
     """Solve once to the tolerance 1e-6; return the JSON-ready report of `csqp solve --json`."""
     from csqp.closed_loop import make_solver
 
     scenario = load(scenario_path)
     robot = load_robot(scenario)
-    ocp = OCP(scenario, robot, OcpOptions(K=K, safety=safety, safety_samples=safety_samples))
+    ocp = OCP(scenario, robot, OcpOptions(K=K, safety=safety, safety_samples=safety_samples, self_pairs=self_pairs))
     start, target = scenario.goal(scenario.open_loop.start_goal), scenario.goal(scenario.open_loop.target_goal)
     if start.q_ik is None:
         raise ValueError(f"goal {start.name} has no q_ik: the open-loop problem starts from it")

@@ -2,7 +2,7 @@
 
 The controller (csqp.mpc) never sees a plant; the harness (csqp.harness) steps one. csqp.sim's
 Pinocchio simulator is one implementation; a second simulator or a hardware bridge plugs in by
-providing these members.
+providing these members (`true_self_distances()`, the arm against itself, is optional).
 """
 
 from __future__ import annotations

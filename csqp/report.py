@@ -6,7 +6,7 @@ re-summarised or re-plotted long after it finished, on a machine without the sol
 Log layout (`log.npz`), sampled at sim_dt (1 kHz); row k holds the state at t[k], the torque
 applied over [t[k], t[k] + sim_dt) and the obstacle poses / true distances at t[k]:
     t (T,), q (T, nq), v (T, nv), tau (T, nv), obstacle_poses (T, n_obs, 12),
-    true_distances (T, n_capsules, n_obs)
+    true_distances (T, n_capsules, n_obs), true_self_distances (T, n_self) when the plant gives them
 and one row per MPC update:
     t_mpc (M,), solve_time (M,) in seconds, status (M,) strings, sqp_iterations (M,),
     qp_iterations (M,), kkt (M,), goal_index (M,) index into scenario.goals.
@@ -158,7 +158,8 @@ def summarize(log: dict, scenario: Scenario, robot: Robot, pairs: list[tuple[int
 
     `pairs` are the (capsule, obstacle) indices the MPC constrained; clearance against eps is
     judged on them, collision (distance < 0) on every capsule x obstacle. Success follows the
-    scenario's rule: every goal segment completed and reached, and no true distance below 0.
+    scenario's rule: every goal segment completed and reached, and no true distance below 0 (to an
+    obstacle, or between two of the arm's non-adjacent capsules).
     """
     t = np.asarray(log["t"], dtype=float)
     distances = np.asarray(log["true_distances"], dtype=float)
@@ -180,7 +181,9 @@ def summarize(log: dict, scenario: Scenario, robot: Robot, pairs: list[tuple[int
     ]
     flat_min = np.unravel_index(np.argmin(distances), distances.shape)
     goal_rows = [_goal_row(scenario, robot, t, log["q"], *seg) for seg in goal_segments(scenario.simulation)]
-    collided = bool(distances.min() < 0)
+    self_distances = np.asarray(log.get("true_self_distances", np.zeros((t.size, 0))), dtype=float)
+    self_min = float(self_distances.min()) if self_distances.size else None
+    collided = bool(distances.min() < 0 or (self_min is not None and self_min < 0))
     return {
         "samples": int(t.size),
         "mpc_steps": int(solve_time.size),
@@ -202,6 +205,9 @@ def summarize(log: dict, scenario: Scenario, robot: Robot, pairs: list[tuple[int
         "max_eps_violation": float(max(0.0, eps - selected.min())),
         "min_distance_all": float(distances.min()),
         "min_distance_all_pair": [capsule_names[flat_min[1]], obstacle_names[flat_min[2]]],
+        # the arm against itself, over every self-collision candidate pair (constrained or not)
+        "min_self_distance": self_min,
+        "self_eps": scenario.self_collision.eps,
         "collided": collided,
         "goals": goal_rows,
         "success": bool(not collided and all(r["complete"] and r["reached"] for r in goal_rows)),

@@ -100,6 +100,17 @@ class RobotSpec:
 
 
 @dataclass(frozen=True)
+class SelfCollisionSpec:
+    """Constraints between the arm's own capsules: the first `pairs` candidates (adjacent links,
+    links on one joint, the SRDF's disabled pairs and `exclude` left out; closest first in the
+    start, goal and neutral configurations), each kept `eps` apart."""
+
+    pairs: int = 0
+    eps: float = 0.01
+    exclude: tuple[tuple[str, str], ...] = ()
+
+
+@dataclass(frozen=True)
 class CostTerms:
     goal_weight: float
     state_weight: float
@@ -193,6 +204,7 @@ class Scenario:
     open_loop: OpenLoopSpec
     # (capsule, obstacle) indices in priority order when the file lists its pairs; None: the rule
     pair_list: tuple[tuple[int, int], ...] | None = None
+    self_collision: SelfCollisionSpec = SelfCollisionSpec()
 
     def goal(self, name: str) -> Goal:
         for goal in self.goals:
@@ -487,6 +499,16 @@ def _read_obstacle(node: _Node) -> Obstacle:
     return obstacle
 
 
+def _read_self_collision(node: _Node) -> SelfCollisionSpec:
+    raw = node.raw("exclude", [])
+    if not isinstance(raw, list) or any(not isinstance(i, list) or len(i) != 2 or not all(isinstance(n, str) for n in i) for i in raw):
+        raise node.error("exclude", "expected a list of [link, link] name pairs")
+    exclude = [(a, b) for a, b in raw]
+    spec = SelfCollisionSpec(pairs=node.integer("pairs", 0, minimum=0), eps=node.number("eps", 0.01, nonneg=True), exclude=tuple(exclude))
+    node.done()
+    return spec
+
+
 def _read_pair_list(node: _Node, capsules: list[str], obstacles: list[str]) -> tuple[tuple[int, int], ...]:
     """`pairs`: [[capsule name, obstacle name], ...] in priority order (the first K are used)."""
     raw = node.raw("pairs")
@@ -727,6 +749,7 @@ def _parse(data: Any, source: str, base_dir: Path) -> Scenario:
     if default_K > max_K:
         raise pairs.error("default_K", f"must be <= {max_K}")
     pairs.done()
+    self_collision = _read_self_collision(root.node("self_collision", {}))
     goals = tuple(_read_goal(n, nq, robot.end_effector_frame) for n in root.items("goals"))
     goal_names = {g.name for g in goals}
     if len(goal_names) != len(goals) or not goals:
@@ -755,6 +778,7 @@ def _parse(data: Any, source: str, base_dir: Path) -> Scenario:
         default_K=default_K,
         max_K=max_K,
         pair_list=explicit,
+        self_collision=self_collision,
         q0=q0,
         v0=v0,
         goals=goals,

@@ -1,9 +1,10 @@
-"""The plant: the Panda integrated at 1 kHz, the scenario's obstacles moving, the true distances.
+"""The plant: the arm integrated at 1 kHz, the scenario's obstacles moving, the true distances.
 
 The simulator is deliberately independent of the OCP code: it integrates `pinocchio.aba` with the
 scenario's semi-implicit Euler scheme, applies the variant's unmodelled external force, and
-measures every capsule-obstacle signed distance with coal directly, so the MPC is judged against
-ground truth rather than against its own model of the geometry.
+measures every capsule-obstacle signed distance (and every self-collision candidate's) with coal
+directly, so the MPC is judged against ground truth rather than against its own model of the
+geometry.
 """
 
 from __future__ import annotations
@@ -61,6 +62,12 @@ class Simulator:
             for i, cg in enumerate(self._geometries[0])
             for j, og in enumerate(self._geometries[1])
         ]
+        # the arm against itself: every self-collision candidate (csqp.geometry.self_pairs), constrained or not
+        from csqp.geometry.self_pairs import candidates
+
+        self.self_pairs = [(a, b) for a, b, _ in candidates(robot, self.scenario)]
+        self._self_pairs = [(a, b, coal.ComputeDistance(self._geometries[0][a], self._geometries[0][b])) for a, b in self.self_pairs]
+        self._self_distances = np.zeros(len(self._self_pairs))
         self._request = coal.DistanceRequest()
         # One result, cleared before every query: coal keeps the minimum over calls, so a result
         # reused without clear() would report the closest pair seen so far for every later pair.
@@ -122,6 +129,10 @@ class Simulator:
         """Signed distance (n_capsules, n_obstacles) of every capsule to every obstacle, from coal."""
         return self._distances.copy()
 
+    def true_self_distances(self) -> np.ndarray:
+        """Signed distance of each self-collision candidate pair (`self_pairs`), from coal."""
+        return self._self_distances.copy()
+
     # -- internals ---------------------------------------------------------------------------
 
     @staticmethod
@@ -158,3 +169,6 @@ class Simulator:
         for i, j, compute in self._pairs:
             result.clear()
             self._distances[i, j] = compute(capsule_tf[i], obstacle_tf[j], request, result)
+        for k, (a, b, compute) in enumerate(self._self_pairs):
+            result.clear()
+            self._self_distances[k] = compute(capsule_tf[a], capsule_tf[b], request, result)
