@@ -244,7 +244,7 @@ def generate_ocp(ocp: OCP, out_dir: Path | str, name: str, progress: Progress | 
         "DUALS_BOX_NOTE": box_note, "DT": repr(float(ocp.dt)), "P_EPS": str(ocp.layout.eps),
         "P_OBSTACLES": str(ocp.layout.obstacles.start), "P_OBSTACLE_VELOCITIES": str(ocp.layout.obstacle_velocities.start),
         "P_DEFAULT": _numbers(params.matrix(ocp.layout, ocp.N)[0]),
-        "X0": _numbers(np.concatenate([start_goal.q_ik, np.zeros(ocp.nq)])),
+        "X0": _numbers(np.concatenate([start_goal.q_ik if start_goal.q_ik is not None else scenario.q0, np.zeros(ocp.nq)])),
         "START_GOAL": start_goal.name, "TARGET_GOAL": scenario.open_loop.target_goal,
         "MAX_ITER": str(scenario.open_loop.max_iters), "BOUNDS": bounds, "GENERATED_SOURCES": " ".join(generated_sources),
         "FUNCTION_INCLUDES": "".join(f'#include "{header}.h"\n' for header in headers),

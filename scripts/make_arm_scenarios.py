@@ -109,6 +109,11 @@ def scene_document(name: str, scene: dict, template: dict) -> dict:
         "pairs": scene["pairs"],
         "default_K": scene["default_K"],
     }
+    doc["self_collision"] = {
+        "pairs": 4,
+        "eps": 0.01,
+        "note": "the four closest non-adjacent capsule pairs (csqp.geometry.self_pairs) kept 1 cm apart, in the run's safety form",
+    }
     doc["initial_state"] = {"q": scene["q0"], "v": [0.0] * nq}
     doc["goals"] = goals
     doc.pop("goals_note", None)
