@@ -1,8 +1,9 @@
 """Any arm as a reduced Pinocchio model (locked joints removed), with the scenario's capsules attached.
 
 `load_robot` reads the robot source (csqp.robot_source), locks the scenario's joints, applies its
-armature and limits or the model's own where it gives none, and attaches the capsules: the
-scenario's, or fitted to the URDF's collision geometry (csqp.robot_capsules).
+armature and limits or the model's own where it gives none, and attaches the scenario's capsules
+(given in the file, or fitted to the URDF's collision geometry when it was read:
+csqp.robot_capsules).
 """
 
 from __future__ import annotations
@@ -12,8 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from csqp.robot_capsules import CapsuleFit, model_capsules
-from csqp.robot_source import LoadedRobot, RobotSourceError, load_files
+from csqp.robot_source import RobotSourceError, load_files, lock
 from csqp.scenario import RobotCapsule, RobotSpec, Scenario, ScenarioError
 from csqp.shapes import rpy_to_matrix
 
@@ -68,34 +68,11 @@ def find_frame(model: pin.Model, name: str) -> int | None:
     return (bodies or matches or [None])[-1]
 
 
-def _lock(loaded: LoadedRobot, locked_joints: dict[str, float], source: str) -> tuple[pin.Model, pin.GeometryModel]:
-    """The model and collision geometry with the locked joints removed at their given values."""
-    full = loaded.model
-    q_ref = pin.neutral(full)
-    lock_ids = []
-    for name, value in locked_joints.items():
-        if not full.existJointName(loaded.joint_name(name)):
-            raise ScenarioError(source, f"robot.locked_joints.{name}", f"unknown joint; the URDF has {list(full.names)[1:]}")
-        joint_id = full.getJointId(loaded.joint_name(name))
-        q_ref[full.joints[joint_id].idx_q] = value
-        lock_ids.append(joint_id)
-    if not lock_ids:
-        return full.copy(), loaded.collision.copy()
-    return pin.buildReducedModel(full, loaded.collision, lock_ids, q_ref)
-
-
-def _files(spec: RobotSpec, source: str) -> LoadedRobot:
+def _locked(spec: RobotSpec, source: str) -> tuple[pin.Model, pin.GeometryModel]:
     try:
-        return load_files(spec.urdf, spec.srdf)
+        return lock(load_files(spec.urdf, spec.srdf), spec.locked_joints)
     except RobotSourceError as error:
         raise ScenarioError(source, error.field, error.reason) from None
-
-
-def fitted_capsules(spec: RobotSpec, source: str = "<robot>", progress=None) -> list[CapsuleFit]:
-    """Capsules of every moving link, converted or fitted from the URDF collision geometry."""
-    model, collision = _lock(_files(spec, source), spec.locked_joints, source)
-    moving = {frame.name for frame in model.frames if frame.parentJoint > 0}
-    return model_capsules(model, collision, moving, progress)
 
 
 def _model_default(value: np.ndarray | None, model_value: np.ndarray, field: str, source: str, positive: bool = False) -> np.ndarray:
@@ -111,7 +88,7 @@ def _model_default(value: np.ndarray | None, model_value: np.ndarray, field: str
 def build_robot(spec: RobotSpec, capsules: tuple[RobotCapsule, ...], source: str = "<robot>") -> Robot:
     """Reduced model with the spec's (or the URDF's) armature, limits and end effector, and the
     capsules attached to their frames; errors name `source` and the field."""
-    model, collision = _lock(_files(spec, source), spec.locked_joints, source)
+    model, collision = _locked(spec, source)
     nq = model.nq
     for key, value in (("armature", spec.armature), ("effort_limit_reference", spec.effort_limit),
                        ("position_lower", spec.position_lower), ("position_upper", spec.position_upper)):  # fmt: skip

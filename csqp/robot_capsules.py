@@ -23,6 +23,7 @@ import numpy as np
 import pinocchio as pin
 
 from csqp.capsule_fit import FittedCapsule, fit_capsule, hull_points
+from csqp.robot_source import load_files, lock
 from csqp.shapes import matrix_to_rpy
 
 POLYGON_SIDES = 32  # circles are replaced by their circumscribed polygons (they contain them)
@@ -149,3 +150,11 @@ def model_capsules(model: pin.Model, collision: pin.GeometryModel, moving_frames
         fit = cached_fit(points)
         out.append(CapsuleFit(name, frame.name, fit.center, matrix_to_rpy(fit.rotation()), fit.radius, fit.length, "fit", fit.excess_volume, points))
     return out
+
+
+def fitted_capsules(urdf: Path, srdf: Path | None, locked_joints: dict[str, float], progress=None) -> list[CapsuleFit]:
+    """Capsules of every moving link of the robot with these joints locked (raises
+    csqp.robot_source.RobotSourceError naming the field at fault)."""
+    model, collision = lock(load_files(urdf, srdf), locked_joints)
+    moving = {frame.name for frame in model.frames if frame.parentJoint > 0}
+    return model_capsules(model, collision, moving, progress)

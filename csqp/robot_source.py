@@ -163,3 +163,19 @@ def disabled_link_pairs(srdf: Path | None) -> set[frozenset[str]]:
     except ET.ParseError as error:
         raise RobotSourceError("robot.srdf", f"{srdf} does not parse: {error}") from None
     return {frozenset((e.get("link1", ""), e.get("link2", ""))) for e in root.iter("disable_collisions")}
+
+
+def lock(loaded: LoadedRobot, locked_joints: dict[str, float]) -> tuple[pin.Model, pin.GeometryModel]:
+    """The model and collision geometry with the locked joints removed at their given values."""
+    full = loaded.model
+    q_ref = pin.neutral(full)
+    lock_ids = []
+    for name, value in locked_joints.items():
+        if not full.existJointName(loaded.joint_name(name)):
+            raise RobotSourceError(f"robot.locked_joints.{name}", f"unknown joint; the URDF has {list(full.names)[1:]}")
+        joint_id = full.getJointId(loaded.joint_name(name))
+        q_ref[full.joints[joint_id].idx_q] = value
+        lock_ids.append(joint_id)
+    if not lock_ids:
+        return full.copy(), loaded.collision.copy()
+    return pin.buildReducedModel(full, loaded.collision, lock_ids, q_ref)

@@ -15,8 +15,8 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from csqp.robot import Robot, build_robot, capsule_placements, fitted_capsules
-from csqp.robot_capsules import CapsuleFit, geometry_points
+from csqp.robot import Robot, build_robot, capsule_placements
+from csqp.robot_capsules import CapsuleFit, fitted_capsules, geometry_points
 from csqp.robot_source import CATALOG, load_files
 from csqp.scenario import BUNDLED, RobotCapsule, load, robot_spec
 from csqp.shapes import Capsule
@@ -38,7 +38,7 @@ def resolve_view(source: str) -> RobotView:
             last_frame = load_files(Path(source).resolve()).model.frames[-1].name
             data = {"source": "urdf", "urdf": source, "end_effector_frame": last_frame}
         spec = robot_spec(data, source)
-        fits = fitted_capsules(spec, source, progress=lambda link: print(f"  fitting {link} ...", flush=True))
+        fits = fitted_capsules(spec.urdf, spec.srdf, spec.locked_joints, progress=lambda link: print(f"  fitting {link} ...", flush=True))
         capsules = tuple(RobotCapsule(f.name, f.frame, f.translation, f.rpy, f.radius, f.length) for f in fits)
         robot = build_robot(spec, capsules, source)
         q = np.clip(pin.neutral(robot.model), robot.position_lower, robot.position_upper)

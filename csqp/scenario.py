@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from csqp.robot_capsules import fitted_capsules
+from csqp.robot_source import CATALOG, RobotSourceError, catalog_files
 from csqp.shapes import Box, Capsule, ConvexMesh, Cylinder, Ellipsoid, Shape, Sphere, matrix_to_rpy
 
 BUNDLED = {name: f"{name}.json" for name in ("panda_sphere", "colmpc_scene1", "colmpc_scene2", "colmpc_scene3", "ur5_shelf", "xarm7_table")}
@@ -367,8 +369,6 @@ def robot_spec(data: dict, source: str = "<robot>", base_dir: str | Path | None 
 
 
 def _read_robot(node: _Node, nq: int | None, base_dir: Path) -> RobotSpec:
-    from csqp.robot_source import CATALOG, catalog_files
-
     source = node.text("source", "example-robot-data", choices=ROBOT_SOURCES)
     if source == "example-robot-data":
         name = node.text("example_robot_data_name", choices=tuple(sorted(CATALOG)))
@@ -710,13 +710,11 @@ def _read_variant(name: str, node: _Node, obstacle_names: set[str]) -> Variant:
 
 def _fitted_capsules(spec: RobotSpec, source: str) -> tuple[RobotCapsule, ...]:
     """Capsules fitted to the robot's collision geometry (a scenario without `robot_capsules`)."""
-    from csqp.robot import fitted_capsules
-    from csqp.robot_source import RobotSourceError
-
     try:
-        return tuple(RobotCapsule(f.name, f.frame, f.translation, f.rpy, f.radius, f.length) for f in fitted_capsules(spec))
+        fits = fitted_capsules(spec.urdf, spec.srdf, spec.locked_joints)
     except RobotSourceError as error:
         raise ScenarioError(source, error.field, error.reason) from None
+    return tuple(RobotCapsule(f.name, f.frame, f.translation, f.rpy, f.radius, f.length) for f in fits)
 
 
 def _parse(data: Any, source: str, base_dir: Path) -> Scenario:

@@ -7,7 +7,8 @@ import pinocchio as pin
 import pytest
 
 from csqp.capsule_fit import capsule_volume, distance_to_segment, fit_capsule
-from csqp.robot import build_robot, capsule_placements, fitted_capsules
+from csqp.robot import build_robot, capsule_placements
+from csqp.robot_capsules import fitted_capsules
 from csqp.robot_capsules import geometry_points
 from csqp.robot_source import CATALOG, RobotSourceError, catalog_files, load_files
 from csqp.scenario import RobotCapsule, ScenarioError, robot_spec
@@ -18,7 +19,7 @@ STATES = 100
 
 def _arm(name: str):
     spec = robot_spec({"example_robot_data_name": name})
-    fits = fitted_capsules(spec)
+    fits = fitted_capsules(spec.urdf, spec.srdf, spec.locked_joints)
     capsules = tuple(RobotCapsule(f.name, f.frame, f.translation, f.rpy, f.radius, f.length) for f in fits)
     return build_robot(spec, capsules), fits
 
