@@ -239,7 +239,7 @@ def generate_ocp(ocp: OCP, out_dir: Path | str, name: str, progress: Progress | 
         "SAFETY_ARGS": f"--safety {ocp.options.safety}" + (f" --safety-samples {ocp.options.safety_samples}" if ocp.options.safety_samples != 1 else ""),
         "SAFETY_NOTE": _safety_note(ocp),
         "ABI_VERSION": str(ABI_VERSION), "VERSION_STRING": _version_string(ocp),
-        "K": str(ocp.K), "N": str(ocp.N), "NX": str(ocp.nx), "NU": str(ocp.nu), "NQ": str(ocp.nq), "NG": str(ocp.ng),
+        "K": str(ocp.K), "N": str(ocp.N), "NX": str(ocp.nx), "NU": str(ocp.nu), "NQ": str(ocp.nq), "NG": str(ocp.ng), "NG_OBSTACLE": str(ocp.n_obstacle_rows),
         "NP": str(ocp.layout.size), "N_OBSTACLES": str(ocp.layout.n_obstacles), "N_DUALS": str(n_duals),
         "DUALS_BOX_NOTE": box_note, "DT": repr(float(ocp.dt)), "P_EPS": str(ocp.layout.eps),
         "P_OBSTACLES": str(ocp.layout.obstacles.start), "P_OBSTACLE_VELOCITIES": str(ocp.layout.obstacle_velocities.start),

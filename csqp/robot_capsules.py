@@ -24,7 +24,7 @@ import pinocchio as pin
 
 from csqp.capsule_fit import FittedCapsule, fit_capsule, hull_points
 from csqp.robot_source import load_files, lock
-from csqp.shapes import matrix_to_rpy
+from csqp.shapes import Capsule, matrix_to_rpy
 
 POLYGON_SIDES = 32  # circles are replaced by their circumscribed polygons (they contain them)
 BALL_POINTS = 200  # and balls by polyhedra around them
@@ -32,8 +32,8 @@ FIT_VERSION = 1  # part of the cache key: bump when the fitter's result changes
 
 
 @dataclass(frozen=True)
-class CapsuleFit:
-    """One capsule in a link frame, with where it came from and how loose it is."""
+class RobotCapsule:
+    """A capsule attached to a robot frame: placement in the frame (its segment along local z)."""
 
     name: str
     frame: str
@@ -41,9 +41,19 @@ class CapsuleFit:
     rpy: np.ndarray
     radius: float
     length: float
+
+    @property
+    def shape(self) -> Capsule:
+        return Capsule(self.radius, self.length)
+
+
+@dataclass(frozen=True)
+class CapsuleFit:
+    """One capsule made from a link's collision geometry, with how it was made and how loose it is."""
+
+    capsule: RobotCapsule
     source: str  # "sphere", "cylinder", "capsule" (converted) or "fit"
     excess_volume: float  # capsule volume / convex hull volume - 1 (0 for conversions)
-    points: np.ndarray  # the link's geometry points in the link frame (empty for conversions)
 
 
 def _circle(radius: float, z: float) -> np.ndarray:
@@ -144,11 +154,13 @@ def model_capsules(model: pin.Model, collision: pin.GeometryModel, moving_frames
         if direct is not None:
             kind, radius, length = direct
             placement = in_frame[0]
-            out.append(CapsuleFit(name, frame.name, placement.translation.copy(), matrix_to_rpy(placement.rotation), radius, length, kind, 0.0, np.zeros((0, 3))))
+            capsule = RobotCapsule(name, frame.name, placement.translation.copy(), matrix_to_rpy(placement.rotation), radius, length)
+            out.append(CapsuleFit(capsule, kind, 0.0))
             continue
         points = np.vstack([(m.rotation @ geometry_points(go.geometry).T).T + m.translation for m, go in zip(in_frame, objects)])
         fit = cached_fit(points)
-        out.append(CapsuleFit(name, frame.name, fit.center, matrix_to_rpy(fit.rotation()), fit.radius, fit.length, "fit", fit.excess_volume, points))
+        capsule = RobotCapsule(name, frame.name, fit.center, matrix_to_rpy(fit.rotation()), fit.radius, fit.length)
+        out.append(CapsuleFit(capsule, "fit", fit.excess_volume))
     return out
 
 

@@ -18,7 +18,7 @@ import pinocchio as pin
 from csqp.robot import Robot, build_robot, capsule_placements
 from csqp.robot_capsules import CapsuleFit, fitted_capsules, geometry_points
 from csqp.robot_source import CATALOG, load_files
-from csqp.scenario import BUNDLED, RobotCapsule, load, robot_spec
+from csqp.scenario import BUNDLED, load, robot_spec
 from csqp.shapes import Capsule
 
 
@@ -39,7 +39,7 @@ def resolve_view(source: str) -> RobotView:
             data = {"source": "urdf", "urdf": source, "end_effector_frame": last_frame}
         spec = robot_spec(data, source)
         fits = fitted_capsules(spec.urdf, spec.srdf, spec.locked_joints, progress=lambda link: print(f"  fitting {link} ...", flush=True))
-        capsules = tuple(RobotCapsule(f.name, f.frame, f.translation, f.rpy, f.radius, f.length) for f in fits)
+        capsules = tuple(f.capsule for f in fits)
         robot = build_robot(spec, capsules, source)
         q = np.clip(pin.neutral(robot.model), robot.position_lower, robot.position_upper)
         return RobotView(robot, q, fits)
@@ -53,7 +53,7 @@ def resolve_view(source: str) -> RobotView:
 
 def capsule_table(view: RobotView) -> str:
     rows = [f"{'capsule':28s} {'link':24s} {'from':8s} {'radius':>8s} {'length':>8s} {'excess':>8s}"]
-    fits = {f.name: f for f in view.fits or []}
+    fits = {f.capsule.name: f for f in view.fits or []}
     for capsule in view.robot.capsules:
         fit = fits.get(capsule.name)
         source, excess = (fit.source, f"{fit.excess_volume * 100:7.0f}%" if fit.source == "fit" else "      0%") if fit else ("file", "       -")

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from csqp.robot_capsules import fitted_capsules
+from csqp.robot_capsules import RobotCapsule, fitted_capsules
 from csqp.robot_source import CATALOG, RobotSourceError, catalog_files
 from csqp.shapes import Box, Capsule, ConvexMesh, Cylinder, Ellipsoid, Shape, Sphere, matrix_to_rpy
 
@@ -35,20 +35,6 @@ class ScenarioError(ValueError):
 # ----------------------------------------------------------------------------------------------
 # dataclasses
 # ----------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class RobotCapsule:
-    name: str
-    frame: str
-    translation: np.ndarray
-    rpy: np.ndarray
-    radius: float
-    length: float
-
-    @property
-    def shape(self) -> Capsule:
-        return Capsule(self.radius, self.length)
 
 
 @dataclass(frozen=True)
@@ -714,7 +700,7 @@ def _fitted_capsules(spec: RobotSpec, source: str) -> tuple[RobotCapsule, ...]:
         fits = fitted_capsules(spec.urdf, spec.srdf, spec.locked_joints)
     except RobotSourceError as error:
         raise ScenarioError(source, error.field, error.reason) from None
-    return tuple(RobotCapsule(f.name, f.frame, f.translation, f.rpy, f.radius, f.length) for f in fits)
+    return tuple(f.capsule for f in fits)
 
 
 def _parse(data: Any, source: str, base_dir: Path) -> Scenario:

@@ -11,7 +11,7 @@ from csqp.robot import build_robot, capsule_placements
 from csqp.robot_capsules import fitted_capsules
 from csqp.robot_capsules import geometry_points
 from csqp.robot_source import CATALOG, RobotSourceError, catalog_files, load_files
-from csqp.scenario import RobotCapsule, ScenarioError, robot_spec
+from csqp.scenario import ScenarioError, robot_spec
 from csqp.symbolic import SymbolicRobot
 
 STATES = 100
@@ -20,7 +20,7 @@ STATES = 100
 def _arm(name: str):
     spec = robot_spec({"example_robot_data_name": name})
     fits = fitted_capsules(spec.urdf, spec.srdf, spec.locked_joints)
-    capsules = tuple(RobotCapsule(f.name, f.frame, f.translation, f.rpy, f.radius, f.length) for f in fits)
+    capsules = tuple(f.capsule for f in fits)
     return build_robot(spec, capsules), fits
 
 
@@ -86,7 +86,7 @@ def test_fitted_capsules_contain_every_collision_vertex(arm):
     robot, fits = arm
     model, collision = robot.model, robot.collision
     data, geometry_data = model.createData(), collision.createData()
-    capsule_of = {fit.frame: index for index, fit in enumerate(fits)}
+    capsule_of = {fit.capsule.frame: index for index, fit in enumerate(fits)}
     covered = 0
     for q in _states(robot, np.random.default_rng(5))[0][:5]:
         pin.forwardKinematics(model, data, q)

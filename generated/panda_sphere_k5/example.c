@@ -56,7 +56,7 @@ int main(int argc, char **argv)
     double p[PANDA_SPHERE_K5_NP], xs[(PANDA_SPHERE_K5_N + 1) * PANDA_SPHERE_K5_NX], g[PANDA_SPHERE_K5_N * PANDA_SPHERE_K5_NG + 1], ee[3];
     double d_min = INFINITY, error = 0;
     panda_sphere_k5_stats stats;
-    int status, i, max_iter = 200;
+    int status, i, t, max_iter = 200;
     if (!solver) {
         fprintf(stderr, "out of memory\n");
         return 1;
@@ -86,8 +86,9 @@ int main(int argc, char **argv)
     panda_sphere_k5_ee_position(xs + PANDA_SPHERE_K5_N * PANDA_SPHERE_K5_NX, ee);
     for (i = 0; i < 3; ++i)
         error += (ee[i] - p[PANDA_SPHERE_K5_P_GOAL + i]) * (ee[i] - p[PANDA_SPHERE_K5_P_GOAL + i]);
-    for (i = 0; i < PANDA_SPHERE_K5_N * PANDA_SPHERE_K5_NG; ++i)
-        d_min = g[i] + p[PANDA_SPHERE_K5_P_EPS] < d_min ? g[i] + p[PANDA_SPHERE_K5_P_EPS] : d_min;
+    for (t = 0; t < PANDA_SPHERE_K5_N; ++t) /* the obstacle rows of every node */
+        for (i = 0; i < PANDA_SPHERE_K5_NG_OBSTACLE; ++i)
+            d_min = g[t * PANDA_SPHERE_K5_NG + i] + p[PANDA_SPHERE_K5_P_EPS] < d_min ? g[t * PANDA_SPHERE_K5_NG + i] + p[PANDA_SPHERE_K5_P_EPS] : d_min;
     printf("status %s\n", panda_sphere_k5_status_string(status));
     printf("iterations %d (QP iterations %d)\n", stats.iterations, stats.qp_iterations);
     printf("kkt %.3e\n", stats.kkt);

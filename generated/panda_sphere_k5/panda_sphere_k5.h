@@ -28,7 +28,8 @@ extern "C" {
 #define PANDA_SPHERE_K5_NX 14           /* state (q, v) */
 #define PANDA_SPHERE_K5_NU 7           /* joint torques */
 #define PANDA_SPHERE_K5_NQ 7
-#define PANDA_SPHERE_K5_NG 20           /* collision pairs per node */
+#define PANDA_SPHERE_K5_NG 20           /* collision rows per node: obstacle rows first, then self-collision rows */
+#define PANDA_SPHERE_K5_NG_OBSTACLE 20  /* obstacle rows per node (margin P_EPS; self rows use a fixed one) */
 #define PANDA_SPHERE_K5_NP 87           /* runtime parameters */
 #define PANDA_SPHERE_K5_N_OBSTACLES 4
 #define PANDA_SPHERE_K5_N_DUALS 680 /* pi (N*NX) | lam (N*NG) */
