@@ -53,7 +53,8 @@ def _print_summary(summary: dict, out: Path) -> None:
               f"measurement; {summary['skipped_updates']} updates skipped while a solve ran on")
     print(f"  min true distance: constrained pairs {summary['min_distance_selected'] * 100:.2f} cm (eps "
           f"{summary['eps'] * 100:.1f} cm, {summary['time_below_eps_ms']:.0f} ms below), all capsules "
-          f"{summary['min_distance_all'] * 100:.2f} cm; collided: {summary['collided']}")
+          f"{summary['min_distance_all'] * 100:.2f} cm, URDF collision meshes {summary['min_mesh_distance'] * 100:.2f} cm (at the MPC "
+          f"rate); collided: {summary['collided']}")
     if summary.get("min_self_distance") is not None:
         print(f"  arm against itself: min true distance {summary['min_self_distance'] * 100:.2f} cm over its non-adjacent "
               f"capsule pairs ({summary['configuration'].get('self_pairs', 0)} constrained to {summary['self_eps'] * 100:.1f} cm)")

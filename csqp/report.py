@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from csqp.mesh_clearance import mesh_distances
 from csqp.robot import Robot, capsule_placements
 from csqp.scenario import Scenario, SimulationSpec
 from csqp.shapes import Box, Capsule, ConvexMesh, Cylinder, Ellipsoid, Shape, Sphere
@@ -158,8 +159,9 @@ def summarize(log: dict, scenario: Scenario, robot: Robot, pairs: list[tuple[int
 
     `pairs` are the (capsule, obstacle) indices the MPC constrained; clearance against eps is
     judged on them, collision (distance < 0) on every capsule x obstacle. Success follows the
-    scenario's rule: every goal segment completed and reached, and no true distance below 0 (to an
-    obstacle, or between two of the arm's non-adjacent capsules).
+    scenario's rule: every goal segment completed and reached, and no true distance below 0 (of a
+    capsule or of the URDF's collision geometry to an obstacle, or between two of the arm's
+    non-adjacent capsules).
     """
     t = np.asarray(log["t"], dtype=float)
     distances = np.asarray(log["true_distances"], dtype=float)
@@ -183,7 +185,10 @@ def summarize(log: dict, scenario: Scenario, robot: Robot, pairs: list[tuple[int
     goal_rows = [_goal_row(scenario, robot, t, log["q"], *seg) for seg in goal_segments(scenario.simulation)]
     self_distances = np.asarray(log.get("true_self_distances", np.zeros((t.size, 0))), dtype=float)
     self_min = float(self_distances.min()) if self_distances.size else None
-    collided = bool(distances.min() < 0 or (self_min is not None and self_min < 0))
+    # the URDF's own collision geometry (csqp.mesh_clearance), sampled at the MPC rate
+    stride = max(1, round(scenario.simulation.mpc_period / dt))
+    mesh_min = float(mesh_distances(robot, scenario, np.asarray(log["q"])[::stride], np.asarray(log["obstacle_poses"])[::stride]).min())
+    collided = bool(distances.min() < 0 or mesh_min < 0 or (self_min is not None and self_min < 0))
     return {
         "samples": int(t.size),
         "mpc_steps": int(solve_time.size),
@@ -205,6 +210,7 @@ def summarize(log: dict, scenario: Scenario, robot: Robot, pairs: list[tuple[int
         "max_eps_violation": float(max(0.0, eps - selected.min())),
         "min_distance_all": float(distances.min()),
         "min_distance_all_pair": [capsule_names[flat_min[1]], obstacle_names[flat_min[2]]],
+        "min_mesh_distance": mesh_min,  # collision meshes (as convex hulls) vs obstacles, every MPC period
         # the arm against itself, over every self-collision candidate pair (constrained or not)
         "min_self_distance": self_min,
         "self_eps": scenario.self_collision.eps,

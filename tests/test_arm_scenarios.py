@@ -66,4 +66,37 @@ def test_ur5_closed_loop_reaches_every_goal_clear_of_obstacles_and_itself(build_
     assert summary["success"] and not summary["collided"]
     assert summary["time_below_eps_ms"] == 0.0
     assert summary["min_self_distance"] >= 0.01 - 1e-3
+    assert summary["min_mesh_distance"] >= summary["min_distance_all"] - 1e-9  # the fitted capsules contain the meshes
     assert all(goal["reached"] for goal in summary["goals"] if goal["complete"]) and len(summary["goals"]) == 3
+
+
+def test_mesh_clearance_bounds_the_meshes_and_is_bounded_by_fitted_capsules():
+    """The hull distances are lower bounds of coal's own mesh (BVH) distances, and with fitted
+    capsules (which contain the meshes) never below the capsules' distance."""
+    import coal
+
+    from csqp.mesh_clearance import mesh_distances
+    from csqp.motion import obstacle_poses_at
+    from csqp.sim import Simulator
+
+    scenario = load("ur5_shelf")
+    robot = load_robot(scenario)
+    rng = np.random.default_rng(8)
+    q = scenario.q0 + rng.normal(scale=0.4, size=(40, robot.nq))
+    poses = np.repeat(obstacle_poses_at(scenario.obstacles, 0.0)[None], len(q), axis=0)
+    hull = mesh_distances(robot, scenario, q, poses)
+    sim = Simulator(robot, scenario)
+    data, geometry_data = robot.model.createData(), robot.collision.createData()
+    obstacles = [o.shape.to_coal() for o in scenario.obstacles]
+    for k, qk in enumerate(q):
+        sim.reset(qk, np.zeros(robot.nv))
+        assert hull[k] >= sim.true_distances().min() - 1e-9
+        pin.forwardKinematics(robot.model, data, qk)
+        pin.updateGeometryPlacements(robot.model, data, robot.collision, geometry_data)
+        exact = min(
+            coal.distance(go.geometry, coal.Transform3s(M.rotation, M.translation), shape,
+                          coal.Transform3s(p[3:].reshape(3, 3, order="F"), p[:3]), coal.DistanceRequest(), coal.DistanceResult())
+            for go, M in zip(robot.collision.geometryObjects, geometry_data.oMg) if robot.model.frames[go.parentFrame].parentJoint > 0
+            for shape, p in zip(obstacles, poses[k])
+        )  # fmt: skip
+        assert hull[k] <= exact + 1e-6
