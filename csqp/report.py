@@ -246,6 +246,9 @@ def _plot_distances(log: dict, scenario: Scenario, robot: Robot, pairs, eps: flo
     for k, (i, j) in enumerate(pairs):
         ax.plot(t, selected[:, k], lw=1, label=f"{robot.capsules[i].name} / {scenario.obstacles[j].name}")
     ax.plot(t, selected.min(axis=1), color="k", lw=2, label="min over pairs")
+    stride = max(1, round(scenario.simulation.mpc_period / scenario.simulation.sim_dt))
+    meshes = mesh_distances(robot, scenario, np.asarray(log["q"])[::stride], np.asarray(log["obstacle_poses"])[::stride])
+    ax.plot(t[::stride], meshes, color="k", lw=1.2, ls=":", label="URDF collision meshes (MPC rate)")
     ax.axhline(eps, color="r", ls="--", label=f"eps = {eps:g} m")
     ax.axhline(0.0, color="k", lw=0.8)
     top = min(float(selected.max()) + 0.01, max(0.3, 4 * eps))  # keep the region near eps readable
