@@ -47,6 +47,10 @@ def _print_summary(summary: dict, out: Path) -> None:
         else:
             print(f"  plan vs plant: the true distance came {plan['max_shortfall_m'] * 100:.2f} cm (max) under what the plan's first "
                   f"interval promised; {plan['steps_short_by_1mm']} of {plan['steps']} steps by more than 1 mm")
+    if summary.get("preview_time_ms"):
+        preview = summary["preview_time_ms"]
+        print(f"  goal preview: {preview['mean']:.2f} ms mean / {preview['max']:.2f} ms max after the torque; busiest period "
+              f"{summary['max_compute_per_period_ms']:.2f} ms of solve + preview")
     if summary.get("latency_ms"):
         delay = summary["latency_ms"]
         print(f"  latency mode: torque reaches the plant {delay['mean']:.2f} ms (mean) / {delay['max']:.2f} ms (max) after the "
@@ -76,6 +80,7 @@ def _simulate(args: argparse.Namespace) -> int:
         animation=not args.no_animation, feedback=args.feedback, prepare_ahead=args.prepare_ahead,
         safety=args.safety, safety_samples=args.safety_samples, predictor=args.predictor, lookahead=args.lookahead,
         latency=args.latency, robust_margin=args.robust_margin, faults=args.faults, self_pairs=args.self_pairs,
+        preview=args.preview,
     )  # fmt: skip
     _print_summary(simulate(request), out)
     return 0
@@ -242,6 +247,9 @@ def _add_simulate_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--latency", action="store_true",
                         help="honest timing: each torque reaches the plant after its measured solve time (the previous one "
                              "stays applied); default budget 0.8 x the MPC period")
+    parser.add_argument("--preview", type=float, default=0.0,
+                        help="s before each goal switch over which the next goal's problem is prepared, after each "
+                             "step's torque (a second solver instance); the switch step starts from it")
     parser.add_argument("--prepare-ahead", action="store_true",
                         help="evaluate the next step's nodes 1..N between MPC updates (native): the solve "
                              "times are then the feedback latency, the preparation is not in them")

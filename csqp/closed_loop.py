@@ -49,6 +49,7 @@ class SimulationRequest:
     latency: bool = False  # torques reach the plant after the measured solve time (csqp.harness)
     robust_margin: float = 0.0  # m the OCP adds to eps (pushes it does not model); the summary judges eps
     faults: str = ""  # injected faults, csqp.faults.parse_faults (e.g. "state_nan@4.1:0.05")
+    preview: float = 0.0  # s before each goal switch over which the next goal's problem is prepared (csqp.mpc)
 
 
 def make_solver(ocp: OCP, kind: str, tolerance: float) -> Solver:
@@ -118,8 +119,14 @@ def run(request: SimulationRequest, progress=stderr_progress, solver_factory: So
     budget = request.time_budget
     if request.latency and budget is None:  # a solve that outlasts the period would skip the next update
         budget = LATENCY_BUDGET_FRACTION * scenario.simulation.mpc_period
+    preview_solver = None
+    if request.preview > 0:
+        if solver_factory is not None:
+            raise ValueError("the goal preview runs csqp's own solvers only")
+        preview_solver = make_solver(ocp, request.solver, scenario.solver.sqp_termination_tolerance)
     controller = MpcController(ocp, solver, scenario.solver.profiles[profile], budget, eps + request.robust_margin, request.feedback,
-                               prepare_ahead=request.prepare_ahead, predictor=make_predictor(request.predictor, variant.obstacles, request.lookahead))  # fmt: skip
+                               prepare_ahead=request.prepare_ahead, predictor=make_predictor(request.predictor, variant.obstacles, request.lookahead),
+                               preview=request.preview, preview_solver=preview_solver)  # fmt: skip
     plant = Simulator(robot, scenario, request.variant)
     if faults:
         plant = FaultyPlant(plant, faults)
@@ -135,6 +142,7 @@ def run(request: SimulationRequest, progress=stderr_progress, solver_factory: So
         "solver_errors": controller.solver_errors, "ignored_measurements": controller.ignored_measurements,
         "safety": request.safety, "safety_samples": request.safety_samples, "predictor": request.predictor,
         "lookahead": request.lookahead, "robust_margin": request.robust_margin, "self_pairs": len(ocp.self_pairs),
+        "preview": request.preview,
     }  # fmt: skip
     return ClosedLoop(summary, log, variant, robot, pairs, eps, solver)
 

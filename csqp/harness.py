@@ -58,6 +58,7 @@ def run_closed_loop(
     # latency mode: (plant step it arrives at, torque, its feedback law, its measurement time)
     pending: tuple[int, np.ndarray, object, float] | None = None
     skipped = 0
+    busy_until = 0  # latency mode: the plant step at which the controller's computing (solve + goal preview) ends
     faults: list[str] = []  # per MPC step: the injected faults active (csqp.faults), '' when none
     truth = getattr(plant, "truth", plant)  # a fault-injecting plant measures wrong; the log holds the truth
     self_distances = hasattr(truth, "true_self_distances")  # optional in the Plant protocol
@@ -69,7 +70,7 @@ def run_closed_loop(
             _, held, law, t_update = pending
             pending = None
         if k % per_update == 0:
-            if pending is not None:  # the solver is still busy with the previous update
+            if pending is not None or k < busy_until:  # the solver is still busy with the previous update (or its preview)
                 skipped += 1
             else:
                 torque, record = controller.step(plant.t, x, plant.obstacle_poses())
@@ -79,6 +80,7 @@ def run_closed_loop(
                     delay = max(1, math.ceil(record.solve_time / plant.dt - 1e-9))
                     record.latency = delay * plant.dt
                     pending = (k + delay, torque, controller.feedback_law(), plant.t)
+                    busy_until = k + math.ceil((record.solve_time + record.preview_time) / plant.dt - 1e-9)
                 else:
                     held, law, t_update = torque, controller.feedback_law(), plant.t
         tau = controller.torque(held, x, plant.t - t_update, law)
@@ -109,6 +111,7 @@ def run_closed_loop(
         latency=np.array([r.latency for r in records]),
         faults=np.array(faults),
         planned_clearance=np.array([r.planned_clearance for r in records]),
+        preview_time=np.array([r.preview_time for r in records]),
         skipped_updates=np.array(skipped),
     )
     return log

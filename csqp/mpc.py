@@ -5,6 +5,13 @@ Every MPC period the controller takes the measured state and the obstacles' curr
 shifts the previous plan by one period (linear interpolation between nodes, last node held),
 solves, and returns the first torque. A failed solve never reaches the robot as NaN: it falls
 back to the previous plan (read at its age), then to a gravity hold once that plan has run out.
+
+Goal preview (`preview` > 0, with a second solver instance): the schedule says when the goal
+changes, so during the `preview` seconds before a switch, after each step's torque is out, a few
+iterations of the next goal's problem run from the state the current plan predicts for the
+switch time. The switch step then starts from that (nearly converged) solution instead of the
+old goal's plan, whose warm start made it the slowest step of a run (10 SQP iterations). The
+preview's time is reported apart (`preview_time`): it is spent after the torque is sent.
 """
 
 from __future__ import annotations
@@ -20,6 +27,9 @@ from csqp.prediction import ObstaclePredictor, StaticPredictor
 from csqp.robot import Robot
 from csqp.scenario import Scenario
 from csqp.solver import Result, Solver, Status, WarmStart
+
+
+PREVIEW_PERIOD_FRACTION = 0.5  # a goal preview stops when solve + preview reach this share of the MPC period
 
 
 def shift(values: np.ndarray, fraction: float) -> np.ndarray:
@@ -61,6 +71,7 @@ class StepRecord:
     # what the plan promises for its first interval, min over pairs: the lower bound on d over
     # [t, t + dt] (swept rows) or d at t + dt (node rows); NaN without a plan or row values
     planned_clearance: float = math.nan
+    preview_time: float = 0.0  # s spent after the torque on the next goal's problem (goal preview)
 
 
 @dataclass
@@ -84,6 +95,11 @@ class MpcController:
     gain: np.ndarray | None = None  # (nu, nx) feedback of the current plan, None when holding
     # obstacle poses over the horizon from the measured ones; default: held as measured
     predictor: ObstaclePredictor = field(default_factory=StaticPredictor)
+    # goal preview (module docstring): seconds before a switch, its solver, SQP iterations per step
+    preview: float = 0.0
+    preview_solver: Solver | None = None
+    preview_iterations: int = 3
+    preview_plan: Result | None = None
     _observed_at: float = field(default=float("nan"), repr=False)
 
     def __post_init__(self) -> None:
@@ -91,6 +107,8 @@ class MpcController:
             raise ValueError(f"{type(self.solver).__name__} provides no feedback gains (use the native solver)")
         if self.prepare_ahead and not hasattr(self.solver, "prepare"):
             raise ValueError(f"{type(self.solver).__name__} has no preparation phase (use the native solver)")
+        if self.preview > 0 and self.preview_solver is None:
+            raise ValueError("a goal preview needs its own solver instance (preview_solver)")
 
     @property
     def period_fraction(self) -> float:
@@ -135,7 +153,12 @@ class MpcController:
                 return
             self.predictor.observe(t, obstacle_poses)
 
-    def _warm_start(self, x: np.ndarray) -> WarmStart | None:
+    def _warm_start(self, x: np.ndarray, t: float) -> WarmStart | None:
+        """The previous plan shifted to t; at a goal switch, the preview of the new goal if any."""
+        if self._switches_at(t) and self.preview_plan is not None:
+            xs = self.preview_plan.xs.copy()
+            xs[0] = x
+            return WarmStart(xs, self.preview_plan.us.copy(), self.preview_plan.duals)
         if self.plan is None:
             return None
         fraction = self.period_fraction * (self.plan_age + 1)
@@ -143,18 +166,47 @@ class MpcController:
         xs[0] = x
         return WarmStart(xs, us, self.plan.duals)
 
-    def _fallback(self, x: np.ndarray) -> tuple[np.ndarray, str]:
-        horizon_periods = round(self.ocp.N / self.period_fraction)  # MPC periods one plan covers
-        if self.plan is not None and self.plan_age + 1 < horizon_periods:
-            self.plan_age += 1
-            return shift(self.plan.us, self.period_fraction * self.plan_age)[0], "previous_plan"
-        return np.array(self.ocp.gravity(x[: self.ocp.nq])).ravel(), "gravity_hold"
+    def _switches_at(self, t: float) -> bool:
+        """Whether the goal at t differs from the goal one MPC period earlier."""
+        period = self.ocp.scenario.simulation.mpc_period
+        return t >= period and goal_index(self.ocp.scenario, t) != goal_index(self.ocp.scenario, t - period)
+
+    def _next_switch(self, t: float) -> float | None:
+        """Time of the first goal switch after t within the preview window, None if there is none."""
+        schedule = self.ocp.scenario.simulation
+        switch = (math.floor(t / schedule.switch_period + 1e-9) + 1) * schedule.switch_period
+        return switch if switch - t <= self.preview + 1e-9 and goal_index(self.ocp.scenario, switch) != goal_index(self.ocp.scenario, t) else None
+
+    def _preview(self, t: float, solve_time: float) -> float:
+        """A few iterations of the next goal's problem from the current plan's state at the switch
+        (goal preview), within what the period leaves after this step's solve; returns the time spent."""
+        switch = self._next_switch(t) if self.preview > 0 and self.plan is not None else None
+        if switch is None:
+            return 0.0
+        tic = time.perf_counter()
+        nodes = (switch - t) / self.ocp.dt
+        x_switch = shift(self.plan.xs, nodes)[0]
+        if self.preview_plan is not None:
+            xs = self.preview_plan.xs.copy()
+            xs[0] = x_switch
+            warm = WarmStart(xs, self.preview_plan.us.copy(), self.preview_plan.duals)
+        else:  # the plan held at its switch-time state: a rest start for the new goal
+            warm = WarmStart(np.repeat(x_switch[None], self.ocp.N + 1, axis=0), np.repeat(shift(self.plan.us, nodes)[:1], self.ocp.N, axis=0), None)
+        params = self.ocp.relax_first_interval(x_switch, self._params(switch))
+        try:
+            budget = PREVIEW_PERIOD_FRACTION * self.ocp.scenario.simulation.mpc_period - solve_time
+            result = self.preview_solver.solve(x_switch, params, warm, max_iter=self.preview_iterations, time_budget=budget) if budget > 0 else None
+        except Exception:
+            result = None
+        if result is not None and result.status.usable and np.all(np.isfinite(result.us)):
+            self.preview_plan = result
+        return time.perf_counter() - tic
 
     def step(self, t: float, x: np.ndarray, obstacle_poses: np.ndarray) -> tuple[np.ndarray, StepRecord]:
         """Torque to apply from t until the next update, and what happened."""
         self._observe(t, obstacle_poses)
         params = self.ocp.relax_first_interval(x, self._params(t))
-        warm = self._warm_start(x)
+        warm = self._warm_start(x, t)
         tic = time.perf_counter()
         result = self._solve(x, params, warm, self.max_iter, self.time_budget)
         solve_time = time.perf_counter() - tic
@@ -172,6 +224,9 @@ class MpcController:
             (result.status.value, result.iterations, result.qp_iterations, result.kkt)  # fmt: skip
         record = StepRecord(t, solve_time, status, iterations, qp_iterations, kkt, goal_index(self.ocp.scenario, t), fallback,
                             planned_clearance=planned)  # fmt: skip
+        if self._switches_at(t):
+            self.preview_plan = None  # used by this step's warm start
+        record.preview_time = self._preview(t, solve_time)
         self._prepare_next(t + self.ocp.scenario.simulation.mpc_period, x)
         return tau, record
 
@@ -188,7 +243,7 @@ class MpcController:
         and parameters as far as known now (obstacles as predicted now). If they hold, that step's
         solve only evaluates node 0 before its first QP; otherwise it is solved as usual."""
         if self.prepare_ahead and self.plan is not None and np.all(np.isfinite(x)):
-            self.solver.prepare(self._params(t_next), self._warm_start(x))
+            self.solver.prepare(self._params(t_next), self._warm_start(x, t_next))
 
     def _checked_gain(self) -> np.ndarray | None:
         gain = self.solver.feedback_gain()

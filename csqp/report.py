@@ -199,6 +199,9 @@ def summarize(log: dict, scenario: Scenario, robot: Robot, pairs: list[tuple[int
         # latency mode (csqp.harness): measurement -> torque at the plant, and updates skipped while a solve ran on
         "latency_ms": _stats_ms(np.asarray(log["latency"])) if np.any(np.asarray(log.get("latency", [])) > 0) else None,
         "skipped_updates": int(log.get("skipped_updates", 0)),
+        # goal preview (csqp.mpc): time spent after the torque on the next goal, and the busiest period
+        "preview_time_ms": _stats_ms(np.asarray(log["preview_time"])) if np.any(np.asarray(log.get("preview_time", [])) > 0) else None,
+        "max_compute_per_period_ms": float(1e3 * np.max(solve_time + np.asarray(log.get("preview_time", np.zeros_like(solve_time))))) if solve_time.size else None,
         "first_interval": _first_interval(log, selected.min(axis=1), scenario.simulation.mpc_period),
         "status_counts": dict(Counter(str(s) for s in log["status"])),
         "sqp_iterations_mean": float(np.mean(log["sqp_iterations"])) if solve_time.size else None,

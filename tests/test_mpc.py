@@ -327,3 +327,57 @@ def test_latency_mode_skips_updates_while_a_solve_runs_on(scenario, robot, ocp_k
     log = run_closed_loop(scenario, robot, controller, duration=0.1, latency=True)
     assert int(log["skipped_updates"]) >= 4 and log["t_mpc"].size + int(log["skipped_updates"]) == 10
     assert np.all(np.isfinite(log["tau"]))
+
+
+def test_goal_preview_makes_the_switch_step_start_converged(scenario, robot, build_cache):
+    """With a 0.3 s goal preview the step at the first switch (t = 4 s) needs at most 2 SQP
+    iterations (10, the cap, without it), and the loop around it does the same job: the goal is
+    reached as well and the crossing keeps the same clearance to 1 mm. Generated C solver."""
+    from csqp.native import native_solver
+    from csqp.prediction import ConstantVelocityPredictor
+
+    ocp = OCP(scenario, robot, OcpOptions(K=5, safety="swept"))
+    runs = {}
+    for preview in (0.0, 0.3):
+        make = lambda: native_solver(ocp, tolerance=scenario.solver.sqp_termination_tolerance, cache_dir=build_cache, progress=None)  # noqa: E731
+        controller = MpcController(ocp, make(), max_iter=10, predictor=ConstantVelocityPredictor(), preview=preview,
+                                   preview_solver=make() if preview else None)  # fmt: skip
+        log = run_closed_loop(scenario, robot, controller, duration=5.5)
+        switch = int(np.flatnonzero(np.isclose(log["t_mpc"], 4.0))[0])
+        runs[preview] = (log, int(log["sqp_iterations"][switch]))
+        if preview:
+            window = (log["t_mpc"] >= 3.7) & (log["t_mpc"] < 4.0)
+            assert np.all(log["preview_time"][window] > 0) and np.all(log["preview_time"][~window] == 0)
+    assert runs[0.0][1] >= 5 and runs[0.3][1] <= 2, (runs[0.0][1], runs[0.3][1])
+    crossing = [log["true_distances"][log["t"] >= 4.0].min() for log, _ in runs.values()]
+    assert abs(crossing[0] - crossing[1]) < 1e-3
+    final = [np.linalg.norm(_ee(robot, log["q"][-1]) - scenario.goal("B").translation) for log, _ in runs.values()]
+    assert max(final) < 0.02
+
+
+def _ee(robot, q):
+    data = robot.model.createData()
+    pin.framesForwardKinematics(robot.model, data, q)
+    return data.oMf[robot.ee_frame_id].translation
+
+
+def test_goal_preview_needs_its_own_solver(ocp_k2):
+    with pytest.raises(ValueError, match="its own solver instance"):
+        MpcController(ocp_k2, _SlowSolver(ocp_k2, 0.0), max_iter=1, preview=0.3)
+
+
+def test_latency_mode_counts_the_preview_as_busy_time(scenario, robot):
+    """A preview that runs past the next update skips it, as a long solve does (goals switching
+    every 0.1 s, a preview taking 1.5 periods)."""
+    import dataclasses
+
+    fast = dataclasses.replace(scenario, simulation=dataclasses.replace(scenario.simulation, switch_period=0.1))
+    ocp = OCP(fast, robot, OcpOptions(K=1))
+    solver, preview = _SlowSolver(ocp, 0.0), _SlowSolver(ocp, 0.015)
+    controller = MpcController(ocp, solver, max_iter=10, preview=0.02, preview_solver=preview)
+    controller.plan = solver.solve(np.concatenate([fast.q0, fast.v0]), None)
+    controller.initial_solve = lambda x, poses: None
+    log = run_closed_loop(fast, robot, controller, duration=0.25, latency=True)
+    # previews at 0.08, 0.18 (two periods before each switch) skip the updates at 0.09 and 0.19
+    assert preview.calls == 2 and int(log["skipped_updates"]) == 2
+    assert log["t_mpc"].size + int(log["skipped_updates"]) == 25
