@@ -8,6 +8,7 @@ distances are never touched. Kinds (`kind@start[:duration][=value]`, times in s)
 |---|---|---|
 | state_nan | the measured q, v are NaN | solver refuses (bad_input): previous plan, then gravity hold; feedback keeps the plan's torque |
 | state_stale | q, v frozen at their value at `start` | solves from the stale state (nothing tells it); the log shows the cost |
+| state_delay | q, v as they were `value` s earlier (default 0.02) | solves from the old state (nothing tells it), as from a late sensor |
 | obstacle_missing | obstacle poses are NaN | measurement ignored: the predictor extrapolates from the last good ones |
 | obstacle_stale | obstacle poses frozen at `start` | as measured (stale): prediction holds still |
 | obstacle_jump | obstacle poses offset by `value` m along x (default 0.3) | as measured: a jump faster than the predictor's speed cap restarts its history |
@@ -21,12 +22,13 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 
-KINDS = ("state_nan", "state_stale", "obstacle_missing", "obstacle_stale", "obstacle_jump", "solve_error", "stall")
-DEFAULT_VALUES = {"obstacle_jump": 0.3, "stall": 0.03}
+KINDS = ("state_nan", "state_stale", "state_delay", "obstacle_missing", "obstacle_stale", "obstacle_jump", "solve_error", "stall")
+DEFAULT_VALUES = {"obstacle_jump": 0.3, "stall": 0.03, "state_delay": 0.02}
 DEFAULT_DURATION = 0.01
 
 
@@ -57,6 +59,8 @@ def parse_faults(spec: str) -> list[Fault]:
                 raise ValueError("start must be >= 0 and duration > 0")
             if kind in DEFAULT_VALUES and not math.isfinite(fault.value):
                 raise ValueError("value must be finite")
+            if kind == "state_delay" and fault.value <= 0:
+                raise ValueError("the delay must be > 0 s")
         except ValueError as error:
             raise ValueError(f"fault {item!r}: {error} (format kind@start[:duration][=value])") from None
         faults.append(fault)
@@ -70,6 +74,10 @@ class FaultyPlant:
         self.plant, self.faults, self.dt = plant, faults, plant.dt
         self.truth = plant  # what the harness logs
         self._frozen: dict[Fault, np.ndarray] = {}
+        # true states of the last `delay` seconds, newest last, for state_delay
+        delays = [f.value for f in faults if f.kind == "state_delay"]
+        self._history: deque[np.ndarray] = deque(maxlen=round(max(delays) / plant.dt) + 1 if delays else 1)
+        self._record()
 
     def _active(self, kind: str) -> list[Fault]:
         return [f for f in self.faults if f.kind == kind and f.active(self.plant.t)]
@@ -81,12 +89,17 @@ class FaultyPlant:
     def t(self) -> float:
         return self.plant.t
 
+    def _record(self) -> None:
+        self._history.append(np.concatenate([self.plant.q, self.plant.v]))
+
     def _state(self) -> np.ndarray:
         x = np.concatenate([self.plant.q, self.plant.v])
         if self._active("state_nan"):
             return np.full_like(x, np.nan)
         for fault in self._active("state_stale"):
             return self._held(fault, x)
+        for fault in self._active("state_delay"):  # the oldest kept sample before the run's start
+            return self._history[max(0, len(self._history) - 1 - round(fault.value / self.dt))].copy()
         return x
 
     @property
@@ -99,6 +112,7 @@ class FaultyPlant:
 
     def step(self, tau: np.ndarray) -> None:
         self.plant.step(tau)
+        self._record()
 
     def obstacle_poses(self) -> np.ndarray:
         poses = self.plant.obstacle_poses()

@@ -202,6 +202,13 @@ class MpcController:
             self.preview_plan = result
         return time.perf_counter() - tic
 
+    def _fallback(self, x: np.ndarray) -> tuple[np.ndarray, str]:
+        horizon_periods = round(self.ocp.N / self.period_fraction)  # MPC periods one plan covers
+        if self.plan is not None and self.plan_age + 1 < horizon_periods:
+            self.plan_age += 1
+            return shift(self.plan.us, self.period_fraction * self.plan_age)[0], "previous_plan"
+        return np.array(self.ocp.gravity(x[: self.ocp.nq])).ravel(), "gravity_hold"
+
     def step(self, t: float, x: np.ndarray, obstacle_poses: np.ndarray) -> tuple[np.ndarray, StepRecord]:
         """Torque to apply from t until the next update, and what happened."""
         self._observe(t, obstacle_poses)

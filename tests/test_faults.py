@@ -82,3 +82,24 @@ def test_a_solver_error_in_the_initial_solve_starts_the_loop_without_a_plan():
     assert configuration["solver_errors"] == 2  # the initial solve and the first step (both at t = 0)
     assert log["status"][0] == "solver_error" and log["fallback"][0] == "gravity_hold"
     assert np.all(log["fallback"][1:] == "")
+
+
+def test_a_delayed_state_measurement_is_the_true_state_of_delay_seconds_ago():
+    from csqp.faults import FaultyPlant
+    from csqp.robot import load_robot
+    from csqp.scenario import load
+    from csqp.sim import Simulator
+
+    scenario = load("panda_sphere")
+    robot = load_robot(scenario)
+    plant = FaultyPlant(Simulator(robot, scenario), parse_faults("state_delay@0.05:0.05=0.02"))
+    truth, torque = [], np.array(robot.model.effortLimit) * 0.05
+    for _ in range(100):
+        truth.append(np.concatenate([plant.truth.q, plant.truth.v]))
+        measured = np.concatenate([plant.q, plant.v])
+        k = len(truth) - 1
+        expected = truth[k - 20] if 50 <= k < 100 else truth[k]
+        np.testing.assert_array_equal(measured, expected)
+        plant.step(torque)
+    log, _ = _run("state_delay@0.5:0.1=0.03")
+    assert _steps(log, "state_delay").sum() == 10 and np.all(log["fallback"] == "")
