@@ -235,8 +235,8 @@ def generate_ocp(ocp: OCP, out_dir: Path | str, name: str, progress: Progress | 
     headers = [f.name() for f in functions] + [lanes_name(f) for f in batched]
     generated_sources = [f"{header}.c" for header in headers]
     values = {
-        "NAME": name, "UPPER": name.upper(), "SCENARIO": scenario.name, "SCENARIO_ARG": Path(str(scenario.source)).stem,
-        "SAFETY_ARGS": f"--safety {ocp.options.safety}" + (f" --safety-samples {ocp.options.safety_samples}" if ocp.options.safety_samples != 1 else ""),
+        "NAME": name, "UPPER": name.upper(), "SCENARIO": scenario.name, "ROBOT": ocp.robot.name, "SCENARIO_ARG": Path(str(scenario.source)).stem,
+        "SAFETY_ARGS": f"--safety {ocp.options.safety}" + (f" --safety-samples {ocp.options.safety_samples}" if ocp.options.safety_samples != 1 else "") + (f" --self-pairs {ocp.options.self_pairs}" if ocp.options.self_pairs is not None else ""),
         "SAFETY_NOTE": _safety_note(ocp),
         "ABI_VERSION": str(ABI_VERSION), "VERSION_STRING": _version_string(ocp),
         "K": str(ocp.K), "N": str(ocp.N), "NX": str(ocp.nx), "NU": str(ocp.nu), "NQ": str(ocp.nq), "NG": str(ocp.ng), "NG_OBSTACLE": str(ocp.n_obstacle_rows),
