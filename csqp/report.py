@@ -296,6 +296,27 @@ def _plot_goal_distance(log: dict, scenario: Scenario, positions: np.ndarray):
     return fig
 
 
+def _shape_lines(shape: Shape) -> list[np.ndarray]:
+    """Polylines (n, 3) in the shape's frame that sketch it in a 3-D plot."""
+    angle = np.linspace(0, 2 * np.pi, 25)
+    circle = np.column_stack([np.cos(angle), np.sin(angle), np.zeros_like(angle)])
+    if isinstance(shape, (Sphere, Ellipsoid)):
+        radii = np.full(3, shape.radius) if isinstance(shape, Sphere) else np.asarray(shape.radii, dtype=float)
+        rings = [circle[:, [0, 1, 2]], circle[:, [0, 2, 1]], circle[:, [2, 0, 1]]]
+        rings += [np.column_stack([np.sqrt(1 - z * z) * circle[:, :2], np.full(len(angle), z)]) for z in (-0.6, 0.6)]
+        return [ring * radii for ring in rings]
+    if isinstance(shape, (Capsule, Cylinder)):
+        half = 0.5 * shape.length
+        lines = [shape.radius * circle + [0, 0, z] for z in (-half, half)]
+        return lines + [np.array([[x, y, -half], [x, y, half]]) * [shape.radius, shape.radius, 1] for x, y in ((1, 0), (-1, 0), (0, 1), (0, -1))]
+    if isinstance(shape, Box):
+        h = 0.5 * np.asarray(shape.size, dtype=float)
+        corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * h
+        return [corners[[a, b]] for a in range(8) for b in range(a + 1, 8) if np.count_nonzero(corners[a] != corners[b]) == 1]
+    vertices = np.asarray(shape.vertices, dtype=float)  # a convex mesh: its points, closed
+    return [np.vstack([vertices, vertices[:1]])]
+
+
 def _plot_ee_path(log: dict, scenario: Scenario, positions: np.ndarray, pairs):
     from matplotlib.figure import Figure
 
@@ -307,18 +328,13 @@ def _plot_ee_path(log: dict, scenario: Scenario, positions: np.ndarray, pairs):
     for goal in scenario.goals:
         ax.scatter(*goal.translation, s=60, marker="*", label=f"goal {goal.name}")
         extent.append(goal.translation[None])
-    u, w = np.meshgrid(np.linspace(0, 2 * np.pi, 24), np.linspace(0, np.pi, 12))
-    for j in sorted({j for _, j in pairs}):  # the obstacles the MPC was told about
-        obstacle, centers = scenario.obstacles[j], log["obstacle_poses"][:, j, :3]
-        if isinstance(obstacle.shape, Sphere):
-            r, c = obstacle.shape.radius, centers[0]
-            ax.plot_wireframe(
-                c[0] + r * np.cos(u) * np.sin(w), c[1] + r * np.sin(u) * np.sin(w), c[2] + r * np.cos(w),
-                color="r", lw=0.4, alpha=0.6,
-            )
-            extent.append(centers + r)
-            extent.append(centers - r)
-        ax.plot(*centers.T, "r--", lw=1, label=f"{obstacle.name} centre")
+    for j in sorted({j for _, j in pairs}):  # the obstacles the MPC was told about, at their start pose
+        obstacle, pose = scenario.obstacles[j], log["obstacle_poses"][0, j]
+        for line in _shape_lines(obstacle.shape):
+            world = line @ pose[3:].reshape(3, 3, order="F").T + pose[:3]
+            ax.plot(*world.T, color="r", lw=0.5, alpha=0.6)
+            extent.append(world)
+        ax.plot(*log["obstacle_poses"][:, j, :3].T, "r--", lw=1, label=f"{obstacle.name} centre")
     points = np.concatenate(extent)
     middle, half = 0.5 * (points.max(0) + points.min(0)), 0.5 * (points.max(0) - points.min(0)).max() + 0.02
     ax.set(xlim=(middle[0] - half, middle[0] + half), ylim=(middle[1] - half, middle[1] + half))
