@@ -24,7 +24,6 @@ import numpy as np
 
 from csqp.ocp import OCP
 from csqp.prediction import ObstaclePredictor, StaticPredictor
-from csqp.robot import Robot
 from csqp.scenario import Scenario
 from csqp.solver import Result, Solver, Status, WarmStart
 

@@ -28,7 +28,7 @@ import pinocchio as pin
 from csqp.motion import motion_center
 from csqp.robot import Robot, capsule_placements, load_robot
 from csqp.scenario import Motion, Scenario, load, parse, resolve
-from csqp.shapes import Box, Capsule, Cylinder, Sphere, rpy_to_matrix
+from csqp.shapes import Capsule, Cylinder, Sphere, rpy_to_matrix
 
 VARIANT = "campaign"  # the variant every scene is run in
 DOWN = np.diag([1.0, -1.0, -1.0])  # hand pointing down, as in the base scenario's goals
