@@ -130,8 +130,7 @@ class SweptClearance(CollisionConstraint):
         return self.samples * self.rows_per_pair * K
 
     def _offsets(self) -> list[float]:
-        """tau of each piece's centre before t_k: dt (2j + 1) / (2 samples)."""
-        return [self.dt * (2 * j + 1) / (2 * self.samples) for j in range(self.samples)]
+        return piece_centres(self.dt, self.samples)
 
     @property
     def half_width(self) -> float:
@@ -250,6 +249,11 @@ class EndpointMotion:
     columns: list[int]  # v indices of the chain joints
     axes: list
     origins: list
+
+
+def piece_centres(dt: float, samples: int) -> list[float]:
+    """tau of each piece's centre before t_k: dt (2j + 1) / (2 samples)."""
+    return [dt * (2 * j + 1) / (2 * samples) for j in range(samples)]
 
 
 def chain(symbolic, capsule: int) -> list[int]:
@@ -377,21 +381,19 @@ class SelfClearance(CollisionConstraint):
         return self.samples * self.rows_per_pair * len(self.pairs)
 
     def _offsets(self) -> list[float]:
-        return [0.0] if self.form == "nodes" else [self.dt * (2 * j + 1) / (2 * self.samples) for j in range(self.samples)]
+        return [0.0] if self.form == "nodes" else piece_centres(self.dt, self.samples)
 
     def _side_rates(self, motions: list[EndpointMotion], normal, d_normal, tau: float, h: float) -> list[tuple]:
-        """[(sign h n.e', its x-derivative)] for each (endpoint, sign) of one capsule."""
+        """[(sign h n.e', its x-derivative)] for each (endpoint, sign) of one capsule: the normal
+        moves with every joint (both bodies'), the endpoint with its own chain."""
         out = []
         for m in motions:
             rate = h * ca.dot(normal, m.velocity)
-            by_q = [h * (ca.dot(d_normal[:, column], m.velocity) + ca.dot(normal, m.d_velocity[k])) for k, column in enumerate(m.columns)]
-            by_v = [h * ca.dot(normal, m.lever[k]) for k in range(len(m.columns))]
-            # the normal also moves with joints outside this capsule's chain (the other body's)
-            row = _row(by_q, by_v, m.columns, self.nq, tau)
-            others = [c for c in range(self.nq) if c not in m.columns]
-            for column in others:
-                row[0, column] = h * ca.dot(d_normal[:, column], m.velocity)
-                row[0, self.nq + column] = -tau * row[0, column]
+            by_q, by_v = h * (m.velocity.T @ d_normal), ca.SX(1, self.nq)
+            for k, column in enumerate(m.columns):
+                by_q[0, column] += h * ca.dot(normal, m.d_velocity[k])
+                by_v[0, column] = h * ca.dot(normal, m.lever[k])
+            row = ca.horzcat(by_q, by_v - tau * by_q)
             out += [(rate, row), (-rate, -row)]
         return out
 
@@ -410,13 +412,15 @@ class SelfClearance(CollisionConstraint):
                 jacobians.append(plain)
                 continue
             normals = self._normals(q_c)
+            capsules = {c for pair in self.pairs for c in (pair.capsule_a, pair.capsule_b)}
+            motions = {c: endpoint_motion(self.symbolic, c, q_c, v) for c in capsules}
+            curves = {c: second_derivative_bound(self.symbolic, v, c) for c in capsules}
             bounds = []
             for k, pair in enumerate(self.pairs):
                 normal, d_normal = normals[2 * k], normals[2 * k + 1]
-                rates_a = self._side_rates(endpoint_motion(self.symbolic, pair.capsule_a, q_c, v), -normal, -d_normal, tau, h)
-                rates_b = self._side_rates(endpoint_motion(self.symbolic, pair.capsule_b, q_c, v), normal, d_normal, tau, h)
-                curve_a, grad_a = second_derivative_bound(self.symbolic, v, pair.capsule_a)
-                curve_b, grad_b = second_derivative_bound(self.symbolic, v, pair.capsule_b)
+                rates_a = self._side_rates(motions[pair.capsule_a], -normal, -d_normal, tau, h)
+                rates_b = self._side_rates(motions[pair.capsule_b], normal, d_normal, tau, h)
+                (curve_a, grad_a), (curve_b, grad_b) = curves[pair.capsule_a], curves[pair.capsule_b]
                 curvature = (curve_a + curve_b) * h * h / 2
                 d_curvature = ca.horzcat(ca.SX(1, self.nq), (grad_a + grad_b) * h * h / 2)
                 bounds.append([(ra + rb + curvature, da + db + d_curvature) for ra, da in rates_a for rb, db in rates_b])
