@@ -155,15 +155,19 @@ class MpcController:
     def _warm_start(self, x: np.ndarray, t: float) -> WarmStart | None:
         """The previous plan shifted to t; at a goal switch, the preview of the new goal if any."""
         if self._switches_at(t) and self.preview_plan is not None:
-            xs = self.preview_plan.xs.copy()
-            xs[0] = x
-            return WarmStart(xs, self.preview_plan.us.copy(), self.preview_plan.duals)
+            return self._from_preview(x)
         if self.plan is None:
             return None
         fraction = self.period_fraction * (self.plan_age + 1)
         xs, us = shift(self.plan.xs, fraction), shift(self.plan.us, fraction)
         xs[0] = x
         return WarmStart(xs, us, self.plan.duals)
+
+    def _from_preview(self, x: np.ndarray) -> WarmStart:
+        """The preview's solution started at x."""
+        xs = self.preview_plan.xs.copy()
+        xs[0] = x
+        return WarmStart(xs, self.preview_plan.us.copy(), self.preview_plan.duals)
 
     def _switches_at(self, t: float) -> bool:
         """Whether the goal at t differs from the goal one MPC period earlier."""
@@ -182,20 +186,20 @@ class MpcController:
         switch = self._next_switch(t) if self.preview > 0 and self.plan is not None else None
         if switch is None:
             return 0.0
+        budget = PREVIEW_PERIOD_FRACTION * self.ocp.scenario.simulation.mpc_period - solve_time
+        if budget <= 0:
+            return 0.0
         tic = time.perf_counter()
         nodes = (switch - t) / self.ocp.dt
         x_switch = shift(self.plan.xs, nodes)[0]
         if self.preview_plan is not None:
-            xs = self.preview_plan.xs.copy()
-            xs[0] = x_switch
-            warm = WarmStart(xs, self.preview_plan.us.copy(), self.preview_plan.duals)
+            warm = self._from_preview(x_switch)
         else:  # the plan held at its switch-time state: a rest start for the new goal
             warm = WarmStart(np.repeat(x_switch[None], self.ocp.N + 1, axis=0), np.repeat(shift(self.plan.us, nodes)[:1], self.ocp.N, axis=0), None)
         params = self.ocp.relax_first_interval(x_switch, self._params(switch))
         try:
-            budget = PREVIEW_PERIOD_FRACTION * self.ocp.scenario.simulation.mpc_period - solve_time
-            result = self.preview_solver.solve(x_switch, params, warm, max_iter=self.preview_iterations, time_budget=budget) if budget > 0 else None
-        except Exception:
+            result = self.preview_solver.solve(x_switch, params, warm, max_iter=self.preview_iterations, time_budget=budget)
+        except Exception:  # a failed preview only leaves the switch step its usual warm start
             result = None
         if result is not None and result.status.usable and np.all(np.isfinite(result.us)):
             self.preview_plan = result

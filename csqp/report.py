@@ -6,7 +6,8 @@ re-summarised or re-plotted long after it finished, on a machine without the sol
 Log layout (`log.npz`), sampled at sim_dt (1 kHz); row k holds the state at t[k], the torque
 applied over [t[k], t[k] + sim_dt) and the obstacle poses / true distances at t[k]:
     t (T,), q (T, nq), v (T, nv), tau (T, nv), obstacle_poses (T, n_obs, 12),
-    true_distances (T, n_capsules, n_obs), true_self_distances (T, n_self) when the plant gives them
+    true_distances (T, n_capsules, n_obs), true_self_distances (T, n_self) when the plant gives them,
+    mesh_distances (T / stride,) every MPC period once summarized (`mesh_clearance`)
 and one row per MPC update:
     t_mpc (M,), solve_time (M,) in seconds, status (M,) strings, sqp_iterations (M,),
     qp_iterations (M,), kkt (M,), goal_index (M,) index into scenario.goals.
@@ -154,6 +155,19 @@ def _first_interval(log: dict, true_min: np.ndarray, period: float) -> dict | No
     }
 
 
+def _mesh_stride(scenario: Scenario) -> int:
+    return max(1, round(scenario.simulation.mpc_period / scenario.simulation.sim_dt))
+
+
+def mesh_clearance(log: dict, scenario: Scenario, robot: Robot) -> np.ndarray:
+    """The URDF collision geometry's distance to the obstacles every MPC period (csqp.mesh_clearance),
+    computed once and kept in the log (`mesh_distances`, saved with it) for the summary and plots."""
+    if "mesh_distances" not in log:
+        stride = _mesh_stride(scenario)
+        log["mesh_distances"] = mesh_distances(robot, scenario, np.asarray(log["q"])[::stride], np.asarray(log["obstacle_poses"])[::stride])
+    return np.asarray(log["mesh_distances"])
+
+
 def summarize(log: dict, scenario: Scenario, robot: Robot, pairs: list[tuple[int, int]], eps: float) -> dict:
     """The numbers of `summary.json`: timing, solver status, clearance and goal accuracy.
 
@@ -185,9 +199,7 @@ def summarize(log: dict, scenario: Scenario, robot: Robot, pairs: list[tuple[int
     goal_rows = [_goal_row(scenario, robot, t, log["q"], *seg) for seg in goal_segments(scenario.simulation)]
     self_distances = np.asarray(log.get("true_self_distances", np.zeros((t.size, 0))), dtype=float)
     self_min = float(self_distances.min()) if self_distances.size else None
-    # the URDF's own collision geometry (csqp.mesh_clearance), sampled at the MPC rate
-    stride = max(1, round(scenario.simulation.mpc_period / dt))
-    mesh_min = float(mesh_distances(robot, scenario, np.asarray(log["q"])[::stride], np.asarray(log["obstacle_poses"])[::stride]).min())
+    mesh_min = float(mesh_clearance(log, scenario, robot).min())
     collided = bool(distances.min() < 0 or mesh_min < 0 or (self_min is not None and self_min < 0))
     return {
         "samples": int(t.size),
@@ -249,9 +261,8 @@ def _plot_distances(log: dict, scenario: Scenario, robot: Robot, pairs, eps: flo
     for k, (i, j) in enumerate(pairs):
         ax.plot(t, selected[:, k], lw=1, label=f"{robot.capsules[i].name} / {scenario.obstacles[j].name}")
     ax.plot(t, selected.min(axis=1), color="k", lw=2, label="min over pairs")
-    stride = max(1, round(scenario.simulation.mpc_period / scenario.simulation.sim_dt))
-    meshes = mesh_distances(robot, scenario, np.asarray(log["q"])[::stride], np.asarray(log["obstacle_poses"])[::stride])
-    ax.plot(t[::stride], meshes, color="k", lw=1.2, ls=":", label="URDF collision meshes (MPC rate)")
+    ax.plot(t[::_mesh_stride(scenario)], mesh_clearance(log, scenario, robot), color="k", lw=1.2, ls=":",
+            label="URDF collision meshes (MPC rate)")
     ax.axhline(eps, color="r", ls="--", label=f"eps = {eps:g} m")
     ax.axhline(0.0, color="k", lw=0.8)
     top = min(float(selected.max()) + 0.01, max(0.3, 4 * eps))  # keep the region near eps readable
