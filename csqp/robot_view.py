@@ -9,13 +9,14 @@ and the capsules over them, at the scenario's start (or the model's neutral conf
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import coal
 import numpy as np
 import pinocchio as pin
 
-from csqp.robot import Robot, build_robot, capsule_placements
+from csqp.robot import Robot, build_robot, capsule_placements, load_robot
 from csqp.robot_capsules import CapsuleFit, fitted_capsules, geometry_points
 from csqp.robot_source import CATALOG, load_files
 from csqp.scenario import BUNDLED, load, robot_spec
@@ -27,6 +28,12 @@ class RobotView:
     robot: Robot
     q: np.ndarray
     fits: list[CapsuleFit] | None  # None when the capsules come from a scenario file
+
+    @cached_property
+    def meshes(self) -> list[tuple[str, np.ndarray, np.ndarray]]:
+        """(name, world vertices, triangles) of every collision object at q, built once for the
+        drawings and the coverage check."""
+        return _meshes(self.robot, self.q)
 
 
 def resolve_view(source: str) -> RobotView:
@@ -44,8 +51,6 @@ def resolve_view(source: str) -> RobotView:
         q = np.clip(pin.neutral(robot.model), robot.position_lower, robot.position_upper)
         return RobotView(robot, q, fits)
     if source in BUNDLED or Path(source).is_file():
-        from csqp.robot import load_robot
-
         scenario = load(source)
         return RobotView(load_robot(scenario), scenario.q0.copy(), None)
     raise ValueError(f"{source!r} is neither an arm ({sorted(CATALOG)}), a .urdf file nor a scenario")
@@ -102,7 +107,7 @@ def write_png(view: RobotView, path: Path) -> Path:
     figure = Figure(figsize=(8, 8))
     ax = figure.add_subplot(projection="3d")
     everything = []
-    for _, points, faces in _meshes(robot, view.q):
+    for _, points, faces in view.meshes:
         ax.add_collection3d(Poly3DCollection(points[faces], facecolor=(0.55, 0.55, 0.6, 0.35), edgecolor="none"))
         everything.append(points)
     for capsule, placement in zip(robot.capsules, capsule_placements(robot, data)):
@@ -129,7 +134,7 @@ def write_html(view: RobotView, path: Path) -> Path:
     robot, data = view.robot, view.robot.model.createData()
     pin.forwardKinematics(robot.model, data, view.q)
     vis = meshcat.Visualizer(window=StaticScene())
-    for name, points, faces in _meshes(robot, view.q):
+    for name, points, faces in view.meshes:
         vis[f"meshes/{name}"].set_object(g.TriangularMeshGeometry(points, faces), g.MeshLambertMaterial(color=0x8C8C99))
     for capsule, placement in zip(robot.capsules, capsule_placements(robot, data)):
         add_shape(vis[f"capsules/{capsule.name}"], Capsule(capsule.spec.radius, capsule.spec.length), 0xD08000, 0.4)
@@ -150,7 +155,7 @@ def coverage_gap(view: RobotView) -> float:
     pin.forwardKinematics(robot.model, data, view.q)
     capsules = list(zip((c.spec for c in robot.capsules), capsule_placements(robot, data)))
     worst = -np.inf
-    for go, (_, points, _) in zip(robot.collision.geometryObjects, _meshes(robot, view.q)):
+    for go, (_, points, _) in zip(robot.collision.geometryObjects, view.meshes):
         if robot.model.frames[go.parentFrame].parentJoint == 0 or isinstance(go.geometry, (coal.Sphere, coal.Cylinder, coal.Capsule)):
             continue  # fixed to the world; or a round primitive, drawn as an enclosing polygon
         gaps = [distance_to_segment(points, M.translation, M.rotation[:, 2], spec.length) - spec.radius for spec, M in capsules]
