@@ -276,3 +276,23 @@ def test_report_pairs_methods_that_ran_on_different_scene_sets(tmp_path):
     assert "| csqp | scene | 2 / 2 | 0 | 2 | 4.00 cm |" in text
     paired = text.split("Paired, on the 1 scenes every method ran:")[1]
     assert "| csqp | scene | 1 / 1 | 0 | 1 | 4.00 cm |" in paired and "| csqp-nodes | scene | 1 / 1 | 0 | 0 | 5.10 cm |" in paired
+
+
+def test_scenes_of_a_base_with_its_own_urdf_load_from_their_directory(tmp_path):
+    """A base scenario naming its URDF relative to itself: the scenes, written elsewhere, still find it."""
+    from csqp.robot_source import catalog_files
+    from csqp.scenario import resolve
+
+    base_dir = tmp_path / "base"
+    base_dir.mkdir()
+    urdf, _ = catalog_files("panda")
+    (base_dir / "arm.urdf").write_text(urdf.read_text())
+    data = json.loads(resolve("panda_sphere").read_text())
+    data["robot"].update(source="urdf", urdf="arm.urdf")
+    del data["robot"]["example_robot_data_name"]
+    (base_dir / "base.json").write_text(json.dumps(data))
+    spec = load_spec()
+    spec["base_scenario"] = str(base_dir / "base.json")
+    generate(spec, 1, 3, tmp_path / "campaign")
+    scene = load(tmp_path / "campaign" / "scenes" / "scene_0000.json")
+    assert scene.robot.urdf == (base_dir / "arm.urdf").resolve() and load_robot(scene).nq == 7

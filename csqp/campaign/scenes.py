@@ -114,6 +114,9 @@ class SceneGenerator:
         self.base_path = resolve(spec["base_scenario"])
         self.base_data = json.loads(self.base_path.read_text())
         self.base: Scenario = load(self.base_path)
+        for key in ("urdf", "srdf"):  # scenes live elsewhere: a file the base names relative to itself, by its full path
+            if self.base.robot.source == "urdf" and key in self.base_data["robot"]:
+                self.base_data["robot"][key] = str(getattr(self.base.robot, key))
         self.robot = load_robot(self.base)
         self.check = ClearanceCheck(self.robot)
         simulation = self.base.simulation
