@@ -17,8 +17,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import minimize
-from scipy.spatial import ConvexHull, QhullError
 
 RADIUS_SCAN = 24  # radii tried between rho_max and RADIUS_SPAN * rho_max, then around the best
 RADIUS_SPAN = 4.0
@@ -62,6 +60,8 @@ def distance_to_segment(points: np.ndarray, center: np.ndarray, axis: np.ndarray
 
 def hull_points(points: np.ndarray) -> tuple[np.ndarray, float]:
     """The convex hull's vertices and volume (the points themselves and 0 if they are flat)."""
+    from scipy.spatial import ConvexHull, QhullError
+
     points = np.unique(np.asarray(points, dtype=float), axis=0)
     try:
         hull = ConvexHull(points)
@@ -118,6 +118,8 @@ def _evaluate(parameters: np.ndarray, points: np.ndarray, origin: np.ndarray) ->
 
 def fit_capsule(points: np.ndarray) -> FittedCapsule:
     """The smallest-volume capsule found that contains every point (and so their convex hull)."""
+    from scipy.optimize import minimize  # imported here: at module import it cost every csqp command 0.6 s
+
     points = np.asarray(points, dtype=float)
     if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0 or not np.all(np.isfinite(points)):
         raise ValueError(f"expected finite points of shape (n, 3), got {points.shape}")
