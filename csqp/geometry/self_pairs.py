@@ -86,14 +86,20 @@ def self_pairs(robot: Robot, scenario: Scenario, count: int | None = None) -> li
     ]
 
 
+def _witness(symbolic, q, pair: SelfPair):
+    """(d, core point of A, core point of B, unit normal A -> B) of one self pair at q."""
+    pose_a, pose_b = capsule_pose_expr(symbolic, q, pair.capsule_a), capsule_pose_expr(symbolic, q, pair.capsule_b)
+    point_a, point_b = core_points(pair.shape_a, *pose_a, pair.shape_b, *pose_b)
+    d, normal = distance_and_normal(pair.shape_a, point_a, pair.shape_b, point_b)
+    return d, point_a, point_b, normal
+
+
 def self_distance_functions(symbolic, pairs: list[SelfPair]) -> tuple[ca.Function, ca.Function]:
     """SX Functions q -> d and q -> (d, dd/dq) of the self pairs."""
     q = ca.SX.sym("q", symbolic.nq)
     distances, rows = [], []
     for pair in pairs:
-        pose_a, pose_b = capsule_pose_expr(symbolic, q, pair.capsule_a), capsule_pose_expr(symbolic, q, pair.capsule_b)
-        point_a, point_b = core_points(pair.shape_a, *pose_a, pair.shape_b, *pose_b)
-        d, normal = distance_and_normal(pair.shape_a, point_a, pair.shape_b, point_b)
+        d, point_a, point_b, normal = _witness(symbolic, q, pair)
         joint_a = symbolic.robot.capsules[pair.capsule_a].joint_id
         joint_b = symbolic.robot.capsules[pair.capsule_b].joint_id
         distances.append(d)
@@ -111,8 +117,6 @@ def self_normal_function(symbolic, pairs: list[SelfPair]) -> ca.Function:
     q = ca.SX.sym("q", symbolic.nq)
     outputs = []
     for pair in pairs:
-        pose_a, pose_b = capsule_pose_expr(symbolic, q, pair.capsule_a), capsule_pose_expr(symbolic, q, pair.capsule_b)
-        point_a, point_b = core_points(pair.shape_a, *pose_a, pair.shape_b, *pose_b)
-        _, normal = distance_and_normal(pair.shape_a, point_a, pair.shape_b, point_b)
+        normal = _witness(symbolic, q, pair)[3]
         outputs += [normal, ca.jacobian(normal, q)]
     return ca.Function("self_normals", [q], outputs)
