@@ -14,6 +14,7 @@ copies around it. The wall time of the whole `Solver.solve` call is recorded too
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
 import sys
@@ -36,6 +37,7 @@ from csqp.scenario import DEFAULT_SCENARIO, Scenario, load
 from csqp.solver import Result, Solver, WarmStart
 
 REFERENCE = "mim-csqp"  # the ratio column divides by this method's time
+BREAKDOWN = ("derivatives", "qp", "line_search")  # parts of a solve that csqp and acados both time
 
 
 @dataclass(frozen=True)
@@ -43,9 +45,10 @@ class Method:
     name: str
     profile: str  # scenario profile giving the SQP iterations per MPC step
     make: Callable[[OCP, Scenario, Robot, int], Solver]
-    needs: str  # "", "native" or "anchors"
+    needs: str  # "", "native", "anchors" or "acados"
     reference_duration: bool = False  # slow Python reference: runs --python-duration only
     safety: str = DEFAULT_SAFETY  # collision rows of csqp's OCP (the crocoddyl baselines have node rows)
+    condensing_sweep: bool = False  # acados, tuned: its condensing horizon comes from the run's sweep
 
 
 def _python(ocp: OCP, scenario: Scenario, robot: Robot, K: int) -> Solver:
@@ -69,6 +72,25 @@ def _crocoddyl(penalty: float | None) -> Callable[[OCP, Scenario, Robot, int], S
     return make
 
 
+def _acados(nlp_solver: str, tuned: bool) -> Callable[[OCP, Scenario, Robot, int], Solver]:
+    """acados on csqp's OCP; tuned: -O2 -march=native and the condensing horizon of the sweep."""
+
+    def make(ocp: OCP, scenario: Scenario, robot: Robot, K: int) -> Solver:
+        from dataclasses import replace
+
+        from csqp.baselines.acados_ocp import UNTUNED, AcadosSettings, AcadosSolver, check_against_csqp
+
+        settings = AcadosSettings(cond_N=ACADOS_TUNING.get("cond_N")) if tuned else UNTUNED
+        solver = AcadosSolver(ocp, replace(settings, nlp_solver=nlp_solver))
+        reference = _native(ocp, scenario, robot, K)
+        solver.check = check_against_csqp(solver, reference, ocp.params(scenario.goals[0].name))
+        return solver
+
+    return make
+
+
+ACADOS_TUNING: dict = {}  # {"cond_N": ...}: set by the condensing sweep of the run, read by the tuned methods
+
 METHODS = {
     m.name: m
     for m in (
@@ -81,6 +103,12 @@ METHODS = {
         Method("mim-csqp-rti", "rti", _crocoddyl(None), "anchors", safety="nodes"),
         Method("fddp-w10", "converge", _crocoddyl(10.0), "anchors", safety="nodes"),
         Method("fddp-w100", "converge", _crocoddyl(100.0), "anchors", safety="nodes"),
+        Method("acados-converge", "converge", _acados("SQP", True), "acados", condensing_sweep=True),
+        Method("acados-rti", "rti", _acados("SQP_RTI", True), "acados", condensing_sweep=True),
+        Method("acados-nodes-converge", "converge", _acados("SQP", True), "acados", safety="nodes", condensing_sweep=True),
+        Method("acados-nodes-rti", "rti", _acados("SQP_RTI", True), "acados", safety="nodes", condensing_sweep=True),
+        Method("acados-nodes-converge-untuned", "converge", _acados("SQP", False), "acados", safety="nodes"),
+        Method("acados-nodes-rti-untuned", "rti", _acados("SQP_RTI", False), "acados", safety="nodes"),
     )
 }
 
@@ -94,6 +122,8 @@ class BenchConfig:
     duration: float | None = None  # simulated seconds; None: the scenario's
     python_duration: float = 1.0  # the Python reference is ~100x slower: fewer steps
     passes: int = 2
+    condensing: tuple[int, ...] = (20, 10, 5, 2, 1)  # partial condensing horizons the acados sweep tries
+    sweep_duration: float = 3.0  # simulated seconds of each sweep run
     out: Path = Path("out/bench")
     command: str = ""
 
@@ -104,6 +134,10 @@ def unavailable(method: Method) -> str:
         missing = missing_anchor_packages()
         if missing:
             return f"missing {', '.join(missing)} (anchors run in .venv-anchor: scripts/setup_anchor_env.sh)"
+    if method.needs == "acados":
+        from csqp.baselines.acados_ocp import unavailable as acados_unavailable
+
+        return acados_unavailable()
     if method.needs == "native":
         try:
             from csqp.native import native_solver  # noqa: F401  (what closed_loop.make_solver calls)
@@ -120,7 +154,7 @@ class _Timed:
     """
 
     def __init__(self, solver: Solver):
-        self.solver, self.times, self.call_times = solver, [], []
+        self.solver, self.times, self.call_times, self.parts = solver, [], [], []
 
     def solve(self, x0: np.ndarray, params: Params, warm_start: WarmStart | None = None,
               max_iter: int | None = None, time_budget: float | None = None) -> Result:  # fmt: skip
@@ -129,6 +163,7 @@ class _Timed:
         call = time.perf_counter() - tic
         self.times.append(result.timings.get("solve", result.timings.get("total", call)))
         self.call_times.append(call)
+        self.parts.append({k: result.timings.get(k, math.nan) for k in BREAKDOWN})
         return result
 
 
@@ -157,7 +192,31 @@ def _run_once(method: Method, ocp: OCP, scenario: Scenario, robot: Robot, varian
     summary = report.summarize(log, scenario.with_variant(variant), robot, pairs, scenario.ocp.eps)
     summary["fallbacks"] = dict(controller.fallbacks)
     check = getattr(timed.solver, "check", None)
+    parts = {k: float(1e3 * np.mean([p[k] for p in timed.parts[1:]])) for k in BREAKDOWN}
+    summary["breakdown_mean_ms"] = {k: v for k, v in parts.items() if math.isfinite(v)}
     return np.asarray(timed.times[1:]), np.asarray(timed.call_times[1:]), log, summary, check
+
+
+def condensing_sweep(config: BenchConfig, scenario: Scenario, robot: Robot, log: Callable[[str], None]) -> dict:
+    """The partial condensing horizon of the tuned acados methods: the fastest mean step (acados'
+    time_tot) of acados-nodes-converge over a short closed loop of the first variant and K, per
+    candidate horizon (clipped to N). Sets ACADOS_TUNING and returns the sweep for the output file."""
+    method = METHODS["acados-nodes-converge"]
+    variant, K = config.variants[0], config.pairs[0]
+    ocp = OCP(scenario, robot, OcpOptions(K=K, safety=method.safety))
+    candidates = sorted({min(c, ocp.N) for c in config.condensing}, reverse=True)
+    steps: dict[int, list[np.ndarray]] = {c: [] for c in candidates}
+    for _ in range(2):  # interleaved passes, per-step minimum: the machine's noise hits every candidate alike
+        for cond_N in candidates:
+            ACADOS_TUNING["cond_N"] = cond_N
+            steps[cond_N].append(_run_once(method, ocp, scenario, robot, variant, config.sweep_duration)[0])
+    means = {c: float(1e3 * np.min(np.stack(runs), axis=0).mean()) for c, runs in steps.items()}
+    for cond_N, mean in means.items():
+        log(f"acados condensing sweep: cond_N {cond_N:2d}  mean {mean:.3f} ms")
+    best = min(means, key=means.get)
+    ACADOS_TUNING["cond_N"] = best
+    return {"method": method.name, "variant": variant, "K": K, "duration_s": config.sweep_duration,
+            "mean_ms": {str(c): m for c, m in means.items()}, "chosen_cond_N": best}  # fmt: skip
 
 
 def _entry(run: _Run) -> dict:
@@ -171,6 +230,7 @@ def _entry(run: _Run) -> dict:
         "step_min_s": step_min.tolist(),
         "call_min_over_passes_ms": _stats_ms(np.min(np.stack(run.call_times), axis=0)),
         "deterministic": all(np.array_equal(run.iterations[0], it) for it in run.iterations),
+        "breakdown_mean_ms": s["breakdown_mean_ms"],  # first pass: derivatives / QP / line search per step
         "sqp_iterations_mean": s["sqp_iterations_mean"],
         "qp_iterations_mean": s["qp_iterations_mean"],
         "status_counts": s["status_counts"],
@@ -225,6 +285,9 @@ def run(config: BenchConfig, log: Callable[[str], None] = lambda text: print(tex
             log(f"skipping {name}: {reason}")
         else:
             methods.append(METHODS[name])
+    sweep = None
+    if any(m.condensing_sweep for m in methods):
+        sweep = condensing_sweep(config, scenario, robot, log)
     ocps = {(K, m.safety): OCP(scenario, robot, OcpOptions(K=K, safety=m.safety)) for K in config.pairs for m in methods}
     runs: dict[tuple[str, int, str], _Run] = {}
     refused = {}
@@ -266,6 +329,7 @@ def run(config: BenchConfig, log: Callable[[str], None] = lambda text: print(tex
         "environment": environment(),
         "skipped": skipped,
         "refused": refused,
+        **({"acados_condensing_sweep": sweep} if sweep else {}),
         "results": results,
     }
     out = Path(config.out)
@@ -274,6 +338,7 @@ def run(config: BenchConfig, log: Callable[[str], None] = lambda text: print(tex
     (out / "bench.md").write_text(markdown(output))
     if results:
         plot(output, out / "bench.png")
+        plot_timeline(output, out / "timeline.png")
     return output
 
 
@@ -298,10 +363,12 @@ def markdown(output: dict) -> str:
         "QP's ADMM iterations of a step; csqp sums over its SQP iterations). Min d: minimum true",
         "distance over all capsule-obstacle pairs (simulator, coal). Times are the library's solve call;",
         "call mean: the whole Python `Solver.solve` call (parameter and warm-start copies included).",
+        "deriv / QP / LS: first-pass mean per step of the derivative evaluation, the QPs and the line search",
+        "(csqp: its C timers; acados: time_lin, time_qp, time_glob).",
         "",
-        "| variant | K | method | sim s | steps | mean | p50 | p99 | max | 1st mean | 1st p99 | call mean | ratio | SQP it | QP it "
-        "| min d cm | below eps ms | collided | success |",
-        "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---|",
+        "| variant | K | method | sim s | steps | mean | p50 | p99 | max | 1st mean | 1st p99 | call mean | deriv / QP / LS "
+        "| ratio | SQP it | QP it | min d cm | below eps ms | collided | success |",
+        "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|---|---|",
     ]
     for variant, per_K in output["results"].items():
         for K, entries in per_K.items():
@@ -310,6 +377,7 @@ def markdown(output: dict) -> str:
                 lines.append(
                     f"| {variant} | {K} | {name} | {e['duration_s']:g} | {e['steps']} | {m['mean']:.2f} | {m['p50']:.2f} "
                     f"| {m['p99']:.2f} | {m['max']:.2f} | {f['mean']:.2f} | {f['p99']:.2f} | {e['call_min_over_passes_ms']['mean']:.2f} "
+                    f"| {' / '.join(format(e.get('breakdown_mean_ms', {}).get(k, math.nan), '.2f') for k in BREAKDOWN) if e.get('breakdown_mean_ms') else '-'} "
                     f"| {_fmt(e.get('ratio_to_mim_csqp'))} "
                     f"| {_fmt(e['sqp_iterations_mean'], '.1f')} | {_fmt(e['qp_iterations_mean'], '.1f')} "
                     f"| {100 * e['min_true_distance_m']:.2f} | {e['time_below_eps_ms']:.0f} | {e['collided']} | {e['success']} |"
@@ -357,6 +425,31 @@ def plot(output: dict, path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
+def plot_timeline(output: dict, path: Path) -> None:
+    """Solve time of every MPC step over the closed loop (per-step minimum over passes), every
+    method on one axis: one panel per variant, at the smallest K of the run."""
+    from matplotlib.figure import Figure
+
+    variants = list(output["results"])
+    fig = Figure(figsize=(11, 3.2 * len(variants)), layout="constrained")
+    axes = fig.subplots(len(variants), 1, squeeze=False)[:, 0]
+    for ax, variant in zip(axes, variants):
+        per_K = output["results"][variant]
+        K = min(per_K, key=int)
+        for k, (name, entry) in enumerate(sorted(per_K[K].items())):
+            ms = 1e3 * np.asarray(entry["step_min_s"])
+            period = entry["duration_s"] / max(len(ms), 1)
+            ax.plot(period * (1 + np.arange(ms.size)), ms, linewidth=0.8, color=f"C{k % 10}", label=name)
+        ax.axhline(10.0, color="grey", linestyle=":", linewidth=1)
+        ax.set_yscale("log")
+        ax.set_xlabel("simulated time [s]")
+        ax.set_ylabel("solve time per step [ms]")
+        ax.set_title(f"{variant}, K = {K} (dotted: the 10 ms MPC period)", fontsize=10)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7, ncol=2, loc="upper right")
+    fig.savefig(path, dpi=110)
+
+
 def config_from_args(args, command: str) -> BenchConfig:
     """BenchConfig from the `csqp bench` arguments (comma-separated lists)."""
     split = lambda text: tuple(item for item in text.split(",") if item)  # noqa: E731
@@ -364,4 +457,5 @@ def config_from_args(args, command: str) -> BenchConfig:
         scenario=args.scenario, variants=split(args.variants), pairs=tuple(int(k) for k in split(args.pairs)),
         methods=tuple(METHODS) if args.methods == "all" else split(args.methods), duration=args.duration,
         python_duration=args.python_duration, passes=args.passes, out=Path(args.out), command=command,
+        condensing=tuple(int(c) for c in split(args.condensing)), sweep_duration=args.sweep_duration,
     )  # fmt: skip

@@ -302,6 +302,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--duration", type=float, default=None, help="simulated s (scenario default)")
     bench.add_argument("--python-duration", type=float, default=1.0, help="simulated s for the Python reference")
     bench.add_argument("--passes", type=int, default=2)
+    bench.add_argument("--condensing", default="20,10,5,2,1", help="acados: partial condensing horizons of the sweep")
+    bench.add_argument("--sweep-duration", type=float, default=3.0, help="acados: simulated s of each sweep run")
     bench.set_defaults(run=_bench)
     _add_campaign_commands(commands)
     _add_robot_commands(commands)
