@@ -73,14 +73,15 @@ def _crocoddyl(penalty: float | None) -> Callable[[OCP, Scenario, Robot, int], S
 
 
 def _acados(nlp_solver: str, tuned: bool) -> Callable[[OCP, Scenario, Robot, int], Solver]:
-    """acados on csqp's OCP; tuned: -O2 -march=native and the condensing horizon of the sweep."""
+    """acados on csqp's OCP; tuned: -O2 -march=native, HPIPM's SPEED mode and the condensing horizon
+    of the sweep; untuned: acados' defaults (-O2, BALANCE, no condensing)."""
 
     def make(ocp: OCP, scenario: Scenario, robot: Robot, K: int) -> Solver:
         from dataclasses import replace
 
         from csqp.baselines.acados_ocp import UNTUNED, AcadosSettings, AcadosSolver, check_against_csqp
 
-        settings = AcadosSettings(cond_N=ACADOS_TUNING.get("cond_N")) if tuned else UNTUNED
+        settings = AcadosSettings(cond_N=ACADOS_TUNING.get("cond_N"), hpipm_mode="SPEED") if tuned else UNTUNED
         solver = AcadosSolver(ocp, replace(settings, nlp_solver=nlp_solver))
         reference = _native(ocp, scenario, robot, K)
         solver.check = check_against_csqp(solver, reference, ocp.params(scenario.goals[0].name))
@@ -425,28 +426,44 @@ def plot(output: dict, path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
+def _family_colour(name: str) -> str:
+    """One colour per solver and row form, so that converge and RTI panels read alike."""
+    for prefix, colour in (("csqp-native-nodes", "tab:cyan"), ("csqp-native", "tab:blue"), ("csqp-python", "tab:gray"),
+                           ("acados-nodes", "tab:red"), ("acados", "tab:orange"), ("mim-csqp", "tab:green"),
+                           ("fddp", "tab:purple")):  # fmt: skip
+        if name.startswith(prefix):
+            return colour
+    return "black"
+
+
 def plot_timeline(output: dict, path: Path) -> None:
     """Solve time of every MPC step over the closed loop (per-step minimum over passes), every
-    method on one axis: one panel per variant, at the smallest K of the run."""
+    method on one axis: one row per variant at the smallest K of the run, converge and RTI
+    profiles in two columns (untuned acados dotted)."""
     from matplotlib.figure import Figure
 
     variants = list(output["results"])
-    fig = Figure(figsize=(11, 3.2 * len(variants)), layout="constrained")
-    axes = fig.subplots(len(variants), 1, squeeze=False)[:, 0]
-    for ax, variant in zip(axes, variants):
+    fig = Figure(figsize=(14, 3.4 * len(variants)), layout="constrained")
+    axes = fig.subplots(len(variants), 2, squeeze=False, sharey=True)
+    for row, variant in enumerate(variants):
         per_K = output["results"][variant]
         K = min(per_K, key=int)
-        for k, (name, entry) in enumerate(sorted(per_K[K].items())):
-            ms = 1e3 * np.asarray(entry["step_min_s"])
-            period = entry["duration_s"] / max(len(ms), 1)
-            ax.plot(period * (1 + np.arange(ms.size)), ms, linewidth=0.8, color=f"C{k % 10}", label=name)
-        ax.axhline(10.0, color="grey", linestyle=":", linewidth=1)
-        ax.set_yscale("log")
-        ax.set_xlabel("simulated time [s]")
-        ax.set_ylabel("solve time per step [ms]")
-        ax.set_title(f"{variant}, K = {K} (dotted: the 10 ms MPC period)", fontsize=10)
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=7, ncol=2, loc="upper right")
+        for column, profile in enumerate(("converge", "rti")):
+            ax = axes[row, column]
+            for name, entry in sorted(per_K[K].items()):
+                if entry.get("profile") != profile:
+                    continue
+                ms = 1e3 * np.asarray(entry["step_min_s"])
+                period = entry["duration_s"] / max(len(ms), 1)
+                style = ":" if name.endswith("-untuned") else "-"
+                ax.plot(period * (1 + np.arange(ms.size)), ms, style, linewidth=0.7, color=_family_colour(name), label=name)
+            ax.axhline(10.0, color="grey", linestyle=":", linewidth=1)
+            ax.set_yscale("log")
+            ax.set_xlabel("simulated time [s]")
+            ax.set_ylabel("solve time per step [ms]")
+            ax.set_title(f"{variant}, K = {K}, {profile} (dotted grey: the 10 ms period)", fontsize=10)
+            ax.grid(True, which="both", alpha=0.3)
+            ax.legend(fontsize=7, loc="upper right")
     fig.savefig(path, dpi=110)
 
 

@@ -54,7 +54,7 @@ def test_tiny_benchmark(tmp_path):
     assert saved["results"] == output["results"]
     table = (tmp_path / "bench.md").read_text()
     assert all(f"| {name} |" in table for name in entries)
-    assert (tmp_path / "bench.png").stat().st_size > 0
+    assert (tmp_path / "bench.png").stat().st_size > 0 and (tmp_path / "timeline.png").stat().st_size > 0
 
 
 # -- the anchors themselves (only where crocoddyl, mim-solvers and colmpc are installed) ---------------

@@ -39,7 +39,7 @@ class AcadosSettings:
 
     nlp_solver: str = "SQP"  # "SQP" or "SQP_RTI"
     cond_N: int | None = None  # partial condensing horizon; None: N (no condensing); set at run time
-    hpipm_mode: str = "BALANCE"
+    hpipm_mode: str = "BALANCE"  # acados' default; the tuned methods use SPEED (scripts/bench_acados_tuning.py)
     qp_warm_start: int = 0  # 0 cold, 1 primal, 2 primal and dual
     qp_iter_max: int = 50
     compile_flags: str = "-O2 -march=native"  # model and solver C; acados' own default is "-O2"
