@@ -201,7 +201,7 @@ class MpcController:
             result = self.preview_solver.solve(x_switch, params, warm, max_iter=self.preview_iterations, time_budget=budget)
         except Exception:  # a failed preview only leaves the switch step its usual warm start
             result = None
-        if result is not None and result.status.usable and np.all(np.isfinite(result.us)):
+        if result is not None and result.new_plan and np.all(np.isfinite(result.us)):
             self.preview_plan = result
         return time.perf_counter() - tic
 
@@ -221,7 +221,7 @@ class MpcController:
         result = self._solve(x, params, warm, self.max_iter, self.time_budget)
         solve_time = time.perf_counter() - tic
         fallback, planned = "", math.nan
-        if result is not None and result.status.usable and np.all(np.isfinite(result.us)):
+        if result is not None and result.new_plan and np.all(np.isfinite(result.us)):
             self.plan, self.plan_age = result, 0
             tau = result.us[0].copy()
             planned = self._planned_clearance(params)

@@ -123,6 +123,35 @@ def test_failed_solves_fall_back_to_previous_plan_then_gravity(scenario, robot, 
     assert controller.fallbacks == {"previous_plan": 99, "gravity_hold": 3}
 
 
+class _OutOfTimeSolver:
+    """Solves once, then runs out of budget before its first step on every call: it returns its
+    warm start unchanged with status time_budget and no iteration, as the C solver does."""
+
+    def __init__(self, inner):
+        self.inner, self.calls = inner, 0
+
+    def solve(self, x0, params, warm_start=None, max_iter=None, time_budget=None) -> Result:
+        self.calls += 1
+        if self.calls == 1:
+            return self.inner.solve(x0, params, warm_start, max_iter=max_iter, time_budget=time_budget)
+        return Result(warm_start.xs.copy(), warm_start.us.copy(), Status.TIME_BUDGET, 0, 3, 1.0, 0.5, 0.0)
+
+
+def test_a_budget_spent_before_the_first_step_is_not_a_new_plan(scenario, robot, ocp_k2):
+    """Applying the returned warm start as a fresh plan would hold its last node's torque for
+    ever (with a 2 ms budget at K = 40 the arm was driven open loop until the simulation
+    diverged); the controller falls back instead: the previous plan, then the gravity hold."""
+    controller = MpcController(ocp_k2, _OutOfTimeSolver(SQPSolver(ocp_k2)), max_iter=3, time_budget=1e-3)
+    x = np.concatenate([scenario.q0, np.zeros(7)])
+    poses = ocp_k2.obstacle_poses_at(0.0)
+    plan = controller.initial_solve(x, poses)
+    records = [controller.step(0.01 * k, x, poses)[1] for k in range(101)]
+    assert [r.status for r in records] == ["time_budget"] * 101
+    assert [r.fallback for r in records] == ["previous_plan"] * 99 + ["gravity_hold"] * 2
+    assert controller.plan is plan
+    assert Result(plan.xs, plan.us, Status.TIME_BUDGET, 1, 3, 1.0, 0.5, 0.0).new_plan
+
+
 def test_simulate_writes_log_summary_plots_and_animation(tmp_path):
     """The main job's path: the generated C solver (default), built on demand, in the closed loop."""
     request = SimulationRequest(scenario="panda_sphere", K=5, duration=0.2, out=tmp_path)

@@ -42,9 +42,9 @@ class Result:
     xs: np.ndarray
     us: np.ndarray
     status: Status
-    iterations: int
+    iterations: int  # SQP steps taken (a QP stopped by the time budget is not one)
     qp_iterations: int
-    kkt: float  # NaN when the solve stopped at max_iter right after a step (not re-linearised)
+    kkt: float  # NaN when the solve stopped at max_iter or the budget right after a step (not re-linearised)
     cost: float
     max_violation: float  # max over nodes 1..N of max(0, eps - d) and of |gaps|
     elastic: bool = False  # the last QP needed L1 slacks (hard QP infeasible)
@@ -52,6 +52,12 @@ class Result:
     timings: dict[str, float] = field(default_factory=dict)
     duals: np.ndarray | None = None
     message: str = ""
+
+    @property
+    def new_plan(self) -> bool:
+        """A usable result that is more than its warm start: a budget that ran out before the first
+        step returns the warm start unchanged, which is not a plan computed for this state."""
+        return self.status.usable and not (self.status is Status.TIME_BUDGET and self.iterations == 0)
 
     @property
     def u0(self) -> np.ndarray:

@@ -225,8 +225,9 @@ class SQPSolver:
                 qp_iterations += n_qp
                 elastic = ok
             timings["qp"] += time.perf_counter() - tic
-            if timed_out:  # as the C runtime: no step, the iterate of this linearisation is returned
+            if timed_out:  # as the C runtime: no step (not an iteration), the iterate of this linearisation is returned
                 status, elastic = Status.TIME_BUDGET, False
+                iterations -= 1
                 break
             if not ok:
                 status = Status.INFEASIBLE if infeasible else Status.QP_FAILED
@@ -239,10 +240,11 @@ class SQPSolver:
                 status = Status.EVAL_FAILED
                 break
             X, U, y, (cost, gaps, g) = step
-            if iterations >= max_iter:
-                # The budget is spent: return the step without re-linearising (one derivative
-                # evaluation less per RTI step); cost and violation are the line search's.
-                status, kkt = Status.MAX_ITER, math.nan
+            if iterations >= max_iter or time.perf_counter() - start >= budget:
+                # The iteration limit or the budget is spent: return the step without
+                # re-linearising (one derivative evaluation less per RTI step, none past the
+                # deadline); cost and violation are the line search's.
+                status, kkt = (Status.MAX_ITER if iterations >= max_iter else Status.TIME_BUDGET), math.nan
                 break
         if status != Status.CONVERGED and elastic and max_slack > opts.tolerance:
             status = Status.INFEASIBLE

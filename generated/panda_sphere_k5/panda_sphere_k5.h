@@ -61,10 +61,11 @@ extern "C" {
 typedef struct panda_sphere_k5_solver panda_sphere_k5_solver;
 
 typedef struct {
-    int iterations, qp_iterations;
+    int iterations; /* SQP steps taken (a QP stopped by the budget is not one) */
+    int qp_iterations;
     int elastic; /* the last QP needed L1 slacks */
-    /* kkt is NaN when the solve stopped at max_iter right after a step: the returned
-     * iterate is not re-linearised (one derivative evaluation less per RTI step) */
+    /* kkt is NaN when the solve stopped at max_iter or at the budget right after a step: the
+     * returned iterate is not re-linearised (one derivative evaluation less per RTI step) */
     double kkt, cost, max_violation, max_slack;
     double t_total, t_derivatives, t_qp, t_line_search; /* seconds */
     double t_prepare; /* the _prepare call this solve used (not part of t_total), else 0 */

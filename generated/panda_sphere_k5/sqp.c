@@ -859,10 +859,12 @@ int csqp_sqp_solve(csqp_sqp *s, int max_iter, double budget)
         }
         st->t_qp += now() - tic;
         if (ret == CSQP_QP_DEADLINE) {
-            /* the budget ran out inside the QP: no step; the iterate, its constraint values and
-             * cost are those of this linearisation (the warm start or the last accepted point) */
+            /* the budget ran out inside the QP: no step (not counted as an iteration); the
+             * iterate, its constraint values and cost are those of this linearisation (the warm
+             * start or the last accepted point) */
             status = CSQP_TIME_BUDGET;
             elastic = 0;
+            --iterations;
             break;
         }
         if (ret != CSQP_QP_SOLVED) {
@@ -881,13 +883,14 @@ int csqp_sqp_solve(csqp_sqp *s, int max_iter, double budget)
             status = err;
             break;
         }
-        if (iterations >= max_iter) {
-            /* The budget is spent: return the step without re-linearising (one
-             * derivative evaluation less per RTI step); cost, violation and the
-             * constraint values are the line search's, the KKT is not known. */
+        if (iterations >= max_iter || now() - start >= budget) {
+            /* The iteration limit or the wall-clock budget is spent: return the step without
+             * re-linearising (one derivative evaluation less per RTI step, and no evaluation
+             * past the deadline); cost, violation and the constraint values are the line
+             * search's, the KKT is not known. */
             memcpy(s->g, s->gt, sizeof(double) * (size_t)(m->N * m->ng));
             kkt_value = NAN;
-            status = CSQP_MAX_ITER;
+            status = iterations >= max_iter ? CSQP_MAX_ITER : CSQP_TIME_BUDGET;
             break;
         }
     }
