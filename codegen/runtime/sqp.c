@@ -771,7 +771,9 @@ static int line_search(csqp_sqp *s, double *accepted_cost, violation *accepted)
             s->Xt[i] = s->X[i] + alpha * s->sol.x[i];
         for (i = 0; i < N * nu; ++i)
             s->Ut[i] = s->U[i] + alpha * s->sol.u[i];
-        if ((err = eval_merit(s, &cost, &v))) {
+        /* a trial whose merit overflowed (absurd but finite parameters) is no better than one
+         * that failed to evaluate: accepting it would return a usable status with inf cost */
+        if ((err = eval_merit(s, &cost, &v)) || !isfinite(cost) || !isfinite(v.l1)) {
             if (alpha <= s->opt.min_step)
                 return CSQP_EVAL_FAILED;
             alpha *= 0.5;

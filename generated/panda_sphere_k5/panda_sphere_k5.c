@@ -181,8 +181,12 @@ int panda_sphere_k5_ee_position(const double *q, double *position)
     double *res[panda_sphere_k5_ee_SZ_RES + 1];
     int iw[panda_sphere_k5_ee_SZ_IW + 1];
     double w[panda_sphere_k5_ee_SZ_W + 1];
+    int i;
     if (!q || !position)
         return PANDA_SPHERE_K5_ERR_NULL;
+    for (i = 0; i < PANDA_SPHERE_K5_NQ; ++i) /* NaN / inf joints: an error, not a NaN position */
+        if (!isfinite(q[i]))
+            return PANDA_SPHERE_K5_ERR_NONFINITE;
     arg[0] = q, res[0] = position;
     return panda_sphere_k5_ee(arg, res, iw, w, 0) ? PANDA_SPHERE_K5_ERR_EVAL : 0;
 }

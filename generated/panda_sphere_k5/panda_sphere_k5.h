@@ -46,7 +46,8 @@ extern "C" {
 #define PANDA_SPHERE_K5_TIME_BUDGET 2 /* wall-clock budget; usable best effort */
 #define PANDA_SPHERE_K5_QP_FAILED 3
 #define PANDA_SPHERE_K5_INFEASIBLE 4  /* the elastic QP still needed slacks */
-/* a generated function failed (e.g. a coal query without an answer) at the iterate and at every
+/* a generated function failed (e.g. a coal query without an answer) or its cost / violation
+ * overflowed (absurd but finite inputs such as a goal at 1e300) at the iterate and at every
  * line-search trial: xs / us hold the last accepted iterate; not a plan to apply */
 #define PANDA_SPHERE_K5_EVAL_FAILED 5
 /* errors (< 0) */
@@ -142,7 +143,7 @@ PANDA_SPHERE_K5_API int panda_sphere_k5_dimensions(int *dims);
 #define PANDA_SPHERE_K5_ABI_VERSION 1
 PANDA_SPHERE_K5_API int panda_sphere_k5_abi_version(void);
 PANDA_SPHERE_K5_API const char *panda_sphere_k5_version(void);
-/* End-effector position of configuration q (NQ), for diagnostics. */
+/* End-effector position of configuration q (NQ), for diagnostics; ERR_NONFINITE for a NaN / inf joint. */
 PANDA_SPHERE_K5_API int panda_sphere_k5_ee_position(const double *q, double *position);
 
 #ifdef __cplusplus

@@ -10,24 +10,11 @@
  * that teleport, out-of-range indices and NULL pointers. Checked after every call: the return
  * code is one the header documents; after a usable solve status (converged, max_iter,
  * time_budget) every output is finite (the constraint values may be +inf, for an obstacle
- * placed at 1e300, never NaN); nothing allocates after create. Prints a summary and exits
- * 1 at the first violation (printing the call number, so a failing SEED replays it). */
-#include <math.h>
+ * placed at 1e300, never NaN); nothing allocates after create (the checks: tests/c/api_invariants.h).
+ * Prints a summary; aborts at the first violation, printing the call number (a failing SEED replays it). */
 #include <stdint.h>
-#include <stdio.h>
-#include <stdlib.h>
 
-#include "panda_sphere_k5.h"
-
-#define P(name) panda_sphere_k5_##name
-#define N PANDA_SPHERE_K5_N
-#define NX PANDA_SPHERE_K5_NX
-#define NU PANDA_SPHERE_K5_NU
-#define NP PANDA_SPHERE_K5_NP
-#define NG PANDA_SPHERE_K5_NG
-#define ND PANDA_SPHERE_K5_N_DUALS
-#define NO PANDA_SPHERE_K5_N_OBSTACLES
-
+#include "api_invariants.h"
 #include "malloc_count.h"
 
 static uint64_t state;
@@ -79,59 +66,7 @@ static void pose(double *p)
     p[9] = axis[0] * axis[2] * t + axis[1] * s, p[10] = axis[1] * axis[2] * t - axis[0] * s, p[11] = c + axis[2] * axis[2] * t;
 }
 
-static long call;
-static void fail(const char *what, int code)
-{
-    printf("FAIL at call %ld: %s (code %d)\n", call, what, code);
-    exit(1);
-}
-
-static void check_code(int code, const char *what)
-{
-    if (code > 0 || code < PANDA_SPHERE_K5_ERR_NUMERICAL)
-        fail(what, code);
-}
-
-static void check_finite(const double *x, int n, const char *what)
-{
-    int i;
-    for (i = 0; i < n; ++i)
-        if (!isfinite(x[i]))
-            fail(what, i);
-}
-
-static void check_not_nan(const double *x, int n, const char *what)
-{
-    int i;
-    for (i = 0; i < n; ++i)
-        if (isnan(x[i]))
-            fail(what, i);
-}
-
-static double xs[(N + 1) * NX], us[N * NU], duals[ND], g[N * NG], gain[NU * NX], params[(N + 1) * NP];
-static int last_status = -100;
-
-static void after_solve(P(solver) * s, int status, const char *what)
-{
-    P(stats) stats;
-    if (status < PANDA_SPHERE_K5_ERR_NUMERICAL || status > PANDA_SPHERE_K5_EVAL_FAILED)
-        fail(what, status);
-    last_status = status;
-    if (status < 0)
-        return;
-    if (P(get_stats)(s, &stats) != 0)
-        fail("get_stats after a solve", -1);
-    if (status <= PANDA_SPHERE_K5_TIME_BUDGET) { /* usable: every output finite */
-        if (P(get_xs)(s, xs) || P(get_us)(s, us) || P(get_duals)(s, duals) || P(get_constraints)(s, g))
-            fail("getters after a usable solve", status);
-        check_finite(xs, (N + 1) * NX, "xs after a usable solve");
-        check_finite(us, N * NU, "us after a usable solve");
-        check_finite(duals, ND, "duals after a usable solve");
-        check_not_nan(g, N * NG, "constraints after a usable solve"); /* +inf: an obstacle at 1e300 */
-        if (!isfinite(stats.cost) || !isfinite(stats.max_violation))
-            fail("stats after a usable solve", status);
-    }
-}
+static double xs[(N + 1) * NX], us[N * NU], duals[ND], g[N * NG], params[(N + 1) * NP];
 
 int main(int argc, char **argv)
 {
@@ -222,10 +157,7 @@ int main(int argc, char **argv)
             check_code(P(prepare)(s), "prepare");
             break;
         case 20:
-            code = P(get_feedback_gain)(s, gain);
-            check_code(code, "get_feedback_gain");
-            if (code == 0 && last_status >= 0 && last_status <= PANDA_SPHERE_K5_TIME_BUDGET)
-                check_finite(gain, NU * NX, "feedback gain after a usable solve");
+            check_gain(s);
             break;
         case 21:
             check_code(P(get_options)(s, &options), "get_options");
