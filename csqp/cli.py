@@ -140,12 +140,26 @@ def _campaign_run(args: argparse.Namespace) -> int:
     from csqp.campaign.runner import run_campaign
 
     eps = [float(v) for v in args.eps.split(",")] if args.eps else None
+    faults = None
+    if args.faults:
+        from csqp.campaign.faults import SCHEDULES, fault_names
+
+        faults = [SCHEDULES[name] for name in fault_names(args.faults)]
     tally = run_campaign(Path(args.directory), methods(args.methods), eps, args.duration, args.workers, args.address,
                          progress=lambda text: print(text, end="", file=sys.stderr, flush=True), scenes=args.scenes,
-                         latency=args.latency)  # fmt: skip
+                         latency=args.latency, faults=faults)  # fmt: skip
     print(f"{tally.done} tasks run ({tally.failed} failed), {tally.skipped_finished} already finished; results in "
           f"{args.directory}/results.jsonl; next: csqp campaign report {args.directory}")  # fmt: skip
     return 1 if tally.failed else 0
+
+
+def _campaign_faults(args: argparse.Namespace) -> int:
+    from csqp.campaign.faults import write_fault_table
+
+    out = Path(args.out) if args.out else Path(args.directory) / "report"
+    print(write_fault_table(Path(args.directory), out), end="")
+    print(f"wrote {out / 'faults.md'} and {out / 'faults.json'}")
+    return 0
 
 
 def _campaign_report(args: argparse.Namespace) -> int:
@@ -176,7 +190,14 @@ def _add_campaign_commands(commands) -> None:
     run.add_argument("--address", default=None, help="join a running Ray cluster: auto or HOST:PORT")
     run.add_argument("--latency", action="store_true",
                      help="closed loops in csqp simulate's latency-aware mode (tasks apart from those without)")
+    run.add_argument("--faults", default=None,
+                     help="run every scene once per fault: comma-separated names of csqp.campaign.faults.SCHEDULES "
+                          "(none, state_nan, ..., torque_limit) or all")  # fmt: skip
     run.set_defaults(run=_campaign_run)
+    faults = sub.add_parser("faults", help="table faults x response x measured outcome of a fault campaign")
+    faults.add_argument("directory")
+    faults.add_argument("--out", default=None, help="directory of faults.md and faults.json (default DIR/report)")
+    faults.set_defaults(run=_campaign_faults)
     report = sub.add_parser("report", help="tables and plots of a campaign's results")
     report.add_argument("directory")
     report.add_argument("--out", default=None, help="report directory (default DIR/report)")
@@ -228,8 +249,8 @@ def _add_simulate_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--robust-margin", type=float, default=0.0,
                         help="m added to eps in the OCP only, for unmodelled pushes (safety is still judged against eps)")
     parser.add_argument("--faults", default="",
-                        help="injected faults kind@start[:duration][=value],... (csqp.faults: state_nan, state_stale, "
-                             "obstacle_missing, obstacle_stale, obstacle_jump, solve_error, stall)")
+                        help="injected faults kind@start[:duration][=value],... (csqp.faults: state_nan, state_stale, state_delay, "
+                             "obstacle_missing, obstacle_stale, obstacle_jump, solve_error, stall, torque_limit)")
     parser.add_argument("--profile", default=None, help="converge (up to 10 SQP iterations) or rti (1)")
     parser.add_argument("--penalty", type=float, default=None, help="replace the hard constraint by a barrier of weight W")
     parser.add_argument("--duration", type=float, default=None, help="simulated seconds (scenario default 12)")

@@ -14,6 +14,7 @@ distances are never touched. Kinds (`kind@start[:duration][=value]`, times in s)
 | obstacle_jump | obstacle poses offset by `value` m along x (default 0.3) | as measured: a jump faster than the predictor's speed cap restarts its history |
 | solve_error | the solver raises at each call | previous plan, then gravity hold (status solver_error); at t = 0 no plan |
 | stall | each solve takes `value` s longer (default 0.03) | latency mode: late torques and skipped updates |
+| torque_limit | nothing: the plant saturates at `value` x the effort limit (default 0.5) | none (the log keeps the commanded torques) |
 
 Duration defaults to one MPC period (0.01 s). Every fault's active steps are in the log.
 """
@@ -27,8 +28,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-KINDS = ("state_nan", "state_stale", "state_delay", "obstacle_missing", "obstacle_stale", "obstacle_jump", "solve_error", "stall")
-DEFAULT_VALUES = {"obstacle_jump": 0.3, "stall": 0.03, "state_delay": 0.02}
+KINDS = ("state_nan", "state_stale", "state_delay", "obstacle_missing", "obstacle_stale", "obstacle_jump", "solve_error", "stall",
+         "torque_limit")
+DEFAULT_VALUES = {"obstacle_jump": 0.3, "stall": 0.03, "state_delay": 0.02, "torque_limit": 0.5}
 DEFAULT_DURATION = 0.01
 
 
@@ -61,6 +63,8 @@ def parse_faults(spec: str) -> list[Fault]:
                 raise ValueError("value must be finite")
             if kind == "state_delay" and fault.value <= 0:
                 raise ValueError("the delay must be > 0 s")
+            if kind == "torque_limit" and not 0 < fault.value <= 1:
+                raise ValueError("the torque limit is a fraction of the effort limit in (0, 1]")
         except ValueError as error:
             raise ValueError(f"fault {item!r}: {error} (format kind@start[:duration][=value])") from None
         faults.append(fault)
@@ -68,7 +72,8 @@ def parse_faults(spec: str) -> list[Fault]:
 
 
 class FaultyPlant:
-    """A plant whose measurements (state, obstacle poses) follow the fault schedule."""
+    """A plant whose measurements (state, obstacle poses) and actuators (torque_limit) follow the
+    fault schedule."""
 
     def __init__(self, plant, faults: list[Fault]):
         self.plant, self.faults, self.dt = plant, faults, plant.dt
@@ -111,6 +116,9 @@ class FaultyPlant:
         return self._state()[self.plant.q.size :]
 
     def step(self, tau: np.ndarray) -> None:
+        for fault in self._active("torque_limit"):  # weak motors: the controller's torque, saturated
+            limit = fault.value * np.asarray(self.plant.model.effortLimit, dtype=float)
+            tau = np.clip(tau, -limit, limit)
         self.plant.step(tau)
         self._record()
 

@@ -38,3 +38,15 @@ def generated_objects(directory: Path) -> list[str]:
     """The CasADi function objects of a built copy (everything but the runtime)."""
     runtime = {Path(s).with_suffix(".o").name for s in RUNTIME_SOURCES}
     return sorted(str(p) for p in directory.glob(f"{NAME}_*.o") if p.name not in runtime)
+
+
+SANITIZERS = ["-O1", "-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer"]
+MALLOC_WRAP = "-Wl,--wrap=malloc,--wrap=calloc,--wrap=realloc"
+
+
+def link(built: Path, output: str, sources: list[str], flags: list[str]) -> Path:
+    """A program from instrumented runtime sources plus the -O2 generated objects of the make build."""
+    command = ["gcc", "-std=c99", "-g", "-I", str(built), *flags, "-o", str(built / output), *sources,
+               *[str(built / s) for s in RUNTIME_SOURCES], *generated_objects(built), "-lm"]  # fmt: skip
+    run(command, built)
+    return built / output

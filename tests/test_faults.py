@@ -18,13 +18,15 @@ def test_schedule_parses_defaults_and_values():
     assert faults[0] == Fault("state_nan", 4.1, 0.05)
     assert faults[1].value == 0.2 and faults[1].duration == 0.01
     assert faults[2].value == 0.03
+    assert parse_faults("torque_limit@2:0.5")[0] == Fault("torque_limit", 2.0, 0.5, 0.5)
     assert parse_faults("") == []
     assert faults[0].active(4.1) and faults[0].active(4.149) and not faults[0].active(4.15)
 
 
 @pytest.mark.parametrize("spec, message", [("quake@1", "unknown kind"), ("state_nan@x", "could not convert"),
                                            ("state_nan@1:-2", "duration > 0"), ("stall@1=nan", "finite"),
-                                           ("state_nan@nan", "start must be")])  # fmt: skip
+                                           ("state_nan@nan", "start must be"), ("torque_limit@1=1.5", "fraction"),
+                                           ("torque_limit@1=0", "fraction")])  # fmt: skip
 def test_bad_schedules_name_the_item(spec, message):
     with pytest.raises(ValueError, match=message) as error:
         parse_faults(spec)
@@ -103,3 +105,26 @@ def test_a_delayed_state_measurement_is_the_true_state_of_delay_seconds_ago():
         plant.step(torque)
     log, _ = _run("state_delay@0.5:0.1=0.03")
     assert _steps(log, "state_delay").sum() == 10 and np.all(log["fallback"] == "")
+
+
+def test_a_torque_limit_saturates_the_plant_not_the_log():
+    """The plant applies at most value x the effort limit while the fault lasts; the controller does
+    not know, so the logged (commanded) torques may exceed the weak limit but not the model's."""
+    from csqp.faults import FaultyPlant
+
+    class Recorder:
+        t, dt, q, v = 0.0, 0.01, np.zeros(2), np.zeros(2)
+        model = type("Model", (), {"effortLimit": np.array([10.0, 4.0])})()
+        applied: list = []
+
+        def step(self, tau):
+            self.applied.append(np.array(tau))
+            self.t += self.dt
+
+    plant = FaultyPlant(Recorder(), parse_faults("torque_limit@0.01:0.01=0.25"))
+    for _ in range(3):
+        plant.step(np.array([9.0, -3.0]))
+    np.testing.assert_array_equal(plant.plant.applied, [[9.0, -3.0], [2.5, -1.0], [9.0, -3.0]])
+    log, _ = _run("torque_limit@0.5:0.3=0.2")
+    weak = _steps(log, "torque_limit")
+    assert weak.sum() == 30 and np.all(log["fallback"][weak] == "")

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from native_harness import GENERATED, NAME, REPO, RUNTIME_SOURCES, built_copy, generated_objects, run
+from native_harness import GENERATED, NAME, REPO, built_copy, link, run
 
 HAVE_CMAKE = shutil.which("cmake") is not None
 
@@ -93,24 +93,16 @@ def test_cmake_build_install_and_find_package(tmp_path):
     run([str(consumer / "build" / "app")], tmp_path)
 
 
-def _link(built: Path, output: str, sources: list[str], flags: list[str]) -> Path:
-    """A program from instrumented runtime sources plus the -O2 generated objects of the make build."""
-    command = ["gcc", "-std=c99", "-g", "-I", str(built), *flags, "-o", str(built / output), *sources,
-               *[str(built / s) for s in RUNTIME_SOURCES], *generated_objects(built), "-lm"]  # fmt: skip
-    run(command, built)
-    return built / output
-
-
 def test_example_is_clean_under_asan_and_ubsan(built):
     flags = ["-O1", "-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-Wall", "-Wextra", "-Werror"]
-    program = _link(built, "example_asan", [str(built / "example.c")], flags)
+    program = link(built, "example_asan", [str(built / "example.c")], flags)
     result = run([str(program)], built)
     assert "status converged" in result.stdout and "runtime error" not in result.stderr
 
 
 def test_c_api_error_codes_and_no_allocation_in_solve(built):
     wraps = ["-Wl,--wrap=malloc,--wrap=calloc,--wrap=realloc", "-O2", "-Wall", "-Wextra"]
-    program = _link(built, "api_checks", [str(REPO / "tests" / "c" / "api_checks.c")], wraps)
+    program = link(built, "api_checks", [str(REPO / "tests" / "c" / "api_checks.c")], wraps)
     result = subprocess.run([str(program)], capture_output=True, text=True, timeout=120, check=False)
     assert result.returncode == 0, result.stdout + result.stderr
     assert "FAIL" not in result.stdout and "allocations during solves: 0" in result.stdout
@@ -122,7 +114,7 @@ def test_random_api_call_sequences_are_clean_under_sanitizers(built, seed):
     ASan + UBSan; documented codes only, finite outputs after usable statuses, no allocation."""
     flags = ["-O1", "-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer",
              "-Wl,--wrap=malloc,--wrap=calloc,--wrap=realloc", "-Wall", "-Wextra", "-Werror"]  # fmt: skip
-    program = _link(built, "api_fuzz", [str(REPO / "tests" / "c" / "api_fuzz.c")], flags)
+    program = link(built, "api_fuzz", [str(REPO / "tests" / "c" / "api_fuzz.c")], flags)
     result = subprocess.run([str(program), str(seed), "3000"], capture_output=True, text=True, timeout=600, check=False)
     assert result.returncode == 0 and "runtime error" not in result.stderr, result.stdout[-2000:] + result.stderr[-3000:]
     assert result.stdout.startswith("ok 3000 calls")

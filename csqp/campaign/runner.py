@@ -10,6 +10,7 @@ to `runs.jsonl`, the figures behind the campaign's scaling and overhead numbers.
 
 from __future__ import annotations
 
+import itertools
 import json
 import logging
 import os
@@ -53,8 +54,9 @@ def scene_files(directory: Path, limit: int | None = None) -> list[Path]:
 
 
 def plan_tasks(directory: Path, methods: list[CampaignMethod], eps_values: list[float | None], duration: float | None,
-               limit: int | None = None, latency: bool = False) -> tuple[list[Task], list[dict]]:  # fmt: skip
-    """All tasks of the campaign, and error rows for the tasks of scenes that do not load."""
+               limit: int | None = None, latency: bool = False, faults: list[str] | None = None) -> tuple[list[Task], list[dict]]:  # fmt: skip
+    """All tasks of the campaign (per scene, method, margin and fault schedule), and error rows for
+    the tasks of scenes that do not load."""
     from csqp.campaign.scenes import content_hash
 
     commit = csqp_commit()
@@ -68,14 +70,13 @@ def plan_tasks(directory: Path, methods: list[CampaignMethod], eps_values: list[
                 problem = f"{path}: variants: has no '{VARIANT}' variant (campaign scenes run in it)"
         except ScenarioError as error:
             problem = str(error)
-        for chosen in methods:
-            for eps in eps_values:
-                task = Task(task_id(sha, chosen.name, eps, duration, latency), path.name, sha, text, chosen.name, eps, duration,
-                            VARIANT, commit, latency)  # fmt: skip
-                if problem is None:
-                    tasks.append(task)
-                else:
-                    invalid.append({**task.header(), "status": "error", "error": f"ScenarioError: {problem}", "wall_s": 0.0})
+        for chosen, eps, schedule in itertools.product(methods, eps_values, faults or [""]):
+            task = Task(task_id(sha, chosen.name, eps, duration, latency, schedule), path.name, sha, text, chosen.name, eps, duration,
+                        VARIANT, commit, latency, schedule)  # fmt: skip
+            if problem is None:
+                tasks.append(task)
+            else:
+                invalid.append({**task.header(), "status": "error", "error": f"ScenarioError: {problem}", "wall_s": 0.0})
     return tasks, invalid
 
 
@@ -132,13 +133,15 @@ def run_campaign(
     progress: Callable[[str], None] | None = None,
     scenes: int | None = None,
     latency: bool = False,
+    faults: list[str] | None = None,
 ) -> Tally:
-    """Run the campaign's unfinished tasks (of its first `scenes` scenes if given); return this invocation's tally."""
+    """Run the campaign's unfinished tasks (of its first `scenes` scenes if given, once per fault
+    schedule of `faults`: csqp simulate --faults specs, '' for none); return this invocation's tally."""
     directory = Path(directory)
     if workers is not None and workers < 1:
         raise ValueError("--workers must be >= 1")
     store = ResultsStore(directory)
-    tasks, invalid = plan_tasks(directory, methods, eps_values or [None], duration, scenes, latency)
+    tasks, invalid = plan_tasks(directory, methods, eps_values or [None], duration, scenes, latency, faults)
     finished = store.finished()
     todo = [t for t in tasks if t.task_id not in finished]
     planned = {t.task_id for t in tasks} | {r["task_id"] for r in invalid}

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from csqp.campaign.faults import fault_metrics
 from csqp.campaign.methods import CampaignMethod, method
 from csqp.cbuild import BUILD_JOBS_VARIABLE, default_cache_dir
 
@@ -26,7 +27,7 @@ SOLVE_BINS_MS = np.logspace(-2, 3, 61)  # 0.01 ms .. 1 s, 12 bins per decade: th
 
 @dataclass(frozen=True)
 class Task:
-    task_id: str  # "<scene sha256[:16]>/<method>/eps=<eps>[/duration=<s>][/latency]"
+    task_id: str  # "<scene sha256[:16]>/<method>/eps=<eps>[/duration=<s>][/latency][/faults=<schedule>]"
     scene: str  # file name inside the campaign's scenes/
     scene_sha256: str
     scene_text: str
@@ -36,18 +37,22 @@ class Task:
     variant: str
     csqp_commit: str
     latency: bool = False  # csqp simulate --latency: each torque reaches the plant after its solve time
+    faults: str = ""  # csqp simulate --faults schedule (csqp.campaign.faults.SCHEDULES), '' for none
 
     def header(self) -> dict:
         """The fields that identify this task in its results row (everything but the scene text)."""
         return {k: v for k, v in asdict(self).items() if k != "scene_text"}
 
 
-def task_id(scene_sha256: str, method_name: str, eps: float | None, duration: float | None, latency: bool = False) -> str:
+def task_id(scene_sha256: str, method_name: str, eps: float | None, duration: float | None, latency: bool = False,
+            faults: str = "") -> str:  # fmt: skip
     parts = [scene_sha256, method_name, f"eps={'scene' if eps is None else f'{eps:g}'}"]
     if duration is not None:
         parts.append(f"duration={duration:g}")
     if latency:
         parts.append("latency")
+    if faults:
+        parts.append(f"faults={faults}")
     return "/".join(parts)
 
 
@@ -110,6 +115,7 @@ def _row(task: Task, result, solver_id: str, seconds: float) -> dict:
         "sqp_iterations_mean": summary["sqp_iterations_mean"],
         "solver_id": solver_id,
         "setup_s": seconds,
+        **fault_metrics(result.log, result.scenario, result.robot),
     }
 
 
@@ -125,7 +131,7 @@ def _request(task: Task, chosen: CampaignMethod):
     return SimulationRequest(
         scenario=str(_scene_file(task)), variant=task.variant, solver="native" if chosen.needs_anchors else chosen.solver,
         eps=task.eps, penalty=None if chosen.needs_anchors else chosen.penalty, duration=task.duration, animation=False,
-        safety=chosen.safety, predictor=chosen.predictor, latency=task.latency,
+        safety=chosen.safety, predictor=chosen.predictor, latency=task.latency, faults=task.faults,
     )  # fmt: skip
 
 
