@@ -10,7 +10,9 @@
  * status, a rejected setter leaves the parameters unchanged, nothing allocates after create.
  *
  * Built with clang -fsanitize=fuzzer,address,undefined (scripts/fuzz_c_api.sh, tests/test_c_fuzz.py),
- * or with gcc plus tests/c/fuzz_driver.c, which replays files and pseudo-random inputs. */
+ * or with gcc plus tests/c/fuzz_driver.c, which replays files and pseudo-random inputs. The corpus,
+ * tests/c/fuzz_corpus: seed-* (hand-made call sequences) and regress-* (the input of each fixed
+ * finding, named after it). Changing the decoding changes what every corpus file means: keep it. */
 #include <limits.h>
 #include <stdint.h>
 #include <string.h>
