@@ -27,6 +27,16 @@ def test_fault_names_cover_every_kind_and_name_a_bad_one():
     assert fault_kind("") == "none" and fault_kind("stall@1,state_nan@2") == "stall+state_nan"
 
 
+def test_a_bad_fault_name_is_a_one_line_cli_error(tmp_path):
+    import subprocess
+    import sys
+
+    command = [sys.executable, "-m", "csqp.cli", "campaign", "run", str(tmp_path), "--faults", "none,quake"]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=120, check=False)
+    assert result.returncode == 2 and result.stderr.strip().splitlines() == [
+        f"csqp: --faults: unknown fault 'quake' (valid: all, {', '.join(SCHEDULES)})"]
+
+
 def _log(status: list[str], fallback: list[str]) -> dict:
     return {"t_mpc": 0.01 * np.arange(len(status)), "status": np.array(status), "fallback": np.array(fallback)}
 
