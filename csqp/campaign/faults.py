@@ -165,6 +165,7 @@ def fault_table(rows: Iterable[dict]) -> list[dict]:
             "max_torque_ratio": max(r["max_torque_ratio"] for r in chosen),
             "collisions": sum(bool(r["collided"]) for r in chosen),
             "runs_below_eps": sum(r["time_below_eps_ms"] > 0 for r in chosen),
+            "max_time_below_eps_ms": max(r["time_below_eps_ms"] for r in chosen),
             "min_true_distance": min(r["min_distance"] for r in chosen),
             "median_min_true_distance": float(np.median([r["min_distance"] for r in chosen])),
             "recovery_median_s": float(np.median(recovered)) if recovered else None,
@@ -180,12 +181,12 @@ def _s(value: float | None) -> str:
 
 def markdown(table: list[dict]) -> str:
     """The table as markdown, with the definitions the numbers need."""
-    lines = ["| fault | schedule | response | safe | runs | NaN torque runs | max \\|tau\\|/effort | collisions | runs below eps | "
+    lines = ["| fault | schedule | response | safe | runs | NaN torque runs | max \\|tau\\|/effort | collisions | runs below eps (max ms) | "
              "min true distance (cm) | median min distance (cm) | recovery median / max (s) | not recovered |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for e in table:
         lines.append(f"| {e['fault']}{' (latency)' if e['latency'] else ''} | `{e['schedule']}` | {e['response']} | {'yes' if e['safe_response'] else 'no'} | {e['runs']} | "
-                     f"{e['nan_torque_runs']} | {e['max_torque_ratio']:.3f} | {e['collisions']} | {e['runs_below_eps']} | "
+                     f"{e['nan_torque_runs']} | {e['max_torque_ratio']:.3f} | {e['collisions']} | {e['runs_below_eps']} ({e['max_time_below_eps_ms']:g}) | "
                      f"{100 * e['min_true_distance']:.2f} | {100 * e['median_min_true_distance']:.2f} | "
                      f"{_s(e['recovery_median_s'])} / {_s(e['recovery_max_s'])} | {e['not_recovered']} |")  # fmt: skip
     lines += ["", f"Recovery: from the fault's end, the later of {RECOVERY_STEPS} consecutive usable solves without fallback "
