@@ -4,7 +4,10 @@ plant is csqp.harness).
 Every MPC period the controller takes the measured state and the obstacles' current poses,
 shifts the previous plan by one period (linear interpolation between nodes, last node held),
 solves, and returns the first torque. A failed solve never reaches the robot as NaN: it falls
-back to the previous plan (read at its age), then to a gravity hold once that plan has run out.
+back to the previous plan (read at its age), then, once that plan has run out, to a brake: the
+gravity torque minus M(q) v / BRAKE_TIME, which compensates gravity and takes the arm's velocity
+down by 1 - MPC period / BRAKE_TIME per update (a bare gravity hold keeps whatever velocity the
+arm has: after a stale plan the Panda coasted at up to 170 rad/s).
 
 Goal preview (`preview` > 0, with a second solver instance): the schedule says when the goal
 changes, so during the `preview` seconds before a switch, after each step's torque is out, a few
@@ -27,7 +30,7 @@ from csqp.prediction import ObstaclePredictor, StaticPredictor
 from csqp.scenario import Scenario
 from csqp.solver import Result, Solver, Status, WarmStart
 
-
+BRAKE_TIME = 0.2  # s: the fallback brake's time constant (velocity / BRAKE_TIME is its deceleration)
 PREVIEW_PERIOD_FRACTION = 0.5  # a goal preview stops when solve + preview reach this share of the MPC period
 
 
@@ -65,7 +68,7 @@ class StepRecord:
     qp_iterations: int
     kkt: float
     goal_index: int
-    fallback: str  # "", "previous_plan" or "gravity_hold"
+    fallback: str  # "", "previous_plan" or "brake"
     latency: float = 0.0  # s from the measurement to the torque reaching the plant (harness latency mode)
     # what the plan promises for its first interval, min over pairs: the lower bound on d over
     # [t, t + dt] (swept rows) or d at t + dt (node rows); NaN without a plan or row values
@@ -87,7 +90,7 @@ class MpcController:
     prepare_ahead: bool = False
     plan: Result | None = None
     plan_age: int = 0  # MPC periods since `plan` was computed
-    fallbacks: dict[str, int] = field(default_factory=lambda: {"previous_plan": 0, "gravity_hold": 0})
+    fallbacks: dict[str, int] = field(default_factory=lambda: {"previous_plan": 0, "brake": 0})
     saturated_samples: int = 0  # plant samples whose torque was clipped to the effort limits
     solver_errors: int = 0  # solves that raised (handled as failed solves)
     ignored_measurements: int = 0  # non-finite obstacle measurements the predictor did not get
@@ -210,7 +213,9 @@ class MpcController:
         if self.plan is not None and self.plan_age + 1 < horizon_periods:
             self.plan_age += 1
             return shift(self.plan.us, self.period_fraction * self.plan_age)[0], "previous_plan"
-        return np.array(self.ocp.gravity(x[: self.ocp.nq])).ravel(), "gravity_hold"
+        q, v = x[: self.ocp.nq], x[self.ocp.nq :]
+        inertia = np.array(self.ocp.symbolic.crba(q))
+        return np.array(self.ocp.gravity(q)).ravel() - inertia @ v / BRAKE_TIME, "brake"
 
     def step(self, t: float, x: np.ndarray, obstacle_poses: np.ndarray) -> tuple[np.ndarray, StepRecord]:
         """Torque to apply from t until the next update, and what happened."""

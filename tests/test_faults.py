@@ -82,7 +82,7 @@ def test_a_stalled_solver_skips_updates_in_latency_mode():
 def test_a_solver_error_in_the_initial_solve_starts_the_loop_without_a_plan():
     log, configuration = _run("solve_error@0:0.005")
     assert configuration["solver_errors"] == 2  # the initial solve and the first step (both at t = 0)
-    assert log["status"][0] == "solver_error" and log["fallback"][0] == "gravity_hold"
+    assert log["status"][0] == "solver_error" and log["fallback"][0] == "brake"
     assert np.all(log["fallback"][1:] == "")
 
 

@@ -117,10 +117,32 @@ def test_failed_solves_fall_back_to_previous_plan_then_gravity(scenario, robot, 
         kinds.append(record.fallback)
         torques.append(tau)
     horizon_periods = 100  # N * dt / mpc_period: the previous plan lasts one horizon
-    assert kinds == ["previous_plan"] * (horizon_periods - 1) + ["gravity_hold"] * 3
+    assert kinds == ["previous_plan"] * (horizon_periods - 1) + ["brake"] * 3
     np.testing.assert_allclose(torques[0], shift(plan.us, 0.2)[0])
     np.testing.assert_allclose(torques[-1], np.array(ocp_k2.gravity(scenario.q0)).ravel())
-    assert controller.fallbacks == {"previous_plan": 99, "gravity_hold": 3}
+    assert controller.fallbacks == {"previous_plan": 99, "brake": 3}
+
+
+def test_the_brake_compensates_gravity_and_takes_the_velocity_down(scenario, robot, ocp_k2):
+    """Once no plan is left: tau = g(q) - M(q) v / BRAKE_TIME (pinocchio's M and g the oracle),
+    and on the plant the arm's speed falls instead of coasting as under a bare gravity hold."""
+    from csqp.mpc import BRAKE_TIME
+
+    controller = MpcController(ocp_k2, _FailingSolver(SQPSolver(ocp_k2)), max_iter=3)
+    sim = Simulator(robot, scenario)
+    sim.reset(v=np.full(7, 1.5))
+    data = robot.model.createData()
+    speeds = []
+    for _ in range(50):  # 0.5 s at the MPC period, torque held between updates as in the harness
+        x = np.concatenate([sim.q, sim.v])
+        tau, kind = controller._fallback(x)
+        assert kind == "brake"
+        expected = pin.computeGeneralizedGravity(robot.model, data, sim.q) - pin.crba(robot.model, data, sim.q) @ sim.v / BRAKE_TIME
+        np.testing.assert_allclose(tau, expected, atol=1e-8)
+        for _ in range(10):
+            sim.step(tau)
+        speeds.append(float(np.abs(sim.v).max()))
+    assert speeds[-1] < 0.2 * 1.5 and all(b <= a + 1e-9 for a, b in zip(speeds[5:], speeds[6:]))
 
 
 class _OutOfTimeSolver:
@@ -140,14 +162,14 @@ class _OutOfTimeSolver:
 def test_a_budget_spent_before_the_first_step_is_not_a_new_plan(scenario, robot, ocp_k2):
     """Applying the returned warm start as a fresh plan would hold its last node's torque for
     ever (with a 2 ms budget at K = 40 the arm was driven open loop until the simulation
-    diverged); the controller falls back instead: the previous plan, then the gravity hold."""
+    diverged); the controller falls back instead: the previous plan, then the brake."""
     controller = MpcController(ocp_k2, _OutOfTimeSolver(SQPSolver(ocp_k2)), max_iter=3, time_budget=1e-3)
     x = np.concatenate([scenario.q0, np.zeros(7)])
     poses = ocp_k2.obstacle_poses_at(0.0)
     plan = controller.initial_solve(x, poses)
     records = [controller.step(0.01 * k, x, poses)[1] for k in range(101)]
     assert [r.status for r in records] == ["time_budget"] * 101
-    assert [r.fallback for r in records] == ["previous_plan"] * 99 + ["gravity_hold"] * 2
+    assert [r.fallback for r in records] == ["previous_plan"] * 99 + ["brake"] * 2
     assert controller.plan is plan
     assert Result(plan.xs, plan.us, Status.TIME_BUDGET, 1, 3, 1.0, 0.5, 0.0).new_plan
 
