@@ -63,7 +63,8 @@ set -e
 echo "executions: $(grep -oE '^stat::number_of_executed_units: *[0-9]+' "$log" | grep -oE '[0-9]+$')"
 echo "coverage (edges) and features: $(grep -E '^#[0-9]+' "$log" | tail -n 1 | grep -oE 'cov: [0-9]+ ft: [0-9]+')"
 echo "corpus: $(ls "$out/corpus" | wc -l) inputs"
-findings=$(ls "$out/findings" | wc -l)
+# crash-, leak-, timeout-, oom-: findings; slow-unit- (over 10 s, -report_slow_units): listed, not failed
+findings=$(ls "$out/findings" | grep -vc '^slow-unit-' || true)
 echo "findings: $findings"
 ls "$out/findings" | sed "s|^|  $out/findings/|"
 exit $((status != 0 || findings != 0))
