@@ -91,22 +91,32 @@ def test_short_closed_loop_is_safe_and_consistent(scenario, robot, ocp_k2):
     assert np.array_equal(log["tau"][1], log["tau"][9]) and not np.array_equal(log["tau"][9], log["tau"][10])
 
 
-class _FailingSolver:
-    """Solves once, then fails every call with NaN controls, to exercise the fallbacks."""
+class _SolvesOnce:
+    """Solves once (the initial solve), then answers every call with `then(warm_start)`, to
+    exercise the fallbacks."""
 
-    def __init__(self, inner):
-        self.inner, self.calls = inner, 0
+    def __init__(self, inner, then):
+        self.inner, self.then, self.calls = inner, then, 0
 
     def solve(self, x0, params, warm_start=None, max_iter=None, time_budget=None) -> Result:
         self.calls += 1
         if self.calls == 1:
             return self.inner.solve(x0, params, warm_start, max_iter=max_iter, time_budget=time_budget)
-        nan = np.full((20, 7), np.nan)
-        return Result(np.full((21, 14), np.nan), nan, Status.QP_FAILED, 1, 0, np.inf, np.inf, np.inf)
+        return self.then(warm_start)
+
+
+def _failed_with_nan(warm_start) -> Result:
+    return Result(np.full((21, 14), np.nan), np.full((20, 7), np.nan), Status.QP_FAILED, 1, 0, np.inf, np.inf, np.inf)
+
+
+def _out_of_time(warm_start) -> Result:
+    """What the C solver returns when its budget runs out inside the first QP: the warm start,
+    status time_budget, no iteration."""
+    return Result(warm_start.xs.copy(), warm_start.us.copy(), Status.TIME_BUDGET, 0, 3, 1.0, 0.5, 0.0)
 
 
 def test_failed_solves_fall_back_to_previous_plan_then_gravity(scenario, robot, ocp_k2):
-    controller = MpcController(ocp_k2, _FailingSolver(SQPSolver(ocp_k2)), max_iter=3)
+    controller = MpcController(ocp_k2, _SolvesOnce(SQPSolver(ocp_k2), _failed_with_nan), max_iter=3)
     x = np.concatenate([scenario.q0, np.zeros(7)])
     poses = ocp_k2.obstacle_poses_at(0.0)
     plan = controller.initial_solve(x, poses)
@@ -128,7 +138,7 @@ def test_the_brake_compensates_gravity_and_takes_the_velocity_down(scenario, rob
     and on the plant the arm's speed falls instead of coasting as under a bare gravity hold."""
     from csqp.mpc import BRAKE_TIME
 
-    controller = MpcController(ocp_k2, _FailingSolver(SQPSolver(ocp_k2)), max_iter=3)
+    controller = MpcController(ocp_k2, _SolvesOnce(SQPSolver(ocp_k2), _failed_with_nan), max_iter=3)
     sim = Simulator(robot, scenario)
     sim.reset(v=np.full(7, 1.5))
     data = robot.model.createData()
@@ -145,25 +155,11 @@ def test_the_brake_compensates_gravity_and_takes_the_velocity_down(scenario, rob
     assert speeds[-1] < 0.2 * 1.5 and all(b <= a + 1e-9 for a, b in zip(speeds[5:], speeds[6:]))
 
 
-class _OutOfTimeSolver:
-    """Solves once, then runs out of budget before its first step on every call: it returns its
-    warm start unchanged with status time_budget and no iteration, as the C solver does."""
-
-    def __init__(self, inner):
-        self.inner, self.calls = inner, 0
-
-    def solve(self, x0, params, warm_start=None, max_iter=None, time_budget=None) -> Result:
-        self.calls += 1
-        if self.calls == 1:
-            return self.inner.solve(x0, params, warm_start, max_iter=max_iter, time_budget=time_budget)
-        return Result(warm_start.xs.copy(), warm_start.us.copy(), Status.TIME_BUDGET, 0, 3, 1.0, 0.5, 0.0)
-
-
 def test_a_budget_spent_before_the_first_step_is_not_a_new_plan(scenario, robot, ocp_k2):
     """Applying the returned warm start as a fresh plan would hold its last node's torque for
     ever (with a 2 ms budget at K = 40 the arm was driven open loop until the simulation
     diverged); the controller falls back instead: the previous plan, then the brake."""
-    controller = MpcController(ocp_k2, _OutOfTimeSolver(SQPSolver(ocp_k2)), max_iter=3, time_budget=1e-3)
+    controller = MpcController(ocp_k2, _SolvesOnce(SQPSolver(ocp_k2), _out_of_time), max_iter=3, time_budget=1e-3)
     x = np.concatenate([scenario.q0, np.zeros(7)])
     poses = ocp_k2.obstacle_poses_at(0.0)
     plan = controller.initial_solve(x, poses)
@@ -249,7 +245,7 @@ def test_feedback_corrects_the_deviation_from_the_plan_and_respects_the_limits(s
     np.testing.assert_allclose(controller.torque(tau, on_plan + dx, elapsed, controller.feedback_law()), tau + gain @ dx, atol=1e-12)
     limit = ocp_k2.robot.effort_limit
     assert np.all(np.abs(controller.torque(tau, on_plan + 1e3, elapsed, controller.feedback_law())) <= limit)
-    controller.solver = _FailingSolver(controller.solver)
+    controller.solver = _SolvesOnce(controller.solver, _failed_with_nan)
     controller.solver.calls = 1  # the next solve fails: the fallback holds a torque with no gain
     held, record = controller.step(0.01, x0, np.zeros((4, 12)))
     assert record.fallback == "previous_plan" and controller.gain is None

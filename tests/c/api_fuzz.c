@@ -16,15 +16,8 @@
 
 #include "api_invariants.h"
 #include "malloc_count.h"
+#include "xorshift.h"
 
-static uint64_t state;
-static uint64_t next(void)
-{
-    state ^= state << 13;
-    state ^= state >> 7;
-    state ^= state << 17;
-    return state;
-}
 static int below(int n) { return (int)(next() % (uint64_t)n); }
 static double uniform(double lo, double hi) { return lo + (hi - lo) * (double)(next() >> 11) / 9007199254740992.0; }
 

@@ -12,18 +12,11 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "xorshift.h"
+
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size);
 
 #define MAX_INPUT 4096
-
-static uint64_t state;
-static uint64_t next(void)
-{
-    state ^= state << 13;
-    state ^= state >> 7;
-    state ^= state << 17;
-    return state;
-}
 
 static void save(const uint8_t *data, size_t size)
 {
