@@ -20,7 +20,7 @@ import platform
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from importlib import metadata
 from pathlib import Path
 
@@ -48,7 +48,6 @@ class Method:
     needs: str  # "", "native", "anchors" or "acados"
     reference_duration: bool = False  # slow Python reference: runs --python-duration only
     safety: str = DEFAULT_SAFETY  # collision rows of csqp's OCP (the crocoddyl baselines have node rows)
-    condensing_sweep: bool = False  # acados, tuned: its condensing horizon comes from the run's sweep
 
 
 def _python(ocp: OCP, scenario: Scenario, robot: Robot, K: int) -> Solver:
@@ -72,25 +71,33 @@ def _crocoddyl(penalty: float | None) -> Callable[[OCP, Scenario, Robot, int], S
     return make
 
 
-def _acados(nlp_solver: str, tuned: bool) -> Callable[[OCP, Scenario, Robot, int], Solver]:
-    """acados on csqp's OCP; tuned: -O2 -march=native, HPIPM's SPEED mode and the condensing horizon
-    of the sweep; untuned: acados' defaults (-O2, BALANCE, no condensing)."""
+@dataclass(frozen=True)
+class _Acados:
+    """Makes acados on csqp's OCP. tuned: -O2 -march=native, HPIPM's SPEED mode and the condensing
+    horizon `cond_N` (the run's sweep sets it); untuned: acados' defaults (-O2, BALANCE, no
+    condensing). The solver is checked against csqp's before it is timed."""
 
-    def make(ocp: OCP, scenario: Scenario, robot: Robot, K: int) -> Solver:
-        from dataclasses import replace
+    nlp_solver: str
+    tuned: bool
+    cond_N: int | None = None
 
+    def __call__(self, ocp: OCP, scenario: Scenario, robot: Robot, K: int) -> Solver:
         from csqp.baselines.acados_ocp import UNTUNED, AcadosSettings, AcadosSolver, check_against_csqp
 
-        settings = AcadosSettings(cond_N=ACADOS_TUNING.get("cond_N"), hpipm_mode="SPEED") if tuned else UNTUNED
-        solver = AcadosSolver(ocp, replace(settings, nlp_solver=nlp_solver))
-        reference = _native(ocp, scenario, robot, K)
-        solver.check = check_against_csqp(solver, reference, ocp.params(scenario.goals[0].name))
+        settings = AcadosSettings(cond_N=self.cond_N, hpipm_mode="SPEED") if self.tuned else UNTUNED
+        solver = AcadosSolver(ocp, replace(settings, nlp_solver=self.nlp_solver))
+        solver.check = check_against_csqp(solver, _native(ocp, scenario, robot, K), ocp.params(scenario.goals[0].name))
         return solver
 
-    return make
+
+def _swept_condensing(method: "Method") -> bool:
+    """A tuned acados method: its condensing horizon comes from the run's sweep."""
+    return isinstance(method.make, _Acados) and method.make.tuned
 
 
-ACADOS_TUNING: dict = {}  # {"cond_N": ...}: set by the condensing sweep of the run, read by the tuned methods
+def _with_condensing(method: "Method", cond_N: int) -> "Method":
+    return replace(method, make=replace(method.make, cond_N=cond_N))
+
 
 METHODS = {
     m.name: m
@@ -104,12 +111,12 @@ METHODS = {
         Method("mim-csqp-rti", "rti", _crocoddyl(None), "anchors", safety="nodes"),
         Method("fddp-w10", "converge", _crocoddyl(10.0), "anchors", safety="nodes"),
         Method("fddp-w100", "converge", _crocoddyl(100.0), "anchors", safety="nodes"),
-        Method("acados-converge", "converge", _acados("SQP", True), "acados", condensing_sweep=True),
-        Method("acados-rti", "rti", _acados("SQP_RTI", True), "acados", condensing_sweep=True),
-        Method("acados-nodes-converge", "converge", _acados("SQP", True), "acados", safety="nodes", condensing_sweep=True),
-        Method("acados-nodes-rti", "rti", _acados("SQP_RTI", True), "acados", safety="nodes", condensing_sweep=True),
-        Method("acados-nodes-converge-untuned", "converge", _acados("SQP", False), "acados", safety="nodes"),
-        Method("acados-nodes-rti-untuned", "rti", _acados("SQP_RTI", False), "acados", safety="nodes"),
+        Method("acados-converge", "converge", _Acados("SQP", True), "acados"),
+        Method("acados-rti", "rti", _Acados("SQP_RTI", True), "acados"),
+        Method("acados-nodes-converge", "converge", _Acados("SQP", True), "acados", safety="nodes"),
+        Method("acados-nodes-rti", "rti", _Acados("SQP_RTI", True), "acados", safety="nodes"),
+        Method("acados-nodes-converge-untuned", "converge", _Acados("SQP", False), "acados", safety="nodes"),
+        Method("acados-nodes-rti-untuned", "rti", _Acados("SQP_RTI", False), "acados", safety="nodes"),
     )
 }
 
@@ -201,7 +208,7 @@ def _run_once(method: Method, ocp: OCP, scenario: Scenario, robot: Robot, varian
 def condensing_sweep(config: BenchConfig, scenario: Scenario, robot: Robot, log: Callable[[str], None]) -> dict:
     """The partial condensing horizon of the tuned acados methods: the fastest mean step (acados'
     time_tot) of acados-nodes-converge over a short closed loop of the first variant and K, per
-    candidate horizon (clipped to N). Sets ACADOS_TUNING and returns the sweep for the output file."""
+    candidate horizon (clipped to N). Returns the sweep for the output file (its `chosen_cond_N`)."""
     method = METHODS["acados-nodes-converge"]
     variant, K = config.variants[0], config.pairs[0]
     ocp = OCP(scenario, robot, OcpOptions(K=K, safety=method.safety))
@@ -209,13 +216,11 @@ def condensing_sweep(config: BenchConfig, scenario: Scenario, robot: Robot, log:
     steps: dict[int, list[np.ndarray]] = {c: [] for c in candidates}
     for _ in range(2):  # interleaved passes, per-step minimum: the machine's noise hits every candidate alike
         for cond_N in candidates:
-            ACADOS_TUNING["cond_N"] = cond_N
-            steps[cond_N].append(_run_once(method, ocp, scenario, robot, variant, config.sweep_duration)[0])
+            steps[cond_N].append(_run_once(_with_condensing(method, cond_N), ocp, scenario, robot, variant, config.sweep_duration)[0])
     means = {c: float(1e3 * np.min(np.stack(runs), axis=0).mean()) for c, runs in steps.items()}
     for cond_N, mean in means.items():
         log(f"acados condensing sweep: cond_N {cond_N:2d}  mean {mean:.3f} ms")
     best = min(means, key=means.get)
-    ACADOS_TUNING["cond_N"] = best
     return {"method": method.name, "variant": variant, "K": K, "duration_s": config.sweep_duration,
             "mean_ms": {str(c): m for c, m in means.items()}, "chosen_cond_N": best}  # fmt: skip
 
@@ -287,8 +292,9 @@ def run(config: BenchConfig, log: Callable[[str], None] = lambda text: print(tex
         else:
             methods.append(METHODS[name])
     sweep = None
-    if any(m.condensing_sweep for m in methods):
+    if any(_swept_condensing(m) for m in methods):
         sweep = condensing_sweep(config, scenario, robot, log)
+        methods = [_with_condensing(m, sweep["chosen_cond_N"]) if _swept_condensing(m) else m for m in methods]
     ocps = {(K, m.safety): OCP(scenario, robot, OcpOptions(K=K, safety=m.safety)) for K in config.pairs for m in methods}
     runs: dict[tuple[str, int, str], _Run] = {}
     refused = {}

@@ -29,6 +29,7 @@ import numpy as np
 from csqp.baselines import AnchorCheckError
 from csqp.ocp import OCP, Params
 from csqp.solver import Result, Status, WarmStart
+from csqp.solver.transcription import Transcription
 
 UPPER_BOUND = 1e3  # m above the margin: large enough never to bind, small enough for HPIPM (1e9 hits its cap)
 
@@ -243,13 +244,6 @@ class AcadosSolver:
         return Result(xs, us, status, 0, 0, math.inf, math.inf, math.inf, message=message)
 
 
-def _cost(ocp: OCP, xs: np.ndarray, us: np.ndarray, P: np.ndarray) -> float:
-    """csqp's cost of a trajectory: 0.5 |r|^2 summed over the running nodes and the terminal one."""
-    running, terminal = ocp.cost_residuals
-    total = sum(0.5 * float(np.sum(np.square(np.asarray(running(xs[t], us[t], P[t]))))) for t in range(ocp.N))
-    return total + 0.5 * float(np.sum(np.square(np.asarray(terminal(xs[ocp.N], P[ocp.N])))))
-
-
 def _solve_to_convergence(solver: AcadosSolver, x0: np.ndarray, params: Params, iterations: int) -> tuple[Result, bool]:
     """SQP: one solve. SQP_RTI: one iteration per call, repeated from its own result until the
     iterate stops moving (its fixed point is the SQP solution)."""
@@ -277,23 +271,29 @@ def check_against_csqp(solver: AcadosSolver, reference, params: Params, samples:
     ocp = solver.ocp
     rng = np.random.default_rng(seed)
     P = params.matrix(ocp.layout, ocp.N)
+    merit = Transcription(ocp).merit_terms  # csqp's cost, dynamics gaps and rows of a trajectory
+
+    def terms(xs: np.ndarray, us: np.ndarray) -> tuple[float, float, float]:
+        """(cost, max |gap|, min row) of csqp's OCP along (xs, us)."""
+        cost, gaps, g = (np.asarray(v) for v in merit(xs.T, us.T, P.T))
+        return cost.item(), float(np.abs(gaps).max()), float(g.min()) if g.size else 0.0
+
     acados = solver.solver
     acados.set_flat("p", P.ravel())
+    gravity = np.asarray(ocp.gravity(ocp.scenario.q0)).ravel()
     worst_cost = 0.0
     for _ in range(samples):
         xs = ocp.x_init() + rng.normal(scale=0.2, size=(ocp.N + 1, ocp.nx))
-        gravity = np.asarray(ocp.gravity(ocp.scenario.q0)).ravel()
         us = gravity + rng.normal(scale=5.0, size=(ocp.N, ocp.nu))
         acados.set_flat("x", xs.ravel())
         acados.set_flat("u", us.ravel())
-        mine = _cost(ocp, xs, us, P)
+        mine = terms(xs, us)[0]
         worst_cost = max(worst_cost, abs(float(acados.get_cost()) - mine) / max(1.0, abs(mine)))
     x0 = np.concatenate([ocp.scenario.q0, ocp.scenario.v0])
     iterations = ocp.scenario.solver.initial_solve_max_iters
     theirs, converged = _solve_to_convergence(solver, x0, params, iterations)
     ours = reference.solve(x0, params, None, max_iter=iterations)
-    gaps = max(float(np.abs(np.asarray(ocp.step(theirs.xs[t], theirs.us[t])).ravel() - theirs.xs[t + 1]).max()) for t in range(ocp.N))
-    rows = min(float(np.min(np.asarray(ocp.constraint_values(theirs.xs[t], P[t])))) for t in range(1, ocp.N + 1)) if ocp.ng else 0.0
+    cost_theirs, gaps, rows = terms(theirs.xs, theirs.us)
     report = {
         "cost_max_rel_error": worst_cost, "samples": samples,
         "open_loop": {"acados_status": theirs.status.value, "acados_converged": converged, "csqp_status": ours.status.value,
@@ -301,7 +301,7 @@ def check_against_csqp(solver: AcadosSolver, reference, params: Params, samples:
                       "max_gap": gaps, "min_constraint_row": rows,
                       "max_state_difference": float(np.abs(theirs.xs - ours.xs).max()),
                       "max_torque_difference": float(np.abs(theirs.us - ours.us).max()),
-                      "cost_acados": _cost(ocp, theirs.xs, theirs.us, P), "cost_csqp": _cost(ocp, ours.xs, ours.us, P)},
+                      "cost_acados": cost_theirs, "cost_csqp": terms(ours.xs, ours.us)[0]},
     }  # fmt: skip
     open_loop = report["open_loop"]
     tolerance_sqp = ocp.scenario.solver.sqp_termination_tolerance  # both stop at this KKT residual
