@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING
 import casadi as ca
 import numpy as np
 
-from csqp.geometry.pairs import POSE_SIZE, Pair, capsule_pose_expr, obstacle_pose_expr
+from csqp.geometry.pairs import POSE_SIZE, capsule_pose_expr, obstacle_pose_expr
 from csqp.ocp import OCP
 
 if TYPE_CHECKING:  # the external's module imports coal; generation of closed-form scenes never needs it
@@ -100,11 +100,6 @@ def node_functions(ocp: OCP, name: str, coal_external: CoalExternals | None = No
 # -- pairs through the coal external ----------------------------------------------------------------
 
 
-def coal_pairs(ocp: OCP) -> list[Pair]:
-    """The pairs served by the coal external, in pair order: entry i of its shape table is the i-th."""
-    return [pair for pair in ocp.pairs if pair.backend != "closed_form"]
-
-
 def _geometry(ocp: OCP, name: str) -> tuple[ca.Function, ca.Function]:
     """SX Functions (q, obstacle poses) -> the closed-form pairs' d and capsule poses, with and without q-Jacobians.
 
@@ -121,7 +116,7 @@ def _geometry(ocp: OCP, name: str) -> tuple[ca.Function, ca.Function]:
         if pair.backend == "closed_form"
     ]
     poses = []
-    for capsule in sorted({pair.capsule for pair in coal_pairs(ocp)}):
+    for capsule in sorted({pair.capsule for pair in ocp.coal_pairs}):
         position, rotation = capsule_pose_expr(ocp.symbolic, q, capsule)
         poses.append(ca.vertcat(position, ca.vec(rotation)))
     d, pose = ca.vertcat(*closed) if closed else ca.SX(0, 1), ca.vertcat(*poses)
@@ -142,7 +137,7 @@ def _distances(ocp: OCP, geometry: ca.Function, external: CoalExternals, q: ca.M
     outputs = geometry(q, po)
     d_closed, D_closed = outputs[0], outputs[1] if with_jacobian else None
     poses, P = outputs[-2:] if with_jacobian else (outputs[1], None)
-    slot = {capsule: k for k, capsule in enumerate(sorted({pair.capsule for pair in coal_pairs(ocp)}))}
+    slot = {capsule: k for k, capsule in enumerate(sorted({pair.capsule for pair in ocp.coal_pairs}))}
     d, D, n_closed, n_coal = [], [], 0, 0
     for pair in ocp.pairs:
         if pair.backend == "closed_form":

@@ -25,9 +25,10 @@ import numpy as np
 
 from codegen.coal_external import SOURCE as COAL_SOURCE
 from codegen.coal_external import write_shape_table
-from codegen.functions import coal_pairs, node_functions
+from codegen.functions import node_functions
 from codegen.lanes import lanes_name, write_lanes
 from csqp.constraints import DEFAULT_SAFETY
+from csqp.geometry.coal_callback import TOLERANCE_LADDER
 from csqp.ocp import OCP, OcpOptions
 from csqp.robot import load_robot
 from csqp.scenario import Scenario, load, resolve
@@ -36,7 +37,7 @@ RUNTIME_DIR = Path(__file__).parent / "runtime"
 TEMPLATE_DIR = Path(__file__).parent / "templates"
 # the generated C API's ABI: bump when a public function's signature or a struct's layout changes
 # (csqp.native.ABI_VERSION must follow; a test ties them)
-ABI_VERSION = 1
+ABI_VERSION = 2
 RUNTIME_FILES = ("sqp.c", "sqp.h", "ocp_qp.c", "ocp_qp.h", "dense.c", "dense.h")
 Progress = Callable[[str], None]
 
@@ -77,12 +78,13 @@ def _render(template: str, values: dict[str, str]) -> str:
 
 def _coal_values(ocp: OCP, values: dict[str, str]) -> dict[str, str]:
     """Template values for the build files and README: coal parts, or what the templates held before."""
-    coal = coal_pairs(ocp)
+    coal = ocp.coal_pairs
     if not coal:
         return {
             "PAIRS_NOTE": f"{ocp.K} closed-form collision pairs", "BUILD_SECTION": _render("README_build.md.in", values),
             "COAL_FILES": "", "LDLIBS": "-lm", "COAL_OBJECTS": "", "COAL_MAKE_NOTE": "", "COAL_MAKE": "",
             "CMAKE_LANGUAGES": "", "CMAKE_COAL_NOTE": "", "CMAKE_COAL": "", "CMAKE_COAL_LIBS": "", "CMAKE_COAL_TARGET": "",
+            "DISTANCE_COUNTERS": "NULL", "COAL_COUNTERS_DECLARATION": "",
         }  # fmt: skip
     count = f"{len(coal)} of the {ocp.K}" if len(coal) < ocp.K else f"All {ocp.K}"
     values = {**values, "N_COAL": count, "COAL_PAIRS": ", ".join(pair.name for pair in coal)}
@@ -100,6 +102,9 @@ def _coal_values(ocp: OCP, values: dict[str, str]) -> dict[str, str]:
         "CMAKE_COAL": _render("CMakeLists_coal.in", values),
         "CMAKE_COAL_LIBS": " ${COAL_LIBRARY} stdc++",
         "CMAKE_COAL_TARGET": "  set_target_properties(${target} PROPERTIES INSTALL_RPATH ${COAL_PREFIX}/lib)\n",
+        "DISTANCE_COUNTERS": "csqp_coal_counters",
+        "COAL_COUNTERS_DECLARATION": "/* coal_distance_external.cpp: retries and failures of its queries, per thread */\n"
+        "void csqp_coal_counters(int *retries, int *failures, int *last_failed_pair);\n",
     }
 
 
@@ -221,7 +226,7 @@ def generate_ocp(ocp: OCP, out_dir: Path | str, name: str, progress: Progress | 
     for file in RUNTIME_FILES:
         shutil.copyfile(RUNTIME_DIR / file, out / file)
     files += list(RUNTIME_FILES)
-    coal = coal_pairs(ocp)
+    coal = ocp.coal_pairs
     if coal:  # entry i of the shape table is the i-th coal pair, as the node functions index them
         shutil.copyfile(COAL_SOURCE, out / COAL_SOURCE.name)
         write_shape_table([(pair.shape_a, pair.shape_b) for pair in coal], out / "coal_shapes.h")
@@ -248,6 +253,7 @@ def generate_ocp(ocp: OCP, out_dir: Path | str, name: str, progress: Progress | 
         "START_GOAL": start_goal.name, "TARGET_GOAL": scenario.open_loop.target_goal,
         "MAX_ITER": str(scenario.open_loop.max_iters), "BOUNDS": bounds, "GENERATED_SOURCES": " ".join(generated_sources),
         "FUNCTION_INCLUDES": "".join(f'#include "{header}.h"\n' for header in headers),
+        "COAL_RETRIES": ", then ".join(f"GJK {gjk:.0e} / EPA {epa:.0e}".replace("e-0", "e-") for gjk, epa in TOLERANCE_LADDER[1:]),
         **bound_entries,
     }  # fmt: skip
     values.update(_coal_values(ocp, values))

@@ -36,6 +36,8 @@ def _print_summary(summary: dict, out: Path) -> None:
           f"p99 {timing.get('p99', float('nan')):.2f}  max {timing.get('max', float('nan')):.2f}{latency}")
     print(f"  statuses: {summary['status_counts']}  fallbacks: {summary['configuration']['fallbacks']}  "
           f"torque clipped to the effort limits: {summary['configuration']['saturated_samples']} samples")
+    for message, count in summary["configuration"].get("evaluation_failures", {}).items():
+        print(f"  evaluation failed in {count} solve(s), which fell back: {message}")
     if summary["configuration"].get("faults"):
         c = summary["configuration"]
         print(f"  injected faults {c['faults']}: solver errors {c['solver_errors']}, "

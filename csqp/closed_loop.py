@@ -140,6 +140,7 @@ def run(request: SimulationRequest, progress=stderr_progress, solver_factory: So
         "feedback": request.feedback, "prepare_ahead": request.prepare_ahead, "fallbacks": controller.fallbacks,
         "saturated_samples": controller.saturated_samples, "faults": request.faults,
         "solver_errors": controller.solver_errors, "ignored_measurements": controller.ignored_measurements,
+        "evaluation_failures": controller.evaluation_failures, "distance_retries": controller.distance_retries,
         "safety": request.safety, "safety_samples": request.safety_samples, "predictor": request.predictor,
         "lookahead": request.lookahead, "robust_margin": request.robust_margin, "self_pairs": len(ocp.self_pairs),
         "preview": request.preview,

@@ -93,6 +93,10 @@ class MpcController:
     fallbacks: dict[str, int] = field(default_factory=lambda: {"previous_plan": 0, "brake": 0})
     saturated_samples: int = 0  # plant samples whose torque was clipped to the effort limits
     solver_errors: int = 0  # solves that raised (handled as failed solves)
+    # solves whose node functions failed (a coal query without an answer at any tolerance), by
+    # the solver's message (pair and node); and coal queries answered only at a looser tolerance
+    evaluation_failures: dict[str, int] = field(default_factory=dict)
+    distance_retries: int = 0
     ignored_measurements: int = 0  # non-finite obstacle measurements the predictor did not get
     gain: np.ndarray | None = None  # (nu, nx) feedback of the current plan, None when holding
     # obstacle poses over the horizon from the measured ones; default: held as measured
@@ -225,6 +229,7 @@ class MpcController:
         tic = time.perf_counter()
         result = self._solve(x, params, warm, self.max_iter, self.time_budget)
         solve_time = time.perf_counter() - tic
+        self._count_evaluation_trouble(result)
         fallback, planned = "", math.nan
         if result is not None and result.new_plan and np.all(np.isfinite(result.us)):
             self.plan, self.plan_age = result, 0
@@ -244,6 +249,14 @@ class MpcController:
         record.preview_time = self._preview(t, solve_time)
         self._prepare_next(t + self.ocp.scenario.simulation.mpc_period, x)
         return tau, record
+
+    def _count_evaluation_trouble(self, result: Result | None) -> None:
+        if result is None:
+            return
+        self.distance_retries += result.distance_retries
+        if result.status is Status.EVAL_FAILED:
+            message = result.message or "a node function failed"
+            self.evaluation_failures[message] = self.evaluation_failures.get(message, 0) + 1
 
     def _planned_clearance(self, params) -> float:
         """min over node 1's obstacle rows of row + eps_1 (solvers that expose their row values)."""

@@ -24,7 +24,7 @@ _STATUS = {0: Status.CONVERGED, 1: Status.MAX_ITER, 2: Status.TIME_BUDGET, 3: St
            5: Status.EVAL_FAILED}  # fmt: skip
 ERR_NULL, ERR_NONFINITE, ERR_ARGUMENT, ERR_NO_X0, ERR_EVAL, ERR_NO_SOLVE, ERR_NUMERICAL = -1, -2, -3, -4, -5, -6, -7  # sqp.h
 MAX_ITER_CAP = 1000
-ABI_VERSION = 1  # the generated C API this binding speaks (codegen.generate.ABI_VERSION)
+ABI_VERSION = 2  # the generated C API this binding speaks (codegen.generate.ABI_VERSION)
 
 
 class NativeError(RuntimeError):
@@ -37,6 +37,8 @@ class _Stats(ctypes.Structure):
         ("kkt", ctypes.c_double), ("cost", ctypes.c_double), ("max_violation", ctypes.c_double),
         ("max_slack", ctypes.c_double), ("t_total", ctypes.c_double), ("t_derivatives", ctypes.c_double),
         ("t_qp", ctypes.c_double), ("t_line_search", ctypes.c_double), ("t_prepare", ctypes.c_double),
+        ("eval_failures", ctypes.c_int), ("distance_retries", ctypes.c_int), ("failed_node", ctypes.c_int),
+        ("failed_pair", ctypes.c_int),
     ]  # fmt: skip
 
 
@@ -228,8 +230,19 @@ class NativeSolver:
         return Result(
             xs=xs, us=us, status=status, iterations=stats.iterations, qp_iterations=stats.qp_iterations, kkt=stats.kkt,
             cost=stats.cost, max_violation=stats.max_violation, elastic=bool(stats.elastic), max_slack=stats.max_slack,
-            timings=timings, duals=duals,
+            timings=timings, duals=duals, message=self._failure_message(status, stats),
+            eval_failures=stats.eval_failures, distance_retries=stats.distance_retries,
         )  # fmt: skip
+
+    def _failure_message(self, status: Status, stats: _Stats) -> str:
+        """For EVAL_FAILED: the node and coal pair (by name) of the evaluation that could not recover."""
+        if status is not Status.EVAL_FAILED:
+            return ""
+        coal_pairs = self.ocp.coal_pairs
+        pair = coal_pairs[stats.failed_pair].name if 0 <= stats.failed_pair < len(coal_pairs) else None
+        where = f"node {stats.failed_node}" if stats.failed_node >= 0 else "an unknown node"
+        cause = f"coal found no distance for pair {pair!r} at any tolerance" if pair else "a node function failed"
+        return f"{cause} at {where}"
 
     def prepare(self, params: Params, warm_start: WarmStart) -> None:
         """Real-time-iteration preparation: evaluate nodes 1..N at (params, warm_start) before the

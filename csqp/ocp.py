@@ -183,6 +183,12 @@ class OCP:
         return pair_distance_jacobians_from_pairs(self.symbolic, self.pairs, self.layout.n_obstacles)
 
     @property
+    def coal_pairs(self) -> list[Pair]:
+        """The pairs served by coal, in pair order: entry i of a generated solver's coal shape table
+        (and the failed_pair its stats report) is the i-th."""
+        return [pair for pair in self.pairs if pair.backend != "closed_form"]
+
+    @property
     def symbolic_distances(self) -> bool:
         """True when every pair is closed form, so the node functions are pure SX (and pure C)."""
         return all(pair.backend == "closed_form" for pair in self.pairs)

@@ -15,6 +15,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
+from csqp.geometry.coal_callback import TOLERANCE_LADDER, distance_request, first_answer
 from csqp.robot import Robot
 from csqp.motion import motion_center, obstacle_poses_at
 from csqp.scenario import Scenario
@@ -68,9 +69,11 @@ class Simulator:
         self.self_pairs = [(a, b) for a, b, _ in candidates(robot, self.scenario)]
         self._self_pairs = [(a, b, coal.ComputeDistance(self._geometries[0][a], self._geometries[0][b])) for a, b in self.self_pairs]
         self._self_distances = np.zeros(len(self._self_pairs))
-        self._request = coal.DistanceRequest()
-        # One result, cleared before every query: coal keeps the minimum over calls, so a result
-        # reused without clear() would report the closest pair seen so far for every later pair.
+        # coal's default request, then the solver's tolerance ladder for a query it does not answer
+        self._requests = [coal.DistanceRequest(), *(distance_request(gjk, epa) for gjk, epa in TOLERANCE_LADDER)]
+        # One result, cleared before every query (first_answer does): coal keeps the minimum over
+        # calls, so a result reused without clear() would report the closest pair seen so far for
+        # every later pair.
         self._result = coal.DistanceResult()
         self._distances = np.zeros((len(robot.capsules), len(self._obstacles)))
         self.reset(scenario.q0, scenario.v0)
@@ -165,10 +168,20 @@ class Simulator:
         for tf, capsule in zip(self._capsule_tf, self.robot.capsules):
             placement = self._data.oMi[capsule.joint_id] * capsule.placement_in_joint
             tf.setTransform(placement.rotation, placement.translation)
-        capsule_tf, obstacle_tf, request, result = self._capsule_tf, self._obstacle_tf, self._request, self._result
+        capsule_tf, obstacle_tf = self._capsule_tf, self._obstacle_tf
         for i, j, compute in self._pairs:
-            result.clear()
-            self._distances[i, j] = compute(capsule_tf[i], obstacle_tf[j], request, result)
+            self._distances[i, j] = self._true_distance(compute, capsule_tf[i], obstacle_tf[j])
         for k, (a, b, compute) in enumerate(self._self_pairs):
-            result.clear()
-            self._self_distances[k] = compute(capsule_tf[a], capsule_tf[b], request, result)
+            self._self_distances[k] = self._true_distance(compute, capsule_tf[a], capsule_tf[b])
+
+    def _true_distance(self, compute, tf_a, tf_b) -> float:
+        """coal's answer with its default request; a query without an answer (+-DBL_MAX) goes down
+        the solver's tolerance ladder (a DistanceError names the pair's failures if none answers)."""
+        self._result.clear()
+        try:
+            d = compute(tf_a, tf_b, self._requests[0], self._result)
+        except Exception:  # coal's internal inconsistencies: the ladder below reports them
+            d = math.nan
+        if abs(d) < 1e300:  # the only value only the simulator needs: the witness data is not read
+            return d
+        return first_answer(compute, tf_a, tf_b, self._requests, self._result)[0]

@@ -23,7 +23,7 @@ import pytest
 
 from codegen.build import build
 from codegen.coal_external import FUNCTION_NAME, GRADIENT_NAME, CoalExternals, build_coal_external, cmeel_prefix, signature_external
-from codegen.functions import coal_pairs, node_functions
+from codegen.functions import node_functions
 from codegen.generate import generate_ocp
 from csqp.geometry.coal_callback import distance_request
 from csqp.native import NativeLibrary, NativeSolver
@@ -68,7 +68,7 @@ def box_ocp(box_scenario, box_robot) -> OCP:
 
 @pytest.fixture(scope="module")
 def real_external(box_ocp, tmp_path_factory) -> CoalExternals:
-    pairs = [(pair.shape_a, pair.shape_b) for pair in coal_pairs(box_ocp)]
+    pairs = [(pair.shape_a, pair.shape_b) for pair in box_ocp.coal_pairs]
     return CoalExternals.load(build_coal_external(pairs, tmp_path_factory.mktemp("coal_external")))
 
 
@@ -107,7 +107,7 @@ def test_signature_stub_matches_the_real_external(real_external):
 def test_one_query_gradient_equals_the_jacobian(real_external, box_ocp, rng):
     """csqp_coal_distance_gradient returns the distance and the Jacobian's pose_a row in one query."""
     jacobian = real_external.distance.jacobian()
-    for k in range(len(coal_pairs(box_ocp))):
+    for k in range(len(box_ocp.coal_pairs)):
         for _ in range(5):
             pose_a = np.concatenate([rng.uniform(-0.3, 0.3, 3), pin.exp3(rng.normal(size=3)).ravel(order="F")])
             pose_b = np.concatenate([rng.uniform(-0.3, 0.3, 3), pin.exp3(rng.normal(size=3)).ravel(order="F")])

@@ -203,11 +203,12 @@ def test_time_budget_stops_the_solve(native, ocp, x0):
 
 def test_library_reports_its_version_and_a_foreign_abi_is_refused(library, monkeypatch):
     version = library.version().decode()
-    assert version.startswith("csqp ") and "ABI 1" in version and "panda_sphere_avoidance_v1" in version and "K 5" in version
     import csqp.native
 
+    abi = csqp.native.ABI_VERSION
+    assert version.startswith("csqp ") and f"ABI {abi}" in version and "panda_sphere_avoidance_v1" in version and "K 5" in version
     monkeypatch.setattr(csqp.native, "ABI_VERSION", 99)
-    with pytest.raises(NativeError, match="ABI 1 .* this csqp speaks 99: regenerate"):
+    with pytest.raises(NativeError, match=f"ABI {abi} .* this csqp speaks 99: regenerate"):
         NativeLibrary(library.path, NAME)
 
 

@@ -6,6 +6,13 @@
 //       -> (jac_d_pair_index [structurally zero], jac_d_pose_a [1x12], jac_d_pose_b [1x12])
 //   csqp_coal_distance_gradient(pair_index, pose_a, pose_b) -> (d, dd_dpose_a [1x12])
 //       value and gradient from one coal query (what a QP node function needs)
+//   csqp_coal_counters(&retries, &failures, &last_failed_pair)
+//       this thread's running counts of queries answered only at a looser tolerance and of
+//       queries without an answer, and the pair index of the last of those (-1: none yet)
+//
+// A query coal does not answer (no convergence, an exception, inconsistent witness data) is
+// retried at each looser (GJK, EPA) tolerance of CSQP_TOLERANCE_LADDER (csqp.geometry.coal_callback
+// .TOLERANCE_LADDER) before the call fails.
 //
 // A pose is position (3) then the rotation matrix, column-major (9). With n the unit normal from A
 // to B and l = R^T (w - p) the witness point in the shape's frame, dd/dp_b = n, dd/dR_b[i,j] =
@@ -42,7 +49,10 @@ struct ShapeSpec {
   unsigned int n_vertices;
 };
 
-#include "coal_shapes.h"  // CSQP_*_TOLERANCE, csqp_shape_table[][2]
+#include "coal_shapes.h"  // CSQP_TOLERANCE_LADDER, CSQP_CONSISTENCY_TOLERANCE, csqp_shape_table[][2]
+
+constexpr double kLadder[][2] = CSQP_TOLERANCE_LADDER;  // {gjk, epa} per rung, strictest first
+constexpr int kRungs = sizeof(kLadder) / sizeof(kLadder[0]);
 
 constexpr casadi_int kNumPairs = sizeof(csqp_shape_table) / sizeof(csqp_shape_table[0]);
 
@@ -66,19 +76,28 @@ std::shared_ptr<coal::CollisionGeometry> make_geometry(const ShapeSpec& s) {
 
 struct Table {
   std::vector<std::shared_ptr<coal::CollisionGeometry>> geometry;  // 2 per pair
-  coal::DistanceRequest request;
+  coal::DistanceRequest requests[kRungs];                           // one per rung of the ladder
   Table() {
     for (casadi_int i = 0; i < kNumPairs; ++i)
       for (int k = 0; k < 2; ++k) {
         geometry.push_back(make_geometry(csqp_shape_table[i][k]));
         if (!geometry.back()) throw std::invalid_argument("unknown shape kind");
       }
-    request.enable_signed_distance = true;
-    request.gjk_initial_guess = coal::GJKInitialGuess::DefaultGuess;  // no warm start from earlier calls
-    request.gjk_tolerance = CSQP_GJK_TOLERANCE;
-    request.epa_tolerance = CSQP_EPA_TOLERANCE;
+    for (int r = 0; r < kRungs; ++r) {
+      requests[r].enable_signed_distance = true;
+      requests[r].gjk_initial_guess = coal::GJKInitialGuess::DefaultGuess;  // no warm start from earlier calls
+      requests[r].gjk_tolerance = kLadder[r][0];
+      requests[r].epa_tolerance = kLadder[r][1];
+    }
   }
 };
+
+// Per-thread diagnostics (csqp_coal_counters): a solve runs on one thread, so the difference of
+// two readings around it is that solve's.
+struct Counters {
+  int retries = 0, failures = 0, last_failed_pair = -1;
+};
+thread_local Counters counters;
 
 const Table& table() {
   static const Table t;  // built on first use; a throwing constructor is retried next call
@@ -107,25 +126,39 @@ std::vector<coal::ComputeDistance>& solvers(const Table& t) {
   return per_pair;
 }
 
-// Runs the query for arg = (pair_index, pose_a, pose_b); false on any unusable input or result.
+// w_b - w_a = d n must hold; this also rejects coal's "no answer" (+-DBL_MAX distance, NaN witness
+// points), as every comparison with NaN is false.
+bool answered(const coal::DistanceResult& result) {
+  const coal::Vec3s gap = result.nearest_points[1] - result.nearest_points[0];
+  return std::abs(result.normal.squaredNorm() - 1.0) < 1e-6 &&
+         std::abs(result.normal.dot(gap) - result.min_distance) < CSQP_CONSISTENCY_TOLERANCE;
+}
+
+// Runs the query for arg = (pair_index, pose_a, pose_b) down the tolerance ladder; false on an
+// unusable input, or when no rung gives an answer (counted).
 bool query(const casadi_real** arg, coal::DistanceResult& result) {
   if (!arg[1] || !arg[2]) return false;  // a structurally zero pose has no rotation
   const casadi_real index = arg[0] ? arg[0][0] : 0.0;
   if (!(index >= 0 && index < kNumPairs && index == std::floor(index))) return false;
   for (int k = 0; k < 12; ++k)
     if (!std::isfinite(arg[1][k]) || !std::isfinite(arg[2][k])) return false;
-  try {
-    const Table& t = table();
-    solvers(t)[static_cast<std::size_t>(index)](to_transform(arg[1]), to_transform(arg[2]), t.request,
-                                               result);
-  } catch (...) {  // coal reports internal inconsistencies with exceptions; never cross into C
-    return false;
+  const coal::Transform3s tf_a = to_transform(arg[1]), tf_b = to_transform(arg[2]);
+  for (int rung = 0; rung < kRungs; ++rung) {
+    result.clear();  // coal only keeps a result that beats the stored minimum
+    try {
+      const Table& t = table();
+      solvers(t)[static_cast<std::size_t>(index)](tf_a, tf_b, t.requests[rung], result);
+    } catch (...) {  // coal reports internal inconsistencies with exceptions; never cross into C
+      continue;
+    }
+    if (answered(result)) {
+      counters.retries += rung > 0;
+      return true;
+    }
   }
-  // w_b - w_a = d n must hold; this also rejects coal's "no answer" (+-DBL_MAX distance, NaN
-  // witness points), as every comparison with NaN is false.
-  const coal::Vec3s gap = result.nearest_points[1] - result.nearest_points[0];
-  return std::abs(result.normal.squaredNorm() - 1.0) < 1e-6 &&
-         std::abs(result.normal.dot(gap) - result.min_distance) < CSQP_CONSISTENCY_TOLERANCE;
+  ++counters.failures;
+  counters.last_failed_pair = static_cast<int>(index);
+  return false;
 }
 
 // dd/dpose of one side (sign -1 for A, +1 for B) into jac[12], from the query's witness data.
@@ -257,4 +290,10 @@ CSQP_EXPORT int csqp_coal_distance_gradient_work(casadi_int* sz_arg, casadi_int*
                                                  casadi_int* sz_iw, casadi_int* sz_w) {
   *sz_arg = 3, *sz_res = 2, *sz_iw = 0, *sz_w = 0;
   return 0;
+}
+
+CSQP_EXPORT void csqp_coal_counters(int* retries, int* failures, int* last_failed_pair) {
+  if (retries) *retries = counters.retries;
+  if (failures) *failures = counters.failures;
+  if (last_failed_pair) *last_failed_pair = counters.last_failed_pair;
 }

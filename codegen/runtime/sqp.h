@@ -37,6 +37,8 @@ typedef struct {
     const double *p_default;                 /* np */
     csqp_fn term_qp, term_merit, gravity;
     csqp_lanes_fn run_qp_lanes, run_merit_lanes; /* the running nodes, in lane batches */
+    /* the coal external's per-thread counts (csqp_coal_counters); NULL without coal pairs */
+    void (*distance_counters)(int *retries, int *failures, int *last_failed_pair);
 } csqp_model;
 
 /* Status (>= 0) and error codes (< 0); NAME.h repeats them under its prefix. */
@@ -61,6 +63,10 @@ typedef struct {
     double kkt, cost, max_violation, max_slack; /* kkt NaN: stopped at max_iter after a step */
     double t_total, t_derivatives, t_qp, t_line_search; /* seconds */
     double t_prepare; /* the csqp_sqp_prepare this solve used (not in t_total), else 0 */
+    int eval_failures;    /* generated-function calls that failed: rejected trials, a failed linearisation */
+    int distance_retries; /* distance queries coal answered only at a looser tolerance */
+    int failed_node;      /* the last failure's node (first of its lane batch), -1: none */
+    int failed_pair;      /* the last failed query's coal pair (index in coal_shapes.h), -1: none */
 } csqp_sqp_stats;
 
 typedef struct {

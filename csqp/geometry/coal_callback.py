@@ -24,6 +24,11 @@ from csqp.shapes import Shape
 # stays near its default. The C++ external is built with the same values.
 GJK_TOLERANCE = 1e-12
 EPA_TOLERANCE = 1e-7
+# Even so coal finds no answer for about 1 query in 50,000-200,000 (capsule vs ellipsoid, measured;
+# e.g. an EPA that does not converge at 1e-7 on a 7.8 cm penetration, answered at 1e-6). A query
+# without an answer is retried at each looser (GJK, EPA) pair in turn before it counts as failed:
+# a slightly less accurate distance beats a rejected line-search trial or a failed solve.
+TOLERANCE_LADDER: tuple[tuple[float, float], ...] = ((GJK_TOLERANCE, EPA_TOLERANCE), (1e-9, 1e-6), (1e-6, 1e-5))
 # coal's witness data must satisfy w_b - w_a = d n; beyond this (m) the result is not trusted.
 CONSISTENCY_TOLERANCE = 1e-6
 
@@ -32,17 +37,27 @@ class DistanceError(RuntimeError):
     """coal gave no usable signed distance (non-finite input or result) for a shape pair."""
 
 
-def distance_request():
-    """The coal request used by every evaluation, so tests can reproduce values exactly."""
+def distance_request(gjk_tolerance: float = GJK_TOLERANCE, epa_tolerance: float = EPA_TOLERANCE):
+    """The coal request of every evaluation (the first rung of TOLERANCE_LADDER by default), so
+    tests can reproduce values exactly."""
     import coal
 
     request = coal.DistanceRequest()
     request.enable_signed_distance = True
-    request.gjk_tolerance = GJK_TOLERANCE
-    request.epa_tolerance = EPA_TOLERANCE
+    request.gjk_tolerance = gjk_tolerance
+    request.epa_tolerance = epa_tolerance
     # A reused solver must not warm-start from the previous call: results stay history-independent.
     request.gjk_initial_guess = coal.GJKInitialGuess.DefaultGuess
     return request
+
+
+def usable(result, d: float) -> bool:
+    """Whether coal's answer is one: w_b - w_a = d n with a unit n. This also rejects its "no
+    answer" (+-DBL_MAX distance, NaN witness points), as every comparison with NaN is false."""
+    normal = result.normal
+    gap = result.getNearestPoint2() - result.getNearestPoint1()
+    with np.errstate(over="ignore", invalid="ignore"):  # a no-answer's witness points overflow the dot products
+        return bool(abs(normal.dot(normal) - 1.0) < 1e-6 and abs(normal.dot(gap) - d) < CONSISTENCY_TOLERANCE)
 
 
 def distance_jacobian(
@@ -56,6 +71,25 @@ def distance_jacobian(
     return jac_a, jac_b
 
 
+def first_answer(compute, tf_a, tf_b, requests, result) -> tuple[float, int]:
+    """(d, index) from the first of `requests` that coal answers for one pair (a coal
+    ComputeDistance) at (tf_a, tf_b); `result` then holds its witness data. DistanceError says why
+    each failed."""
+    failures = []
+    for index, request in enumerate(requests):
+        result.clear()  # coal only keeps a result if it beats the stored minimum
+        try:
+            d = compute(tf_a, tf_b, request, result)
+        except Exception as exc:  # coal reports internal inconsistencies as C++ exceptions
+            failures.append(f"coal raised {exc}")
+            continue
+        if usable(result, d):
+            return d, index
+        failures.append(f"no answer (d={d:.3g})")
+    tolerances = ", ".join(f"GJK {r.gjk_tolerance:g} / EPA {r.epa_tolerance:g}" for r in requests)
+    raise DistanceError(f"{'; '.join(dict.fromkeys(failures))} at every tolerance ({tolerances})")
+
+
 class _CoalPair:
     """coal geometries, request and result for one pair, shared by the value and Jacobian callbacks."""
 
@@ -66,8 +100,9 @@ class _CoalPair:
         # ComputeDistance keeps raw pointers: the geometries must live as long as it does.
         self._geometries = (shape_a.to_coal(), shape_b.to_coal())
         self._compute = coal.ComputeDistance(*self._geometries)
-        self._request = distance_request()
+        self._requests = [distance_request(gjk, epa) for gjk, epa in TOLERANCE_LADDER]
         self._result = coal.DistanceResult()
+        self.retries = 0  # queries answered only at a looser rung of TOLERANCE_LADDER
         self._tf_a = coal.Transform3s()  # reused: setting is cheaper than constructing
         self._tf_b = coal.Transform3s()
 
@@ -81,20 +116,11 @@ class _CoalPair:
         self._tf_a.setRotation(pose_a[3:].reshape(3, 3, order="F"))
         self._tf_b.setTranslation(pose_b[:3])
         self._tf_b.setRotation(pose_b[3:].reshape(3, 3, order="F"))
-        self._result.clear()  # coal only keeps a result if it beats the stored minimum
         try:
-            d = self._compute(self._tf_a, self._tf_b, self._request, self._result)
-        except Exception as exc:  # coal reports internal inconsistencies as C++ exceptions
-            raise DistanceError(f"coal distance {self.label}: coal failed: {exc}") from exc
-        res = self._result
-        normal = res.normal
-        gap = res.getNearestPoint2() - res.getNearestPoint1()
-        # Also catches coal's "no answer" (+-DBL_MAX distance, NaN witness points); NaN fails every test.
-        if not (abs(normal.dot(normal) - 1.0) < 1e-6 and abs(normal.dot(gap) - d) < CONSISTENCY_TOLERANCE):
-            raise DistanceError(
-                f"coal distance {self.label}: unusable result d={d}, normal={normal}, "
-                f"witness points {res.getNearestPoint1()}, {res.getNearestPoint2()}"
-            )
+            d, rung = first_answer(self._compute, self._tf_a, self._tf_b, self._requests, self._result)
+        except DistanceError as error:
+            raise DistanceError(f"coal distance {self.label}: {error}") from None
+        self.retries += rung > 0
         return d
 
     def jacobian(self, pose_a: np.ndarray, pose_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -183,6 +209,11 @@ class CoalDistance(casadi.Callback):
         if res[0] is not None:  # None when the caller needs none of this call's outputs
             np.frombuffer(res[0], dtype=np.float64)[0] = d
         return 0
+
+    @property
+    def retries(self) -> int:
+        """Queries so far that coal answered only at a looser rung of TOLERANCE_LADDER."""
+        return self._pair.retries
 
     def has_jacobian(self) -> bool:
         return True

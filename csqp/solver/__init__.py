@@ -52,6 +52,8 @@ class Result:
     timings: dict[str, float] = field(default_factory=dict)
     duals: np.ndarray | None = None
     message: str = ""
+    eval_failures: int = 0  # failed node evaluations (rejected line-search trials, a failed linearisation)
+    distance_retries: int = 0  # coal queries answered only at a looser tolerance (generated solvers)
 
     @property
     def new_plan(self) -> bool:

@@ -182,12 +182,14 @@ class SQPSolver:
         status, iterations, qp_iterations, elastic, max_slack = Status.MAX_ITER, 0, 0, False, 0.0
         kkt = math.inf
         cost, gaps, g = math.nan, np.zeros(0), np.zeros(0)
+        self._eval_failures, self._last_failure, message = 0, "", ""
         while True:
             tic = time.perf_counter()
             try:
                 P_dm, q, A_dm, l, u, cost, gaps, g = self.transcription.subproblem(X, U, p)
-            except RuntimeError:  # a distance without an answer (coal): this iterate cannot be linearised
-                status = Status.EVAL_FAILED
+            except RuntimeError as error:  # a distance without an answer (coal): this iterate cannot be linearised
+                status, message = Status.EVAL_FAILED, _distance_failure(error)
+                self._eval_failures += 1
                 break
             P_values, A_values = np.array(P_dm.nonzeros()), np.array(A_dm.nonzeros())
             q, l, u, gaps, g = (np.array(v) for v in (q, l, u, gaps, g))
@@ -237,7 +239,7 @@ class SQPSolver:
             step = self._line_search(X, U, p, w, y, y_qp, accepted)
             timings["line_search"] += time.perf_counter() - tic
             if step is None:
-                status = Status.EVAL_FAILED
+                status, message = Status.EVAL_FAILED, self._last_failure
                 break
             X, U, y, (cost, gaps, g) = step
             if iterations >= max_iter or time.perf_counter() - start >= budget:
@@ -254,6 +256,7 @@ class SQPSolver:
         return Result(
             xs=X.T.copy(), us=U.T.copy(), status=status, iterations=iterations, qp_iterations=qp_iterations, kkt=kkt,
             cost=cost, max_violation=violation, elastic=elastic, max_slack=max_slack, timings=timings, duals=y.copy(),
+            message=message, eval_failures=self._eval_failures,
         )  # fmt: skip
 
     def _line_search(self, X, U, p, w, y, y_qp, accepted: _Filter):
@@ -267,7 +270,9 @@ class SQPSolver:
             U_trial = U + alpha * dU.T
             try:
                 cost, gaps, g = (np.array(v) for v in self.transcription.merit_terms(X_trial, U_trial, p))
-            except RuntimeError:  # as the C runtime: a failed evaluation is a rejected trial
+            except RuntimeError as error:  # as the C runtime: a failed evaluation is a rejected trial
+                self._eval_failures += 1
+                self._last_failure = _distance_failure(error)
                 if alpha <= self.options.min_step:
                     return None
                 alpha *= 0.5
@@ -278,3 +283,9 @@ class SQPSolver:
                 accepted.add(float(cost), infeasibility)
                 return X_trial, U_trial, (1 - alpha) * y + alpha * y_qp, (cost, gaps, g)
             alpha *= 0.5
+
+
+def _distance_failure(error: RuntimeError) -> str:
+    """The DistanceError line inside CasADi's wrapping of a failed callback (it names the pair)."""
+    lines = [line.strip() for line in str(error).splitlines() if "coal distance" in line]
+    return lines[-1][lines[-1].index("coal distance") :] if lines else str(error).splitlines()[-1] if str(error) else "evaluation failed"

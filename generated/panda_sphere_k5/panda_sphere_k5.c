@@ -52,6 +52,7 @@ static const csqp_model model = {
     {panda_sphere_k5_gravity, panda_sphere_k5_gravity_work},
     {panda_sphere_k5_run_qp_lanes, panda_sphere_k5_run_qp_lanes_width},
     {panda_sphere_k5_run_merit_lanes, panda_sphere_k5_run_merit_lanes_width},
+    NULL,
 };
 
 #define S(solver) ((csqp_sqp *)(solver))
@@ -159,6 +160,8 @@ int panda_sphere_k5_get_stats(const panda_sphere_k5_solver *solver, panda_sphere
     stats->kkt = s.kkt, stats->cost = s.cost, stats->max_violation = s.max_violation, stats->max_slack = s.max_slack;
     stats->t_total = s.t_total, stats->t_derivatives = s.t_derivatives;
     stats->t_qp = s.t_qp, stats->t_line_search = s.t_line_search, stats->t_prepare = s.t_prepare;
+    stats->eval_failures = s.eval_failures, stats->distance_retries = s.distance_retries;
+    stats->failed_node = s.failed_node, stats->failed_pair = s.failed_pair;
     return 0;
 }
 
@@ -173,7 +176,7 @@ int panda_sphere_k5_dimensions(int *dims)
 }
 
 int panda_sphere_k5_abi_version(void) { return PANDA_SPHERE_K5_ABI_VERSION; }
-const char *panda_sphere_k5_version(void) { return "csqp 0.1.0, ABI 1, scenario panda_sphere_avoidance_v1 (sha256 cafbdeb984457361), K 5, safety swept"; }
+const char *panda_sphere_k5_version(void) { return "csqp 0.1.0, ABI 2, scenario panda_sphere_avoidance_v1 (sha256 cafbdeb984457361), K 5, safety swept"; }
 
 int panda_sphere_k5_ee_position(const double *q, double *position)
 {

@@ -70,6 +70,13 @@ typedef struct {
     double kkt, cost, max_violation, max_slack;
     double t_total, t_derivatives, t_qp, t_line_search; /* seconds */
     double t_prepare; /* the _prepare call this solve used (not part of t_total), else 0 */
+    /* failed generated-function calls (a coal query without an answer at any tolerance): each
+     * line-search trial whose evaluation failed was rejected; a failed linearisation ends the
+     * solve with EVAL_FAILED at the last accepted iterate */
+    int eval_failures;
+    int distance_retries; /* coal queries answered only after a retry at a looser tolerance */
+    int failed_node;      /* node of the last failure (the first of its lane batch), -1: none */
+    int failed_pair;      /* coal pair of the last failure (index in coal_shapes.h), -1: none */
 } panda_sphere_k5_stats;
 
 typedef struct {
@@ -141,7 +148,7 @@ PANDA_SPHERE_K5_API int panda_sphere_k5_dimensions(int *dims);
 /* PANDA_SPHERE_K5_ABI_VERSION: changes whenever a function's signature or a struct's layout changes;
  * bindings compare it before calling anything else. panda_sphere_k5_version: generator version, ABI,
  * scenario (name and file hash), pairs and safety form, as one line for logs. */
-#define PANDA_SPHERE_K5_ABI_VERSION 1
+#define PANDA_SPHERE_K5_ABI_VERSION 2
 PANDA_SPHERE_K5_API int panda_sphere_k5_abi_version(void);
 PANDA_SPHERE_K5_API const char *panda_sphere_k5_version(void);
 /* End-effector position of configuration q (NQ), for diagnostics; ERR_NONFINITE for a NaN / inf joint. */

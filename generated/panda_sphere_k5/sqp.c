@@ -103,6 +103,14 @@ static int call(csqp_sqp *s, const csqp_fn *f)
     return f->eval(s->arg, s->res, s->iw, s->wk, 0) ? CSQP_ERR_EVAL : 0;
 }
 
+/* Counts a failed node-function call at `node` in the solve's stats (a coal query without an
+ * answer: the caller rejects the trial point or stops at the iterate). */
+static void eval_failed(csqp_sqp *s, int node)
+{
+    ++s->stats.eval_failures;
+    s->stats.failed_node = node;
+}
+
 /* Offsets of the blocks of the duals vector: pi | lam | nu_u | nu_x. */
 static int off_lam(const csqp_model *m) { return m->N * m->nx; }
 static int off_nu_u(const csqp_model *m) { return off_lam(m) + m->N * m->ng; }
@@ -476,8 +484,10 @@ static double eval_running(csqp_sqp *s, int first, int last, double *cost0)
                               s->lane_cost + l);
             else
                 padding_lane(s, l, LANE_OUT);
-        if (m->run_qp_lanes.eval(s->lane_arg, s->lane_res))
+        if (m->run_qp_lanes.eval(s->lane_arg, s->lane_res)) {
+            eval_failed(s, t);
             return NAN;
+        }
         for (l = 0; l < L && t + l < last; ++l) {
             dynamics_gap(s, t + l, s->lane_f + l * nx);
             if (t + l)
@@ -498,7 +508,11 @@ static double eval_terminal(csqp_sqp *s)
     s->arg[0] = s->X + N * nx, s->arg[1] = s->p + N * m->np;
     s->res[0] = s->Q + N * nx * nx, s->res[1] = s->q + N * nx;
     s->res[2] = s->g + (N - 1) * ng, s->res[3] = s->C + (N - 1) * ng * nx, s->res[4] = &node_cost;
-    return call(s, &m->term_qp) ? NAN : node_cost;
+    if (call(s, &m->term_qp)) {
+        eval_failed(s, N);
+        return NAN;
+    }
+    return node_cost;
 }
 
 /* Every node's QP blocks at the current iterate (nodes 1..N reused when prepared), the
@@ -512,8 +526,8 @@ static double eval_qp(csqp_sqp *s)
     /* nodes 1..N do not depend on x0: prepared ahead, or evaluated with node 0 in one sweep */
     if (s->prepared)
         after = eval_running(s, 0, 1, &cost0) + s->prepared_cost;
-    else
-        after = eval_running(s, 0, N, &cost0) + eval_terminal(s);
+    else if (isfinite(after = eval_running(s, 0, N, &cost0))) /* a failed node ends the sweep */
+        after += eval_terminal(s);
     s->prepared = 0; /* the iterate moves on from here */
     for (i = 0; i < N * ng; ++i)
         s->lg[i] = -s->g[i];
@@ -547,7 +561,8 @@ int csqp_sqp_prepare(csqp_sqp *s)
     }
     start = now();
     s->prepared = 0;
-    cost = eval_running(s, 1, s->m->N, &node0_cost) + eval_terminal(s);
+    if (isfinite(cost = eval_running(s, 1, s->m->N, &node0_cost)))
+        cost += eval_terminal(s);
     if (!isfinite(cost))
         return CSQP_ERR_EVAL;
     s->prepared = 1, s->prepared_cost = cost;
@@ -605,8 +620,10 @@ static int eval_merit(csqp_sqp *s, double *cost, violation *v)
             res[0] = s->lane_f + l * nx, res[1] = s->lane_cost + l;
             res[2] = k ? s->gt + (k - 1) * ng : s->scratch; /* node 0's rows are not constraints */
         }
-        if (m->run_merit_lanes.eval(s->lane_arg, s->lane_res))
+        if (m->run_merit_lanes.eval(s->lane_arg, s->lane_res)) {
+            eval_failed(s, t);
             return CSQP_ERR_EVAL;
+        }
         for (l = 0; l < L && t + l < N; ++l) {
             const int k = t + l;
             *cost += s->lane_cost[l];
@@ -620,8 +637,10 @@ static int eval_merit(csqp_sqp *s, double *cost, violation *v)
     g = s->gt + (N - 1) * ng;
     s->arg[0] = s->Xt + N * nx, s->arg[1] = s->p + N * m->np;
     s->res[0] = &node_cost, s->res[1] = g;
-    if (call(s, &m->term_merit))
+    if (call(s, &m->term_merit)) {
+        eval_failed(s, N);
         return CSQP_ERR_EVAL;
+    }
     *cost += node_cost;
     for (i = 0; i < ng; ++i)
         add_g(v, g[i]);
@@ -803,6 +822,7 @@ int csqp_sqp_solve(csqp_sqp *s, int max_iter, double budget)
     violation v = {NAN, NAN}; /* known after the first linearisation */
     int status, elastic = 0, iterations = 0, qp_iterations = 0, ret, err, i;
     double kkt_value = INFINITY, max_slack = 0;
+    int retries0 = 0, failures0 = 0; /* the coal external's counts before this solve */
     csqp_sqp_stats *st;
     if (!s)
         return CSQP_ERR_NULL;
@@ -820,6 +840,9 @@ int csqp_sqp_solve(csqp_sqp *s, int max_iter, double budget)
     s->n_filter = 0;
     memset(st, 0, sizeof *st);
     st->t_prepare = s->prepared ? s->t_prepare : 0;
+    st->failed_node = st->failed_pair = -1;
+    if (m->distance_counters)
+        m->distance_counters(&retries0, &failures0, NULL);
     for (;;) {
         tic = now();
         cost = eval_qp(s);
@@ -900,6 +923,12 @@ int csqp_sqp_solve(csqp_sqp *s, int max_iter, double budget)
         status = CSQP_INFEASIBLE;
     st->iterations = iterations, st->qp_iterations = qp_iterations, st->elastic = elastic;
     st->kkt = kkt_value, st->cost = cost, st->max_violation = v.inf, st->max_slack = max_slack;
+    if (m->distance_counters) {
+        int retries, failures, last_pair;
+        m->distance_counters(&retries, &failures, &last_pair);
+        st->distance_retries = retries - retries0;
+        st->failed_pair = failures > failures0 ? last_pair : -1;
+    }
     st->t_total = now() - start;
     s->status = status;
     return status;
