@@ -65,3 +65,34 @@ def test_the_controller_falls_back_when_an_evaluation_fails(scenario, robot):
     tau, record = controller.step(0.01, x0, ocp.obstacle_poses_at(0.01))
     assert record.status == "eval_failed" and record.fallback == "previous_plan"
     assert np.isfinite(tau).all() and not Status.EVAL_FAILED.usable
+
+
+class _FailsOnce:
+    """The native solver, except that its third solve reports an unrecoverable coal query."""
+
+    def __init__(self, inner) -> None:
+        self.inner, self.calls = inner, 0
+
+    def solve(self, x0, params, warm_start=None, max_iter=None, time_budget=None) -> Result:
+        self.calls += 1
+        result = self.inner.solve(x0, params, warm_start, max_iter, time_budget)
+        if self.calls == 3:
+            return Result(xs=result.xs, us=result.us, status=Status.EVAL_FAILED, iterations=0, qp_iterations=0, kkt=np.nan,
+                          cost=np.nan, max_violation=np.nan, message="coal found no distance for pair 'p' at any tolerance at node 4",
+                          eval_failures=1, distance_retries=2)  # fmt: skip
+        return result
+
+
+def test_an_unrecoverable_evaluation_is_counted_and_printed_as_one_line(tmp_path, capsys):
+    from csqp.cli import _print_summary
+    from csqp.closed_loop import SimulationRequest, make_solver, run
+
+    request = SimulationRequest("panda_sphere", duration=0.1, K=1, out=tmp_path, animation=False)
+    loop = run(request, progress=lambda *a, **k: None,
+               solver_factory=lambda ocp, scenario, robot: _FailsOnce(make_solver(ocp, "native", 1e-6)))  # fmt: skip
+    configuration = loop.summary["configuration"]
+    assert configuration["evaluation_failures"] == {"coal found no distance for pair 'p' at any tolerance at node 4": 1}
+    assert configuration["distance_retries"] == 2 and configuration["fallbacks"]["previous_plan"] == 1
+    _print_summary(loop.summary, tmp_path)
+    lines = [line for line in capsys.readouterr().out.splitlines() if "evaluation failed" in line]
+    assert lines == ["  evaluation failed in 1 solve(s), which fell back: coal found no distance for pair 'p' at any tolerance at node 4"]
