@@ -33,7 +33,7 @@ from csqp.harness import run_closed_loop
 from csqp.mpc import MpcController
 from csqp.ocp import OCP, OcpOptions, Params
 from csqp.robot import Robot, load_robot
-from csqp.scenario import DEFAULT_SCENARIO, Scenario, load
+from csqp.scenario import BENCHMARK_SCENARIO, Scenario, load
 from csqp.solver import Result, Solver, WarmStart
 
 REFERENCE = "mim-csqp"  # the ratio column divides by this method's time
@@ -123,7 +123,7 @@ METHODS = {
 
 @dataclass(frozen=True)
 class BenchConfig:
-    scenario: str = DEFAULT_SCENARIO
+    scenario: str = BENCHMARK_SCENARIO
     variants: tuple[str, ...] = ("static",)
     pairs: tuple[int, ...] = (1, 5, 12, 20, 40)
     methods: tuple[str, ...] = tuple(METHODS)

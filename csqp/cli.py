@@ -11,7 +11,7 @@ from csqp.campaign.methods import DEFAULT_METHODS
 from csqp.cbuild import CompileError, CompilerNotFoundError
 from csqp.constraints import DEFAULT_SAFETY, SAFETY_FORMS
 from csqp.prediction import DEFAULT_LOOKAHEAD, PREDICTORS
-from csqp.scenario import DEFAULT_SCENARIO, ScenarioError
+from csqp.scenario import BENCHMARK_SCENARIO, DEFAULT_SCENARIO, ScenarioError
 
 
 def _validate(args: argparse.Namespace) -> int:
@@ -318,7 +318,7 @@ def build_parser() -> argparse.ArgumentParser:
     generate.set_defaults(run=_generate)
 
     bench = commands.add_parser("bench", help="all solvers side by side in the same closed loop (JSON, table, plot)")
-    bench.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO)
+    bench.add_argument("scenario", nargs="?", default=BENCHMARK_SCENARIO)
     for flag, default, text in (("--variants", "static", "comma-separated variants"), ("--pairs", "1,5,12,20,40", "K values"),
                                 ("--methods", "all", "comma-separated, see csqp.bench.METHODS"), ("--out", "out/bench", "")):
         bench.add_argument(flag, default=default, help=text)  # fmt: skip

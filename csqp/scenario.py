@@ -20,8 +20,13 @@ from csqp.robot_capsules import RobotCapsule, fitted_capsules
 from csqp.robot_source import CATALOG, RobotSourceError, catalog_files
 from csqp.shapes import Box, Capsule, ConvexMesh, Cylinder, Ellipsoid, Shape, Sphere, matrix_to_rpy
 
-BUNDLED = {name: f"{name}.json" for name in ("panda_sphere", "colmpc_scene1", "colmpc_scene2", "colmpc_scene3", "ur5_shelf", "xarm7_table")}
-DEFAULT_SCENARIO = "panda_sphere"
+BUNDLED = {name: f"{name}.json" for name in ("panda_sphere", "panda_sphere_fitted", "colmpc_scene1", "colmpc_scene2", "colmpc_scene3",
+                                             "ur5_shelf", "xarm7_table")}  # fmt: skip
+# What demo, simulate, solve and generate run without a scenario: the shared benchmark scenario
+# with capsules that contain the URDF's collision meshes. Benchmarks and the tests use the shared
+# scenario itself (BENCHMARK_SCENARIO, a byte-identical copy of ../shared/scenarios/panda_sphere.json).
+DEFAULT_SCENARIO = "panda_sphere_fitted"
+BENCHMARK_SCENARIO = "panda_sphere"
 
 
 class ScenarioError(ValueError):

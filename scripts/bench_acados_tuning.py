@@ -22,7 +22,7 @@ from csqp import bench
 from csqp.baselines.acados_ocp import AcadosSettings, AcadosSolver
 from csqp.ocp import OCP, OcpOptions
 from csqp.robot import load_robot
-from csqp.scenario import DEFAULT_SCENARIO, load
+from csqp.scenario import BENCHMARK_SCENARIO, load
 
 CONFIGURATIONS = {
     f"{mode.lower()}_warm{warm}": AcadosSettings(hpipm_mode=mode, qp_warm_start=warm)
@@ -33,7 +33,7 @@ CONFIGURATIONS = {
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--scenario", default=DEFAULT_SCENARIO)
+    parser.add_argument("--scenario", default=BENCHMARK_SCENARIO)
     parser.add_argument("--variant", default="static")
     parser.add_argument("--pairs", type=int, default=5)
     parser.add_argument("--duration", type=float, default=4.0, help="simulated s per run")

@@ -43,7 +43,7 @@ from csqp.geometry.coal_callback import distance_request  # noqa: E402
 from csqp.geometry.pairs import POSE_SIZE, capsule_pose_expr, collision_pairs, obstacle_pose_expr, pair_distances  # noqa: E402
 from csqp.motion import pose_vector  # noqa: E402
 from csqp.robot import load_robot  # noqa: E402
-from csqp.scenario import load  # noqa: E402
+from csqp.scenario import BENCHMARK_SCENARIO, load  # noqa: E402
 from csqp.shapes import rpy_to_matrix  # noqa: E402
 from csqp.symbolic import SymbolicRobot  # noqa: E402
 
@@ -210,7 +210,7 @@ def main() -> int:
     parser.add_argument("--work-dir", type=Path, default=None, help="keep the generated C and binaries here")
     args = parser.parse_args()
 
-    scenario = load()
+    scenario = load(BENCHMARK_SCENARIO)
     robot = load_robot(scenario)
     symbolic = SymbolicRobot(robot)
     n_obstacles = len(scenario.obstacles)

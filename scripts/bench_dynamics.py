@@ -84,7 +84,7 @@ def main() -> None:
     parser.add_argument("--optimization", default="-O2", help="compiler flags, e.g. '-O3 -march=native'")
     args = parser.parse_args()
 
-    scenario = scenario_module.load()
+    scenario = scenario_module.load(scenario_module.BENCHMARK_SCENARIO)
     robot = robot_module.load_robot(scenario)
     sym = SymbolicRobot(robot)
     q, v, tau = sym.q, sym.v, sym.tau

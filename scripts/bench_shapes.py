@@ -38,7 +38,7 @@ from csqp.harness import run_closed_loop  # noqa: E402
 from csqp.mpc import MpcController  # noqa: E402
 from csqp.ocp import OCP, OcpOptions  # noqa: E402
 from csqp.robot import load_robot  # noqa: E402
-from csqp.scenario import DEFAULT_SCENARIO, load, resolve  # noqa: E402
+from csqp.scenario import BENCHMARK_SCENARIO, load, resolve  # noqa: E402
 
 
 def enclosing_sphere(obstacle: dict) -> dict:
@@ -111,7 +111,7 @@ def stats(values) -> dict:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO)
+    parser.add_argument("scenario", nargs="?", default=BENCHMARK_SCENARIO)
     parser.add_argument("--variant", default="static")
     parser.add_argument("--pairs", type=int, default=5)
     parser.add_argument("--safety", default=DEFAULT_SAFETY)

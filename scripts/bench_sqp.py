@@ -30,7 +30,7 @@ def main() -> None:
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
 
-    scenario = scenario_module.load()
+    scenario = scenario_module.load(scenario_module.BENCHMARK_SCENARIO)
     robot = robot_module.load_robot(scenario)
     spec = scenario.open_loop
     x0 = np.concatenate([scenario.goal(spec.start_goal).q_ik, np.zeros(robot.nq)])

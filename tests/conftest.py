@@ -11,7 +11,8 @@ from csqp import scenario as scenario_module
 
 @pytest.fixture(scope="session")
 def scenario():
-    return scenario_module.load()
+    """The shared benchmark scenario (hand-made capsules): every reference figure is on it."""
+    return scenario_module.load(scenario_module.BENCHMARK_SCENARIO)
 
 
 @pytest.fixture(scope="session")

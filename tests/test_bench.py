@@ -65,9 +65,9 @@ anchors = pytest.mark.skipif(bool(missing_anchor_packages()), reason="anchors on
 @pytest.fixture(scope="module")
 def panda():
     from csqp.robot import load_robot
-    from csqp.scenario import DEFAULT_SCENARIO, load
+    from csqp.scenario import BENCHMARK_SCENARIO, load
 
-    scenario = load(DEFAULT_SCENARIO)
+    scenario = load(BENCHMARK_SCENARIO)
     return scenario, load_robot(scenario)
 
 

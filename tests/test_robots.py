@@ -79,14 +79,13 @@ def _exact_points(geometry) -> np.ndarray:
     return geometry_points(geometry)  # vertices and box corners are exact
 
 
-def test_fitted_capsules_contain_every_collision_vertex(arm):
+def _assert_capsules_contain_every_collision_vertex(robot) -> None:
     """Checked in the world at random configurations through Pinocchio's own geometry placements
     (not the fitter's frame arithmetic): every vertex of every moving link's collision geometry
-    lies within its capsule."""
-    robot, fits = arm
+    lies within the robot's capsule on that link."""
     model, collision = robot.model, robot.collision
     data, geometry_data = model.createData(), collision.createData()
-    capsule_of = {fit.capsule.frame: index for index, fit in enumerate(fits)}
+    capsule_of = {capsule.spec.frame: index for index, capsule in enumerate(robot.capsules)}
     covered = 0
     for q in _states(robot, np.random.default_rng(5))[0][:5]:
         pin.forwardKinematics(model, data, q)
@@ -104,6 +103,20 @@ def test_fitted_capsules_contain_every_collision_vertex(arm):
             assert gap.max() <= 1e-9, (go.name, gap.max())
             covered += len(world)
     assert covered > 0
+
+
+def test_fitted_capsules_contain_every_collision_vertex(arm):
+    _assert_capsules_contain_every_collision_vertex(arm[0])
+
+
+def test_the_default_scenarios_panda_capsules_contain_every_collision_vertex():
+    """The bundled default (panda_sphere_fitted, written by scripts/make_panda_fitted.py) is as
+    conservative as the fitter, with the file's rounded numbers."""
+    from csqp.robot import load_robot
+    from csqp.scenario import DEFAULT_SCENARIO, load
+
+    assert DEFAULT_SCENARIO == "panda_sphere_fitted"
+    _assert_capsules_contain_every_collision_vertex(load_robot(load(DEFAULT_SCENARIO)))
 
 
 def test_fit_recovers_a_sampled_capsule_and_is_deterministic():

@@ -177,3 +177,15 @@ def test_a_zero_push_is_an_explicit_no_push(tmp_path, raw):
     for _ in range(4300):  # through the window's start at 4.15 s
         assert not sim.external_wrench_active()
         sim.step(np.zeros(7))
+
+
+def test_the_default_scenario_is_the_shared_one_with_fitted_capsules():
+    """panda_sphere_fitted (scripts/make_panda_fitted.py) differs from the shared benchmark
+    scenario only in its capsules, pair rule and words: the two cannot drift apart."""
+    shared = json.loads(scenario_module.resolve(scenario_module.BENCHMARK_SCENARIO).read_text())
+    default = json.loads(scenario_module.resolve(scenario_module.DEFAULT_SCENARIO).read_text())
+    own = {"name", "description", "robot_capsules", "robot_capsules_note", "collision_pairs"}
+    assert {k: v for k, v in default.items() if k not in own} == {k: v for k, v in shared.items() if k not in own}
+    assert [c["frame"] for c in default["robot_capsules"]][:5] == ["panda_link7", "panda_hand", "panda_leftfinger", "panda_rightfinger",
+                                                                   "panda_link6"]  # fmt: skip
+    assert scenario_module.load().collision_pairs(5) == [(c, 0) for c in range(5)]
