@@ -160,3 +160,50 @@ def test_host_flags_fall_back_to_portable_ones(monkeypatch):
 
     monkeypatch.setattr(build.subprocess, "run", lambda *args, **kwargs: Refused())
     assert build.host_cflags.__wrapped__() == build.PORTABLE_CFLAGS
+
+
+def test_two_generated_solvers_link_into_one_program_and_solve(tmp_path):
+    """Each solver's runtime carries its prefix (csqp_prefix.h): two solvers of different K link
+    statically into one C program, no symbol clashes or is shared, and each solves its own OCP."""
+    from codegen.generate import generate
+
+    names = {"one": 1, "two": 2}
+    for name, K in names.items():
+        generate("panda_sphere", K, tmp_path / name, name=name)
+        run(["make", "-j2", f"lib{name}.a"], tmp_path / name)
+        symbols = run(["nm", "-g", "--defined-only", f"lib{name}.a"], tmp_path / name).stdout.split()
+        assert [s for s in symbols if s.startswith("csqp_")] == []
+    calls = "".join(
+        f"    {{ {n}_solver *s = {n}_create(); {n}_stats st; int dims[6]; {n}_dimensions(dims);\n"
+        f"      {n}_set_x0(s, x0); int status = {n}_solve(s, 20, 1e9); {n}_get_stats(s, &st);\n"
+        f'      printf("{n} ng %d status %d kkt %.3g\\n", dims[3], status, st.kkt); {n}_free(s); }}\n'
+        for n in names
+    )
+    (tmp_path / "main.c").write_text(
+        '#include <stdio.h>\n#include "one.h"\n#include "two.h"\n'
+        "int main(void) {\n    const double x0[14] = {0.0, -0.6, 0.0, -2.2, 0.0, 1.6, 0.785};\n" + calls + "    return 0;\n}\n"
+    )
+    run(["gcc", "-std=c99", "-O1", "-I", "one", "-I", "two", "main.c", "one/libone.a", "two/libtwo.a", "-lm", "-o", "both"], tmp_path)
+    lines = run(["./both"], tmp_path).stdout.splitlines()
+    ng = [int(line.split()[2]) for line in lines]
+    assert ng[1] == 2 * ng[0] > 0  # each program sees its own model table
+    assert all(line.split()[4] in ("0", "1") for line in lines), lines  # converged or max_iter
+
+
+def test_a_clock_hook_replaces_the_posix_clock(built, tmp_path):
+    """-DCSQP_CLOCK_HOOK=f: budgets and timings read the embedding program's clock (here one that
+    advances 1 s per reading), not clock_gettime."""
+    source = tmp_path / "hook.c"
+    source.write_text(
+        f'#include <stdio.h>\n#include "{NAME}.h"\nstatic int readings;\n'
+        "double fake_clock(void) { return (double)readings++; }\n"
+        f"int main(void) {{\n    {NAME}_solver *s = {NAME}_create(); {NAME}_stats st;\n"
+        "    const double x0[14] = {0.0, -0.6, 0.0, -2.2, 0.0, 1.6, 0.785};\n"
+        f"    {NAME}_set_x0(s, x0); int status = {NAME}_solve(s, 10, 2.5); {NAME}_get_stats(s, &st);\n"
+        '    printf("%d %d %g %d\\n", status, st.iterations, st.t_total, readings);\n'
+        f"    {NAME}_free(s); return 0;\n}}\n"
+    )
+    program = link(built, "clock_hook", [str(source)], ["-O1", "-DCSQP_CLOCK_HOOK=fake_clock"])
+    status, iterations, total, readings = run([str(program)], built).stdout.split()
+    assert int(status) == 2 and int(iterations) <= 1  # TIME_BUDGET after at most one step: 1 "s" per reading
+    assert float(total) == int(float(total)) >= 3 and int(readings) >= 4

@@ -6,6 +6,8 @@
 #ifndef CSQP_DENSE_H
 #define CSQP_DENSE_H
 
+#include "csqp_prefix.h"
+
 #define CSQP_PAD4(n) (((n) + 3) & ~3)
 
 /* y += alpha A x, A is m x n. */

@@ -1,7 +1,12 @@
 /* The SQP loop of csqp/solver/sqp.py in C99; see sqp.h. Same iteration, same
  * KKT test and filter; the QP is solved by the stage-wise interior point of
  * ocp_qp.h instead of OSQP, so iterates agree to the QP accuracy. */
+/* The clock of budgets and timings (monotonic, seconds): a function of the embedding program
+ * named by CSQP_CLOCK_HOOK (`double hook(void)`: an RTOS tick, a simulator's time), else
+ * QueryPerformanceCounter on Windows, else POSIX clock_gettime(CLOCK_MONOTONIC). */
+#if !defined(CSQP_CLOCK_HOOK) && !defined(_WIN32)
 #define _POSIX_C_SOURCE 199309L /* clock_gettime under -std=c99 */
+#endif
 
 #include "sqp.h"
 
@@ -11,7 +16,13 @@
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
+#if defined(CSQP_CLOCK_HOOK)
+double CSQP_CLOCK_HOOK(void);
+#elif defined(_WIN32)
+#include <windows.h>
+#else
 #include <time.h>
+#endif
 
 #define LANE_IN 3        /* run_qp and run_merit: (x, u, p) */
 #define LANE_OUT 11       /* run_qp: f, A, B, Q, S, R, q, r, g, C, cost */
@@ -67,9 +78,18 @@ struct csqp_sqp {
 
 static double now(void)
 {
+#if defined(CSQP_CLOCK_HOOK)
+    return CSQP_CLOCK_HOOK();
+#elif defined(_WIN32)
+    LARGE_INTEGER frequency, count;
+    QueryPerformanceFrequency(&frequency);
+    QueryPerformanceCounter(&count);
+    return (double)count.QuadPart / (double)frequency.QuadPart;
+#else
     struct timespec ts;
     clock_gettime(CLOCK_MONOTONIC, &ts);
     return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+#endif
 }
 
 static int finite_vec(const double *v, int n)

@@ -10,6 +10,8 @@
 #ifndef CSQP_SQP_H
 #define CSQP_SQP_H
 
+#include "csqp_prefix.h"
+
 /* Signatures of CasADi-generated functions (casadi_int = int, casadi_real = double). */
 typedef int (*csqp_eval_fn)(const double **arg, double **res, int *iw, double *w, int mem);
 typedef int (*csqp_work_fn)(int *sz_arg, int *sz_res, int *sz_iw, int *sz_w);

@@ -35,6 +35,8 @@
 #ifndef CSQP_OCP_QP_H
 #define CSQP_OCP_QP_H
 
+#include "csqp_prefix.h"
+
 #include <stddef.h>
 
 #define CSQP_QP_INF 1e20
