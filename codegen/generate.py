@@ -272,6 +272,7 @@ def generate_ocp(ocp: OCP, out_dir: Path | str, name: str, progress: Progress | 
         "START_GOAL": start_goal.name, "TARGET_GOAL": scenario.open_loop.target_goal,
         "MAX_ITER": str(scenario.open_loop.max_iters), "BOUNDS": bounds, "GENERATED_SOURCES": " ".join(generated_sources),
         "FUNCTION_INCLUDES": "".join(f'#include "{header}.h"\n' for header in headers),
+        "NODE_ROWS": ", ".join(["0"] + [str(ocp.ng)] * ocp.N),
         "COAL_RETRIES": ", then ".join(f"GJK {gjk:.0e} / EPA {epa:.0e}".replace("e-0", "e-") for gjk, epa in TOLERANCE_LADDER[1:]),
         **bound_entries,
     }  # fmt: skip

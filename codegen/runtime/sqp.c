@@ -30,6 +30,7 @@ double CSQP_CLOCK_HOOK(void);
 
 struct csqp_sqp {
     const csqp_model *m;
+    void *owned; /* the block csqp_sqp_create allocated (this struct lives in it), NULL with create_in */
     csqp_sqp_options opt;
     int have_x0, have_guess, status, n_duals;
     csqp_sqp_stats stats;
@@ -49,7 +50,6 @@ struct csqp_sqp {
     double *g;               /* N x ng: g at nodes 1..N */
     double *gt;              /* N x ng: g at the line-search trial point */
     double *scratch;         /* node 0's g / C (not constraints), the KKT gradients, or K */
-    int *ng;                 /* N+1 */
     csqp_qp_dims dims, dims_elastic;
     csqp_qp_ws *qp, *qp_elastic;
     int last_qp; /* -1 before any QP, else whether the last QP was the elastic one */
@@ -110,14 +110,6 @@ static double norm_inf(const double *v, int n)
     return r;
 }
 
-static double *dalloc(size_t n, int *fail)
-{
-    double *v = calloc(n ? n : 1, sizeof(double));
-    if (!v)
-        *fail = 1;
-    return v;
-}
-
 static int call(csqp_sqp *s, const csqp_fn *f)
 {
     return f->eval(s->arg, s->res, s->iw, s->wk, 0) ? CSQP_ERR_EVAL : 0;
@@ -138,27 +130,46 @@ static int off_nu_x(const csqp_model *m) { return off_nu_u(m) + (m->u_lb ? m->N 
 
 /* ------------------------------------------------------------------ create / free */
 
-csqp_sqp *csqp_sqp_create(const csqp_model *m)
-{
-    csqp_sqp *s;
-    const csqp_fn *fns[3];
-    int sz_arg = 0, sz_res = 0, sz_iw = 0, sz_w = 0, i, t, fail = 0;
-    int N, nx, nu, ng, ngt, flags = 0;
-    size_t node_scratch;
-    if (!m || m->N < 1 || m->nx < 1 || m->nu < 1 || m->ng < 0)
-        return NULL;
-    s = calloc(1, sizeof *s);
-    if (!s)
-        return NULL;
-    s->m = m;
-    N = m->N, nx = m->nx, nu = m->nu, ng = m->ng, ngt = N * ng;
-    s->opt.tolerance = 1e-6;
-    s->opt.elastic_weight = 1e4;
-    s->opt.filter_margin = 1e-5;
-    s->opt.min_step = 1.0 / 1024.0;
-    s->status = CSQP_MAX_ITER;
-    s->n_duals = off_nu_x(m) + (m->x_lb ? N * nx : 0);
+/* One block of memory holds the solver: the struct, every array and both QP workspaces, carved
+ * in this order by layout() (or only measured, s == NULL), so that create_in can run on memory
+ * the caller owns and memsize can say how much without allocating. */
+#define CSQP_ALIGN 64 /* bytes: a cache line, and any SIMD width */
 
+static size_t aligned(size_t n) { return (n + CSQP_ALIGN - 1) & ~(size_t)(CSQP_ALIGN - 1); }
+
+/* The next `count` elements of `size` bytes at *off (at least one element: no zero-size parts). */
+static void *take(char *mem, size_t *off, size_t count, size_t size)
+{
+    void *p = mem ? mem + *off : NULL;
+    *off += aligned((count ? count : 1) * size);
+    return p;
+}
+
+static int model_valid(const csqp_model *m)
+{
+    int t, lq, lm;
+    if (!m || m->N < 1 || m->nx < 1 || m->nu < 1 || m->ng < 0 || !m->node_rows || m->node_rows[0] != 0)
+        return 0;
+    for (t = 1; t <= m->N; ++t)
+        if (m->node_rows[t] != m->ng)
+            return 0;
+    lq = m->run_qp_lanes.width(), lm = m->run_merit_lanes.width();
+    return lq >= 1 && lq <= CSQP_MAX_LANES && lm >= 1 && lm <= CSQP_MAX_LANES;
+}
+
+static size_t layout(const csqp_model *m, csqp_sqp *s, char *mem)
+{
+    const int N = m->N, nx = m->nx, nu = m->nu, ng = m->ng, ngt = N * ng;
+    const csqp_fn *fns[3];
+    int sz_arg = 0, sz_res = 0, sz_iw = 0, sz_w = 0, i, n_duals;
+    size_t off = aligned(sizeof(csqp_sqp)), node_scratch, qp_size, elastic_size = 0;
+    csqp_qp_dims dims, dims_elastic;
+#define TAKE(field, count, type)                                                      \
+    do {                                                                              \
+        void *p_ = take(mem, &off, (size_t)(count), sizeof(type));                    \
+        if (s)                                                                        \
+            s->field = p_;                                                            \
+    } while (0)
     /* CasADi work memory of the scalar calls (the lane functions carry their own) */
     fns[0] = &m->term_qp, fns[1] = &m->term_merit, fns[2] = &m->gravity;
     for (i = 0; i < 3; ++i) {
@@ -167,103 +178,128 @@ csqp_sqp *csqp_sqp_create(const csqp_model *m)
         sz_arg = a > sz_arg ? a : sz_arg, sz_res = r > sz_res ? r : sz_res;
         sz_iw = iw > sz_iw ? iw : sz_iw, sz_w = w > sz_w ? w : sz_w;
     }
-    s->arg = calloc((size_t)sz_arg + 1, sizeof(double *));
-    s->res = calloc((size_t)sz_res + 1, sizeof(double *));
-    s->iw = calloc((size_t)sz_iw + 1, sizeof(int));
-    s->wk = dalloc((size_t)sz_w, &fail);
-    s->ng = calloc((size_t)N + 1, sizeof(int));
-    fail |= !s->arg || !s->res || !s->iw || !s->ng;
-    s->lanes_qp = m->run_qp_lanes.width(), s->lanes_merit = m->run_merit_lanes.width();
-    if (s->lanes_qp < 1 || s->lanes_qp > CSQP_MAX_LANES || s->lanes_merit < 1 || s->lanes_merit > CSQP_MAX_LANES)
-        fail = 1;
-    s->lane_f = dalloc((size_t)CSQP_MAX_LANES * nx, &fail);
-    s->sink = dalloc((size_t)nx * (size_t)(nx > ng ? nx : ng), &fail); /* the largest output, A or C (nu <= nx) */
-
-    s->p = dalloc((size_t)(N + 1) * m->np, &fail);
-    s->x0 = dalloc(nx, &fail);
-    s->X = dalloc((size_t)(N + 1) * nx, &fail);
-    s->U = dalloc((size_t)N * nu, &fail);
-    s->Xt = dalloc((size_t)(N + 1) * nx, &fail);
-    s->Ut = dalloc((size_t)N * nu, &fail);
-    s->duals = dalloc(s->n_duals, &fail);
-    s->duals_qp = dalloc(s->n_duals, &fail);
-    s->A = dalloc((size_t)N * nx * nx, &fail);
-    s->B = dalloc((size_t)N * nx * nu, &fail);
-    s->b = dalloc((size_t)N * nx, &fail);
-    s->Q = dalloc((size_t)(N + 1) * nx * nx, &fail);
-    s->S = dalloc((size_t)N * nu * nx, &fail);
-    s->R = dalloc((size_t)N * nu * nu, &fail);
-    s->q = dalloc((size_t)(N + 1) * nx, &fail);
-    s->r = dalloc((size_t)N * nu, &fail);
-    s->C = dalloc((size_t)ngt * nx, &fail);
-    s->lg = dalloc(ngt, &fail);
-    s->w = dalloc(ngt, &fail);
-    s->g = dalloc(ngt, &fail);
-    s->gt = dalloc(ngt, &fail);
-    node_scratch = (size_t)ng + (size_t)ng * nx + nu + nx; /* room for node 0's g and C, and the KKT's */
-    s->scratch = dalloc(node_scratch > (size_t)nu * nx ? node_scratch : (size_t)nu * nx, &fail); /* or K */
-    s->filter_cost = dalloc(CSQP_MAX_ITER_CAP + 2, &fail);
-    s->filter_h = dalloc(CSQP_MAX_ITER_CAP + 2, &fail);
-    s->sol.u = dalloc((size_t)N * nu, &fail);
-    s->sol.x = dalloc((size_t)(N + 1) * nx, &fail);
-    s->sol.pi = dalloc((size_t)N * nx, &fail);
-    s->sol.s = dalloc(ngt, &fail);
-    s->sol.lam_lg = dalloc(ngt, &fail);
-    s->sol.lam_s = dalloc(ngt, &fail);
+    TAKE(arg, sz_arg + 1, double *);
+    TAKE(res, sz_res + 1, double *);
+    TAKE(iw, sz_iw + 1, int);
+    TAKE(wk, sz_w, double);
+    TAKE(lane_f, CSQP_MAX_LANES * nx, double);
+    TAKE(sink, nx * (nx > ng ? nx : ng), double); /* the largest output, A or C (nu <= nx) */
+    n_duals = off_nu_x(m) + (m->x_lb ? N * nx : 0);
+    TAKE(p, (N + 1) * m->np, double);
+    TAKE(x0, nx, double);
+    TAKE(X, (N + 1) * nx, double);
+    TAKE(U, N * nu, double);
+    TAKE(Xt, (N + 1) * nx, double);
+    TAKE(Ut, N * nu, double);
+    TAKE(duals, n_duals, double);
+    TAKE(duals_qp, n_duals, double);
+    TAKE(A, N * nx * nx, double);
+    TAKE(B, N * nx * nu, double);
+    TAKE(b, N * nx, double);
+    TAKE(Q, (N + 1) * nx * nx, double);
+    TAKE(S, N * nu * nx, double);
+    TAKE(R, N * nu * nu, double);
+    TAKE(q, (N + 1) * nx, double);
+    TAKE(r, N * nu, double);
+    TAKE(C, ngt * nx, double);
+    TAKE(lg, ngt, double);
+    TAKE(w, ngt, double);
+    TAKE(g, ngt, double);
+    TAKE(gt, ngt, double);
+    node_scratch = (size_t)ng + (size_t)ng * nx + nu + nx; /* node 0's g and C, and the KKT's */
+    TAKE(scratch, node_scratch > (size_t)nu * nx ? node_scratch : (size_t)nu * nx, double); /* or K */
+    TAKE(filter_cost, CSQP_MAX_ITER_CAP + 2, double);
+    TAKE(filter_h, CSQP_MAX_ITER_CAP + 2, double);
+    TAKE(sol.u, N * nu, double);
+    TAKE(sol.x, (N + 1) * nx, double);
+    TAKE(sol.pi, N * nx, double);
+    TAKE(sol.s, ngt, double);
+    TAKE(sol.lam_lg, ngt, double);
+    TAKE(sol.lam_s, ngt, double);
     if (m->u_lb) {
-        flags |= CSQP_QP_BOXU;
-        s->lbu = dalloc((size_t)N * nu, &fail);
-        s->ubu = dalloc((size_t)N * nu, &fail);
-        s->sol.lam_lbu = dalloc((size_t)N * nu, &fail);
-        s->sol.lam_ubu = dalloc((size_t)N * nu, &fail);
+        TAKE(lbu, N * nu, double);
+        TAKE(ubu, N * nu, double);
+        TAKE(sol.lam_lbu, N * nu, double);
+        TAKE(sol.lam_ubu, N * nu, double);
     }
     if (m->x_lb) {
-        flags |= CSQP_QP_BOXX;
-        s->lbx = dalloc((size_t)(N + 1) * nx, &fail);
-        s->ubx = dalloc((size_t)(N + 1) * nx, &fail);
-        s->sol.lam_lbx = dalloc((size_t)(N + 1) * nx, &fail);
-        s->sol.lam_ubx = dalloc((size_t)(N + 1) * nx, &fail);
+        TAKE(lbx, (N + 1) * nx, double);
+        TAKE(ubx, (N + 1) * nx, double);
+        TAKE(sol.lam_lbx, (N + 1) * nx, double);
+        TAKE(sol.lam_ubx, (N + 1) * nx, double);
     }
-    if (fail) {
-        csqp_sqp_free(s);
+#undef TAKE
+    dims.N = N, dims.nx = nx, dims.nu = nu, dims.ng = m->node_rows;
+    dims.flags = (m->u_lb ? CSQP_QP_BOXU : 0) | (m->x_lb ? CSQP_QP_BOXX : 0);
+    dims_elastic = dims;
+    dims_elastic.flags |= CSQP_QP_ELASTIC;
+    qp_size = csqp_qp_workspace_size(&dims);
+    if (ng)
+        elastic_size = csqp_qp_workspace_size(&dims_elastic);
+    if (s) {
+        s->n_duals = n_duals;
+        s->dims = dims, s->dims_elastic = dims_elastic;
+        s->qp = csqp_qp_init(take(mem, &off, qp_size, 1), qp_size, &s->dims);
+        s->qp_elastic = ng ? csqp_qp_init(take(mem, &off, elastic_size, 1), elastic_size, &s->dims_elastic) : NULL;
+    } else {
+        take(NULL, &off, qp_size, 1);
+        if (ng)
+            take(NULL, &off, elastic_size, 1);
+    }
+    return qp_size && (!ng || elastic_size) ? off : 0;
+}
+
+size_t csqp_sqp_memsize(const csqp_model *m) { return model_valid(m) ? layout(m, NULL, NULL) : 0; }
+
+csqp_sqp *csqp_sqp_create_in(const csqp_model *m, void *mem, size_t size)
+{
+    csqp_sqp *s = (csqp_sqp *)mem;
+    int t, i;
+    size_t needed = csqp_sqp_memsize(m);
+    if (!mem || ((size_t)mem & (CSQP_ALIGN - 1)) || !needed || size < needed)
         return NULL;
-    }
-    for (t = 1; t <= N; ++t)
-        s->ng[t] = ng;
-    s->dims.N = N, s->dims.nx = nx, s->dims.nu = nu, s->dims.ng = s->ng, s->dims.flags = flags;
-    s->dims_elastic = s->dims;
-    s->dims_elastic.flags |= CSQP_QP_ELASTIC;
-    s->qp = csqp_qp_create(&s->dims);
-    s->qp_elastic = ng ? csqp_qp_create(&s->dims_elastic) : NULL;
+    memset(mem, 0, needed);
+    layout(m, s, (char *)mem);
+    if (!s->qp || (m->ng && !s->qp_elastic))
+        return NULL;
+    s->m = m;
+    s->opt.tolerance = 1e-6;
+    s->opt.elastic_weight = 1e4;
+    s->opt.filter_margin = 1e-5;
+    s->opt.min_step = 1.0 / 1024.0;
+    s->status = CSQP_MAX_ITER;
+    s->lanes_qp = m->run_qp_lanes.width(), s->lanes_merit = m->run_merit_lanes.width();
     s->last_qp = -1;
-    if (!s->qp || (ng && !s->qp_elastic)) {
-        csqp_sqp_free(s);
+    for (t = 0; t <= m->N; ++t)
+        memcpy(s->p + t * m->np, m->p_default, sizeof(double) * (size_t)m->np);
+    for (i = 0; i < m->N * m->ng; ++i)
+        s->w[i] = s->opt.elastic_weight;
+    return s;
+}
+
+csqp_sqp *csqp_sqp_create(const csqp_model *m)
+{
+    size_t size = csqp_sqp_memsize(m);
+    void *mem = NULL;
+    csqp_sqp *s;
+    /* C99 has no aligned_alloc: over-allocate and keep the offset in front of the block */
+    char *raw = size ? malloc(size + CSQP_ALIGN) : NULL;
+    if (!raw)
+        return NULL;
+    mem = raw + (CSQP_ALIGN - ((size_t)raw & (CSQP_ALIGN - 1)));
+    s = csqp_sqp_create_in(m, mem, size);
+    if (!s) {
+        free(raw);
         return NULL;
     }
-    for (t = 0; t <= N; ++t)
-        memcpy(s->p + t * m->np, m->p_default, sizeof(double) * (size_t)m->np);
-    for (i = 0; i < ngt; ++i)
-        s->w[i] = s->opt.elastic_weight;
+    s->owned = raw;
     return s;
 }
 
 void csqp_sqp_free(csqp_sqp *s)
 {
-    if (!s)
-        return;
-    free(s->arg), free(s->res), free(s->iw), free(s->wk), free(s->ng), free(s->lane_f), free(s->sink);
-    free(s->p), free(s->x0), free(s->X), free(s->U), free(s->Xt), free(s->Ut);
-    free(s->duals), free(s->duals_qp);
-    free(s->A), free(s->B), free(s->b), free(s->Q), free(s->S), free(s->R), free(s->q), free(s->r);
-    free(s->C), free(s->lg), free(s->w), free(s->g), free(s->gt), free(s->scratch);
-    free(s->lbu), free(s->ubu), free(s->lbx), free(s->ubx);
-    free(s->filter_cost), free(s->filter_h);
-    free(s->sol.u), free(s->sol.x), free(s->sol.pi), free(s->sol.s);
-    free(s->sol.lam_lg), free(s->sol.lam_s), free(s->sol.lam_lbu), free(s->sol.lam_ubu);
-    free(s->sol.lam_lbx), free(s->sol.lam_ubx);
-    csqp_qp_free(s->qp);
-    csqp_qp_free(s->qp_elastic);
-    free(s);
+    if (s && s->owned)
+        free(s->owned); /* memory of create_in stays the caller's */
 }
 
 int csqp_sqp_get_options(const csqp_sqp *s, csqp_sqp_options *options)

@@ -12,6 +12,8 @@
 
 #include "csqp_prefix.h"
 
+#include <stddef.h> /* size_t */
+
 /* Signatures of CasADi-generated functions (casadi_int = int, casadi_real = double). */
 typedef int (*csqp_eval_fn)(const double **arg, double **res, int *iw, double *w, int mem);
 typedef int (*csqp_work_fn)(int *sz_arg, int *sz_res, int *sz_iw, int *sz_w);
@@ -37,6 +39,7 @@ typedef struct {
     const double *x_lb, *x_ub;               /* nx each, NULL: no state bounds */
     const double *u_lb, *u_ub;               /* nu each, NULL: no control bounds */
     const double *p_default;                 /* np */
+    const int *node_rows;                    /* N+1 constraint rows per node: 0 at node 0, ng after */
     csqp_fn term_qp, term_merit, gravity;
     csqp_lanes_fn run_qp_lanes, run_merit_lanes; /* the running nodes, in lane batches */
     /* the coal external's per-thread counts (csqp_coal_counters); NULL without coal pairs */
@@ -80,6 +83,11 @@ typedef struct {
 
 typedef struct csqp_sqp csqp_sqp;
 
+/* create allocates one block; create_in carves the solver out of `size` bytes at `mem` (aligned
+ * to 64 bytes, size >= memsize(model)), which stay the caller's: nothing is allocated, and free
+ * releases nothing. NULL / 0 for an invalid model (or memory too small or misaligned). */
+size_t csqp_sqp_memsize(const csqp_model *model);
+csqp_sqp *csqp_sqp_create_in(const csqp_model *model, void *mem, size_t size);
 csqp_sqp *csqp_sqp_create(const csqp_model *model);
 void csqp_sqp_free(csqp_sqp *s);
 int csqp_sqp_get_options(const csqp_sqp *s, csqp_sqp_options *options);

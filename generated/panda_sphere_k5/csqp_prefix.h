@@ -17,6 +17,7 @@
 #define csqp_qp_solve panda_sphere_k5_csqp_qp_solve
 #define csqp_qp_workspace_size panda_sphere_k5_csqp_qp_workspace_size
 #define csqp_sqp_create panda_sphere_k5_csqp_sqp_create
+#define csqp_sqp_create_in panda_sphere_k5_csqp_sqp_create_in
 #define csqp_sqp_free panda_sphere_k5_csqp_sqp_free
 #define csqp_sqp_get_constraints panda_sphere_k5_csqp_sqp_get_constraints
 #define csqp_sqp_get_duals panda_sphere_k5_csqp_sqp_get_duals
@@ -28,6 +29,7 @@
 #define csqp_sqp_get_u0 panda_sphere_k5_csqp_sqp_get_u0
 #define csqp_sqp_get_us panda_sphere_k5_csqp_sqp_get_us
 #define csqp_sqp_get_xs panda_sphere_k5_csqp_sqp_get_xs
+#define csqp_sqp_memsize panda_sphere_k5_csqp_sqp_memsize
 #define csqp_sqp_n_duals panda_sphere_k5_csqp_sqp_n_duals
 #define csqp_sqp_prepare panda_sphere_k5_csqp_sqp_prepare
 #define csqp_sqp_reset_warm_start panda_sphere_k5_csqp_sqp_reset_warm_start

@@ -41,12 +41,15 @@ static const double p_default[87] = {
     0.0, 0.0, 0.0
 };
 
+static const int node_rows[20 + 1] = {0, 20, 20, 20, 20, 20, 20, 20, 20, 20, 20, 20, 20, 20, 20, 20, 20, 20, 20, 20, 20}; /* collision rows per node: none at node 0 */
+
 static const csqp_model model = {
     20, 14, 7, 20, 87, 4,
     0, 12, 26, 27, 75,
     NULL, NULL,
     NULL, NULL,
     p_default,
+    node_rows,
     {panda_sphere_k5_term_qp, panda_sphere_k5_term_qp_work},
     {panda_sphere_k5_term_merit, panda_sphere_k5_term_merit_work},
     {panda_sphere_k5_gravity, panda_sphere_k5_gravity_work},
@@ -59,6 +62,12 @@ static const csqp_model model = {
 #define CS(solver) ((const csqp_sqp *)(solver))
 
 panda_sphere_k5_solver *panda_sphere_k5_create(void) { return (panda_sphere_k5_solver *)csqp_sqp_create(&model); }
+size_t panda_sphere_k5_memsize(void) { return csqp_sqp_memsize(&model); }
+
+panda_sphere_k5_solver *panda_sphere_k5_create_in(void *memory, size_t size)
+{
+    return (panda_sphere_k5_solver *)csqp_sqp_create_in(&model, memory, size);
+}
 void panda_sphere_k5_free(panda_sphere_k5_solver *solver) { csqp_sqp_free(S(solver)); }
 
 int panda_sphere_k5_get_options(const panda_sphere_k5_solver *solver, panda_sphere_k5_options *options)

@@ -14,6 +14,8 @@
 #ifndef PANDA_SPHERE_K5_H
 #define PANDA_SPHERE_K5_H
 
+#include <stddef.h> /* size_t */
+
 #ifdef __cplusplus
 extern "C" {
 #endif
@@ -88,6 +90,11 @@ typedef struct {
 
 /* NULL when out of memory. Parameters start at the scenario's open-loop problem. */
 PANDA_SPHERE_K5_API panda_sphere_k5_solver *panda_sphere_k5_create(void);
+/* Caller-owned memory (nothing allocated, ever): create_in builds the solver in `size` >=
+ * memsize() bytes at `memory`, aligned to 64 bytes (NULL otherwise); free then releases nothing,
+ * the memory stays the caller's to reuse once the solver is no longer used. */
+PANDA_SPHERE_K5_API size_t panda_sphere_k5_memsize(void);
+PANDA_SPHERE_K5_API panda_sphere_k5_solver *panda_sphere_k5_create_in(void *memory, size_t size);
 PANDA_SPHERE_K5_API void panda_sphere_k5_free(panda_sphere_k5_solver *solver);
 PANDA_SPHERE_K5_API int panda_sphere_k5_get_options(const panda_sphere_k5_solver *solver, panda_sphere_k5_options *options);
 PANDA_SPHERE_K5_API int panda_sphere_k5_set_options(panda_sphere_k5_solver *solver, const panda_sphere_k5_options *options);

@@ -18,6 +18,39 @@ static void check(int ok, const char *what)
     failures += !ok;
 }
 
+/* create_in on the caller's memory: bad buffers refused, then no allocation from create_in to
+ * free, and the same solution as create's solver (same arithmetic, same memory layout). */
+static void caller_owned_memory(void)
+{
+    const size_t size = panda_sphere_k5_memsize();
+    char *raw = malloc(size + 128), *memory = raw + (64 - ((size_t)raw & 63));
+    double x0[PANDA_SPHERE_K5_NX] = {0}, u_own[PANDA_SPHERE_K5_NU], u_heap[PANDA_SPHERE_K5_NU];
+    panda_sphere_k5_solver *own, *heap = panda_sphere_k5_create();
+    long before;
+    int i, same = 1;
+    check(size > 0, "memsize");
+    check(panda_sphere_k5_create_in(memory + 8, size) == NULL, "create_in refuses misaligned memory");
+    check(panda_sphere_k5_create_in(memory, size - 1) == NULL, "create_in refuses too little memory");
+    check(panda_sphere_k5_create_in(NULL, size) == NULL, "create_in refuses NULL");
+    x0[1] = -0.6, x0[3] = -2.2, x0[5] = 1.6, x0[6] = 0.785;
+    before = allocations;
+    own = panda_sphere_k5_create_in(memory, size);
+    check(own != NULL, "create_in");
+    panda_sphere_k5_set_x0(own, x0);
+    check(panda_sphere_k5_solve(own, 50, INFINITY) == PANDA_SPHERE_K5_CONVERGED, "create_in's solver converges");
+    panda_sphere_k5_get_u0(own, u_own);
+    panda_sphere_k5_free(own);
+    check(allocations == before, "no heap allocation from create_in to free");
+    panda_sphere_k5_set_x0(heap, x0);
+    panda_sphere_k5_solve(heap, 50, INFINITY);
+    panda_sphere_k5_get_u0(heap, u_heap);
+    for (i = 0; i < PANDA_SPHERE_K5_NU; ++i)
+        same &= u_own[i] == u_heap[i];
+    check(same, "create_in's solution equals create's");
+    panda_sphere_k5_free(heap);
+    free(raw);
+}
+
 int main(void)
 {
     panda_sphere_k5_solver *s = panda_sphere_k5_create();
@@ -96,5 +129,6 @@ int main(void)
     check(panda_sphere_k5_set_warm_start(s, xs, us, NULL) == PANDA_SPHERE_K5_ERR_NONFINITE, "NaN warm start");
     panda_sphere_k5_free(s);
     panda_sphere_k5_free(NULL);
+    caller_owned_memory();
     return failures ? 1 : 0;
 }
