@@ -26,7 +26,7 @@ import pinocchio as pin
 from csqp.mesh_clearance import mesh_distances
 from csqp.robot import Robot, capsule_placements
 from csqp.scenario import Scenario, SimulationSpec
-from csqp.shapes import Box, Capsule, ConvexMesh, Cylinder, Ellipsoid, Shape, Sphere
+from csqp.shapes import Shape, transform
 
 SAMPLE_FIELDS = ("t", "q", "v", "tau", "obstacle_poses", "true_distances")
 MPC_FIELDS = ("t_mpc", "solve_time", "status", "sqp_iterations", "qp_iterations", "kkt", "goal_index")
@@ -307,27 +307,6 @@ def _plot_goal_distance(log: dict, scenario: Scenario, positions: np.ndarray):
     return fig
 
 
-def _shape_lines(shape: Shape) -> list[np.ndarray]:
-    """Polylines (n, 3) in the shape's frame that sketch it in a 3-D plot."""
-    angle = np.linspace(0, 2 * np.pi, 25)
-    circle = np.column_stack([np.cos(angle), np.sin(angle), np.zeros_like(angle)])
-    if isinstance(shape, (Sphere, Ellipsoid)):
-        radii = np.full(3, shape.radius) if isinstance(shape, Sphere) else np.asarray(shape.radii, dtype=float)
-        rings = [circle[:, [0, 1, 2]], circle[:, [0, 2, 1]], circle[:, [2, 0, 1]]]
-        rings += [np.column_stack([np.sqrt(1 - z * z) * circle[:, :2], np.full(len(angle), z)]) for z in (-0.6, 0.6)]
-        return [ring * radii for ring in rings]
-    if isinstance(shape, (Capsule, Cylinder)):
-        half = 0.5 * shape.length
-        lines = [shape.radius * circle + [0, 0, z] for z in (-half, half)]
-        return lines + [np.array([[x, y, -half], [x, y, half]]) * [shape.radius, shape.radius, 1] for x, y in ((1, 0), (-1, 0), (0, 1), (0, -1))]
-    if isinstance(shape, Box):
-        h = 0.5 * np.asarray(shape.size, dtype=float)
-        corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * h
-        return [corners[[a, b]] for a in range(8) for b in range(a + 1, 8) if np.count_nonzero(corners[a] != corners[b]) == 1]
-    vertices = np.asarray(shape.vertices, dtype=float)  # a convex mesh: its points, closed
-    return [np.vstack([vertices, vertices[:1]])]
-
-
 def _plot_ee_path(log: dict, scenario: Scenario, positions: np.ndarray, pairs):
     from matplotlib.figure import Figure
 
@@ -341,7 +320,7 @@ def _plot_ee_path(log: dict, scenario: Scenario, positions: np.ndarray, pairs):
         extent.append(goal.translation[None])
     for j in sorted({j for _, j in pairs}):  # the obstacles the MPC was told about, at their start pose
         obstacle, pose = scenario.obstacles[j], log["obstacle_poses"][0, j]
-        for line in _shape_lines(obstacle.shape):
+        for line in obstacle.shape.outline():
             world = line @ pose[3:].reshape(3, 3, order="F").T + pose[:3]
             ax.plot(*world.T, color="r", lw=0.5, alpha=0.6)
             extent.append(world)
@@ -442,43 +421,10 @@ var viewer = new MeshCat.Viewer(document.getElementById("meshcat-pane"));
 """
 
 
-def transform(rotation: np.ndarray, translation) -> np.ndarray:
-    matrix = np.eye(4)
-    matrix[:3, :3], matrix[:3, 3] = rotation, translation
-    return matrix
-
-
-def _shape_parts(shape: Shape) -> list[tuple[object, np.ndarray]]:
-    """meshcat geometries and their local placements that draw a scenario shape."""
-    import meshcat.geometry as g
-
-    y_to_z = transform(np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]]), np.zeros(3))  # meshcat cylinders: y
-    if isinstance(shape, Sphere):
-        return [(g.Sphere(shape.radius), np.eye(4))]
-    if isinstance(shape, Capsule):
-        half = 0.5 * shape.length
-        return [
-            (g.Cylinder(shape.length, shape.radius), y_to_z),
-            (g.Sphere(shape.radius), transform(np.eye(3), [0, 0, half])),
-            (g.Sphere(shape.radius), transform(np.eye(3), [0, 0, -half])),
-        ]
-    if isinstance(shape, Cylinder):
-        return [(g.Cylinder(shape.length, shape.radius), y_to_z)]
-    if isinstance(shape, Box):
-        return [(g.Box(list(shape.size)), np.eye(4))]
-    if isinstance(shape, Ellipsoid):
-        return [(g.Ellipsoid(list(shape.radii)), np.eye(4))]
-    if isinstance(shape, ConvexMesh):
-        hull = shape.to_coal()
-        faces = [[hull.polygons(k)[i] for i in range(3)] for k in range(hull.num_polygons)]
-        return [(g.TriangularMeshGeometry(np.asarray(hull.points()), np.asarray(faces)), np.eye(4))]
-    raise TypeError(f"cannot draw {type(shape).__name__}")
-
-
 def add_shape(vis, shape: Shape, color: int, opacity: float) -> None:
     import meshcat.geometry as g
 
-    for k, (geometry, placement) in enumerate(_shape_parts(shape)):
+    for k, (geometry, placement) in enumerate(shape.meshcat_parts()):
         vis[f"part{k}"].set_object(geometry, g.MeshLambertMaterial(color=color, opacity=opacity))
         vis[f"part{k}"].set_transform(placement)
 

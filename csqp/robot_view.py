@@ -129,7 +129,8 @@ def write_html(view: RobotView, path: Path) -> Path:
     import meshcat
     import meshcat.geometry as g
 
-    from csqp.report import StaticScene, add_shape, transform
+    from csqp.report import StaticScene, add_shape
+    from csqp.shapes import transform
 
     robot, data = view.robot, view.robot.model.createData()
     pin.forwardKinematics(robot.model, data, view.q)

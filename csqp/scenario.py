@@ -18,7 +18,7 @@ import numpy as np
 
 from csqp.robot_capsules import RobotCapsule, fitted_capsules
 from csqp.robot_source import CATALOG, RobotSourceError, catalog_files
-from csqp.shapes import Box, Capsule, ConvexMesh, Cylinder, Ellipsoid, Shape, Sphere, matrix_to_rpy
+from csqp.shapes import SHAPES, Shape, matrix_to_rpy
 
 BUNDLED = {name: f"{name}.json" for name in ("panda_sphere", "colmpc_scene1", "colmpc_scene2", "colmpc_scene3", "ur5_shelf", "xarm7_table")}
 DEFAULT_SCENARIO = "panda_sphere"
@@ -446,34 +446,9 @@ def _read_motion(node: _Node) -> Motion:
     return motion
 
 
-_OBSTACLE_TYPES = ("sphere", "capsule", "cylinder", "box", "ellipsoid", "convex_mesh")
-
-
 def _read_obstacle(node: _Node) -> Obstacle:
     name = node.text("name")
-    kind = node.text("type", choices=_OBSTACLE_TYPES)
-    shape: Shape
-    if kind == "sphere":
-        shape = Sphere(node.number("radius", positive=True))
-    elif kind == "capsule":
-        shape = Capsule(node.number("radius", positive=True), node.number("length", nonneg=True))
-    elif kind == "cylinder":
-        shape = Cylinder(node.number("radius", positive=True), node.number("length", positive=True))
-    elif kind == "box":
-        shape = Box(tuple(node.vector("size", 3, positive=True)))
-    elif kind == "ellipsoid":
-        shape = Ellipsoid(tuple(node.vector("radii", 3, positive=True)))
-    else:
-        raw = node.raw("vertices")
-        try:
-            vertices = np.asarray(raw, dtype=float)
-        except (TypeError, ValueError):
-            raise node.error("vertices", "expected a list of [x, y, z] points") from None
-        if vertices.ndim != 2 or vertices.shape[1] != 3 or vertices.shape[0] < 4:
-            raise node.error("vertices", f"expected at least 4 points of 3 numbers, got shape {vertices.shape}")
-        if not np.all(np.isfinite(vertices)):
-            raise node.error("vertices", "must be finite (found NaN or inf)")
-        shape = ConvexMesh(vertices)
+    shape = SHAPES[node.text("type", choices=tuple(SHAPES))].read(node)
     obstacle = Obstacle(
         name=name,
         shape=shape,

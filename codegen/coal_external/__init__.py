@@ -19,10 +19,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import casadi as ca
-import numpy as np
 
 from csqp.geometry.coal_callback import CONSISTENCY_TOLERANCE, EPA_TOLERANCE, GJK_TOLERANCE
-from csqp.shapes import Box, Capsule, ConvexMesh, Cylinder, Ellipsoid, Shape, Sphere
+from csqp.shapes import Shape
 
 FUNCTION_NAME = "csqp_coal_distance"
 GRADIENT_NAME = "csqp_coal_distance_gradient"
@@ -44,25 +43,13 @@ class CoalExternals:
 
 
 def _shape_entry(shape: Shape, mesh_name: str, declarations: list[str]) -> str:
-    """One C initialiser `{kind, {dims}, vertices, n_vertices}`; convex vertices go to `declarations`."""
-    match shape:
-        case Sphere(radius=r):
-            kind, dims = "CSQP_SPHERE", (r, 0.0, 0.0)
-        case Capsule(radius=r, length=length):
-            kind, dims = "CSQP_CAPSULE", (r, length, 0.0)
-        case Cylinder(radius=r, length=length):
-            kind, dims = "CSQP_CYLINDER", (r, length, 0.0)
-        case Box(size=size):
-            kind, dims = "CSQP_BOX", tuple(size)
-        case Ellipsoid(radii=radii):
-            kind, dims = "CSQP_ELLIPSOID", tuple(radii)
-        case ConvexMesh(vertices=vertices):
-            points = np.asarray(vertices, dtype=float).reshape(-1, 3)
-            declarations.append(f"static const double {mesh_name}[] = {{{', '.join(map(repr, points.ravel().tolist()))}}};")
-            return f"{{CSQP_CONVEX, {{0.0, 0.0, 0.0}}, {mesh_name}, {len(points)}u}}"
-        case _:
-            raise TypeError(f"the coal external has no shape kind for {shape!r}")
-    return f"{{{kind}, {{{', '.join(repr(float(d)) for d in dims)}}}, nullptr, 0u}}"
+    """One C initialiser `{kind, {dims}, vertices, n_vertices}`; mesh points go to `declarations`."""
+    entry = shape.coal_entry()
+    dims = ", ".join(repr(float(d)) for d in entry.dims)
+    if entry.vertices is None:
+        return f"{{{entry.kind}, {{{dims}}}, nullptr, 0u}}"
+    declarations.append(f"static const double {mesh_name}[] = {{{', '.join(map(repr, entry.vertices.ravel().tolist()))}}};")
+    return f"{{{entry.kind}, {{{dims}}}, {mesh_name}, {len(entry.vertices)}u}}"
 
 
 def write_shape_table(pairs: list[tuple[Shape, Shape]], path: str | Path) -> Path:

@@ -28,7 +28,7 @@ import pinocchio as pin
 from csqp.motion import motion_center
 from csqp.robot import Robot, capsule_placements, load_robot
 from csqp.scenario import Motion, Scenario, load, parse, resolve
-from csqp.shapes import Capsule, Cylinder, Sphere, rpy_to_matrix
+from csqp.shapes import SHAPES, rpy_to_matrix, shape_fields
 
 VARIANT = "campaign"  # the variant every scene is run in
 DOWN = np.diag([1.0, -1.0, -1.0])  # hand pointing down, as in the base scenario's goals
@@ -142,12 +142,9 @@ class SceneGenerator:
     def _shape(self, rng: np.random.Generator) -> dict:
         spec = self.spec["obstacles"]
         kind = _choice(rng, spec["shapes"])
-        sizes = spec[kind]
-        if kind == "sphere":
-            return {"type": kind, "radius": round(_uniform(rng, sizes["radius"]), 4)}
-        if kind == "box":
-            return {"type": kind, "size": [round(_uniform(rng, sizes["size"]), 4) for _ in range(3)]}
-        return {"type": kind, "radius": round(_uniform(rng, sizes["radius"]), 4), "length": round(_uniform(rng, sizes["length"]), 4)}
+        counts = shape_fields(SHAPES[kind])
+        draws = {name: [round(_uniform(rng, span), 4) for _ in range(counts[name])] for name, span in spec[kind].items()}
+        return {"type": kind, **{name: values if counts[name] > 1 else values[0] for name, values in draws.items()}}
 
     def _motion(self, rng: np.random.Generator, center: np.ndarray, path: np.ndarray) -> dict:
         spec = self.spec["obstacles"]

@@ -32,8 +32,11 @@ _EPS = 1e-10
 _PARALLEL_SIN2 = 1e-20
 
 
+BALL_SWEPT = (Sphere, Capsule)  # the kinds that are a segment (or a point) swept by a ball: served here
+
+
 def _ball_swept(shape: Shape) -> bool:
-    return isinstance(shape, (Sphere, Capsule))
+    return type(shape) in BALL_SWEPT
 
 
 def supports(shape_a: Shape, shape_b: Shape) -> bool:

@@ -56,7 +56,7 @@ _TINY = 1e-15  # guards divisions by norms that vanish only on measure-zero sets
 
 def obstacle_supported(shape_b: Shape) -> bool:
     """The obstacle kinds served here (the robot side being a sphere or a capsule)."""
-    return isinstance(shape_b, (Box, Cylinder, Ellipsoid))
+    return type(shape_b) in _POINT_DISTANCES
 
 
 def witness(shape_a: Sphere | Capsule, pos_a, rot_a, shape_b: Box | Cylinder | Ellipsoid, pos_b, rot_b):
@@ -217,11 +217,14 @@ class _Ellipsoid:
         return ca.if_else(outside, distance, inside_value), ca.if_else(outside, offset / distance, inside_gradient)
 
 
+_POINT_DISTANCES = {Box: _Box, Cylinder: _Cylinder, Ellipsoid: _Ellipsoid}  # the obstacle kinds served here
+
+
 def _point_distance(shape_b: Shape):
     """The obstacle's point distance: slope(y, u, state) -> (grad sd . u, state) for the segment
     search, full(y, state) -> (sd, grad sd) at its end; state is the ellipsoid's warm Newton
     variable (None elsewhere)."""
-    for kind, model in ((Box, _Box), (Cylinder, _Cylinder), (Ellipsoid, _Ellipsoid)):
-        if isinstance(shape_b, kind):
-            return model(shape_b)
-    raise TypeError(f"no iterative distance for {type(shape_b).__name__}")
+    model = _POINT_DISTANCES.get(type(shape_b))
+    if model is None:
+        raise TypeError(f"no iterative distance for {type(shape_b).__name__}")
+    return model(shape_b)
