@@ -39,19 +39,19 @@ class ParamLayout:
 
     @property
     def goal(self) -> slice:
-        return slice(0, 12)
+        return slice(0, POSE_SIZE)
 
     @property
     def x_ref(self) -> slice:
-        return slice(12, 12 + self.nx)
+        return slice(POSE_SIZE, POSE_SIZE + self.nx)
 
     @property
     def eps(self) -> int:
-        return 12 + self.nx
+        return POSE_SIZE + self.nx
 
     @property
     def obstacles(self) -> slice:
-        return slice(13 + self.nx, 13 + self.nx + POSE_SIZE * self.n_obstacles)
+        return slice(self.eps + 1, self.eps + 1 + POSE_SIZE * self.n_obstacles)
 
     @property
     def obstacle_velocities(self) -> slice:

@@ -54,11 +54,70 @@ def test_stats_layout_agrees_everywhere():
     assert runtime == public == binding
 
 
+PACKAGES = ("csqp", "codegen")
+# what csqp may take from the generator: its entry points, imported where used (csqp.native builds
+# a missing library on demand, csqp.cli's `generate`), so importing csqp never loads codegen
+CODEGEN_ENTRY_POINTS = {"codegen.build": {"build", "make", "PORTABLE_CFLAGS"}, "codegen.generate": {"generate"}}
+
+
+def _sources() -> list[tuple[str, ast.Module]]:
+    paths = [p for package in PACKAGES for p in sorted((ROOT / package).rglob("*.py"))]
+    return [(path.relative_to(ROOT).as_posix(), ast.parse(path.read_text())) for path in paths]
+
+
+def _ours(module: str | None) -> bool:
+    return bool(module) and module.split(".")[0] in PACKAGES
+
+
 def test_no_private_name_crosses_a_module_boundary():
+    """Neither `from m import _x` nor `m._x` on an imported csqp / codegen module."""
     offenders = []
-    for path in sorted((ROOT / "csqp").rglob("*.py")) + sorted((ROOT / "codegen").rglob("*.py")):
-        tree = ast.parse(path.read_text())
+    for path, tree in _sources():
+        modules = set()
         for node in ast.walk(tree):
-            if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] in ("csqp", "codegen"):
-                offenders += [f"{path.relative_to(ROOT)}: from {node.module} import {a.name}" for a in node.names if a.name.startswith("_")]
+            if isinstance(node, ast.ImportFrom) and _ours(node.module):
+                offenders += [f"{path}: from {node.module} import {a.name}" for a in node.names if a.name.startswith("_")]
+                modules |= {a.asname or a.name for a in node.names}  # may be a module (from csqp import native)
+            elif isinstance(node, ast.Import):
+                modules |= {a.asname or a.name.split(".")[0] for a in node.names if _ours(a.name)}
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in modules:
+                if node.attr.startswith("_") and not node.attr.startswith("__"):
+                    offenders.append(f"{path}:{node.lineno}: {node.value.id}.{node.attr}")
     assert not offenders, offenders
+
+
+def test_csqp_reaches_the_generator_only_through_its_entry_points():
+    offenders = []
+    for path, tree in _sources():
+        if not path.startswith("csqp/"):
+            continue
+        top_level = {id(node) for node in tree.body}
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import) and any(a.name.split(".")[0] == "codegen" for a in node.names):
+                offenders.append(f"{path}:{node.lineno}: import codegen (take an entry point by name)")
+            elif isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[0] == "codegen":
+                allowed = CODEGEN_ENTRY_POINTS.get(node.module, set())
+                offenders += [f"{path}:{node.lineno}: {node.module}.{a.name}" for a in node.names if a.name not in allowed]
+                if id(node) in top_level:
+                    offenders.append(f"{path}:{node.lineno}: module-level import of {node.module}")
+    assert not offenders, offenders
+
+
+def test_the_parameter_layout_and_pose_width_agree_with_the_c_side(scenario, robot):
+    """The templates and the runtime write the goal and x_ref offsets and the pose width as
+    literals; they must be csqp.motion's POSE_SIZE and csqp.ocp's layout."""
+    from csqp.motion import POSE_SIZE
+    from csqp.ocp import OCP, OcpOptions
+
+    layout = OCP(scenario, robot, OcpOptions(K=1)).layout
+    header = dict(re.findall(r"#define @UPPER@_(P_GOAL|P_X_REF) (\d+)", PUBLIC_HEADER))
+    assert (int(header["P_GOAL"]), int(header["P_X_REF"])) == (layout.goal.start, layout.x_ref.start) == (0, POSE_SIZE)
+    model = re.search(r"static const csqp_model model = \{[^,]*,[^,]*,[^,]*,[^,]*,[^,]*,[^,]*,\s*(\d+), (\d+), @P_EPS@",
+                      (ROOT / "codegen" / "templates" / "solver.c.in").read_text())
+    assert (int(model.group(1)), int(model.group(2))) == (layout.goal.start, layout.x_ref.start)
+    runtime = (ROOT / "codegen" / "runtime" / "sqp.c").read_text()
+    widths = re.findall(r"set_block\([^;]*pose, (\d+)\);", runtime)
+    assert widths and {int(w) for w in widths} == {POSE_SIZE}
+    offsets = re.findall(r"p_obstacles \+ (\d+) \* index", runtime)
+    assert offsets and {int(o) for o in offsets} == {POSE_SIZE}
