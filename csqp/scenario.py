@@ -301,6 +301,13 @@ class _Node:
             raise self.error(key, f"{value!r} is not one of {list(choices)}")
         return value
 
+    def describes(self, key: str, implemented: str) -> None:
+        """A field that names a method (optional): it must name the one csqp implements, since
+        nothing reads it to pick another (an "rk4" integrator would be silently ignored)."""
+        value = self.text(key, implemented)
+        if not value.startswith(implemented):
+            raise self.error(key, f"csqp implements only {implemented!r} here; the text must start with it, got {value!r}")
+
     def vector(self, key: str, length: int | None = None, default: Any = ..., positive: bool = False) -> np.ndarray:
         value = self.raw(key, default)
         if not isinstance(value, (list, tuple)) or any(
@@ -345,6 +352,27 @@ class _Node:
 # readers, one per section
 # ----------------------------------------------------------------------------------------------
 
+
+# The method-naming fields of a scenario and the start of what csqp implements for each: the
+# cost residuals, the form of the node rows (swept rows are chosen by OcpOptions.safety, not by
+# the file), the penalty alternative, the semi-implicit Euler integrators, the quasi-static
+# initial guess, the zero-order hold (feedback is an option), the shifted warm start, and
+# obstacles measured at each update (csqp.prediction). Prose fields (description, notes, the
+# pair rule, the baseline's other settings) stay free text.
+IMPLEMENTED = {
+    "goal_residual": "log6(T_goal^-1 * T_ee(q))",
+    "state_reference": "x_init = (q_init, 0)",
+    "control_residual": "u - g(q)",
+    "initial_guess": "xs = x0 repeated, us = gravity torque",
+    "integrator": "semi-implicit Euler",
+    "constraint_form": "d_ij(q_t) - eps >= 0",
+    "constraint_jacobian": "n^T (J_A(p_A) - J_B(p_B))",
+    "penalty_form": "sum over pairs of w_pen * 0.5 * min(d_ij - eps, 0)^2",
+    "simulation_integrator": "semi-implicit Euler on pinocchio.aba",
+    "simulation_control": "zero-order hold of u_0",
+    "simulation_warm_start": "previous solution shifted",
+    "simulation_obstacle_knowledge": "the MPC sees the obstacle's current pose at each update",
+}
 
 ROBOT_SOURCES = ("example-robot-data", "urdf")
 
@@ -538,12 +566,12 @@ def _read_goal(node: _Node, nq: int, ee_frame: str) -> Goal:
 def _read_cost(node: _Node, nq: int, terminal: bool) -> CostTerms:
     goal = node.node("goal_placement")
     goal_weight = goal.number("weight", nonneg=True)
-    goal.text("residual", "")
+    goal.describes("residual", IMPLEMENTED["goal_residual"])
     goal.text("activation", "quadratic", choices=("quadratic",))
     goal.done()
     state = node.node("state_reg")
     state_weight = state.number("weight", nonneg=True)
-    state.text("reference", "")
+    state.describes("reference", IMPLEMENTED["state_reference"])
     diag_q = state.vector("diag_q", nq)
     diag_v = state.vector("diag_v", nq)
     state.done()
@@ -551,7 +579,7 @@ def _read_cost(node: _Node, nq: int, terminal: bool) -> CostTerms:
     if not terminal:
         control = node.node("control_reg")
         control_weight = control.number("weight", nonneg=True)
-        control.text("residual", "")
+        control.describes("residual", IMPLEMENTED["control_residual"])
         control_diag = control.vector("diag", nq)
         control.done()
     for key, diag in (("state_reg.diag_q", diag_q), ("state_reg.diag_v", diag_v), ("control_reg.diag", control_diag)):
@@ -564,16 +592,16 @@ def _read_cost(node: _Node, nq: int, terminal: bool) -> CostTerms:
 def _read_ocp(node: _Node, nq: int) -> OcpSpec:
     N = node.integer("N", minimum=1)
     dt = node.number("dt", positive=True)
-    node.text("integrator", "")
+    node.describes("integrator", IMPLEMENTED["integrator"])
     running = _read_cost(node.node("running_cost"), nq, terminal=False)
     terminal = _read_cost(node.node("terminal_cost"), nq, terminal=True)
     constraint = node.node("collision_constraint")
-    constraint.text("form", "")
-    constraint.text("jacobian", "")
+    constraint.describes("form", IMPLEMENTED["constraint_form"])
+    constraint.describes("jacobian", IMPLEMENTED["constraint_jacobian"])
     eps = constraint.number("eps", nonneg=True)
     constraint.done()
     penalty = node.node("penalty_alternative", {})
-    penalty.text("form", "")
+    penalty.describes("form", IMPLEMENTED["penalty_form"])
     weights = tuple(penalty.vector("weights", default=[10.0, 100.0], positive=True))
     penalty.done()
     node.done()
@@ -610,7 +638,7 @@ def _read_solver(node: _Node) -> SolverSpec:
     default_profile = node.text("default_profile", choices=tuple(profiles))
     initial = node.node("initial_solve", {})
     initial_iters = initial.integer("max_iters", 100, minimum=1)
-    initial.text("init", "")
+    initial.describes("init", IMPLEMENTED["initial_guess"])
     initial.done()
     node.done()
     return SolverSpec(csqp_settings, th_stop, sqp_tol, sqp_filter, profiles, default_profile, initial_iters)
@@ -618,7 +646,7 @@ def _read_solver(node: _Node) -> SolverSpec:
 
 def _read_simulation(node: _Node, goal_names: set[str]) -> SimulationSpec:
     for key in ("integrator", "control", "warm_start", "obstacle_knowledge"):
-        node.text(key, "")
+        node.describes(key, IMPLEMENTED[f"simulation_{key}"])
     schedule = node.node("goal_schedule")
     sequence = schedule.raw("sequence")
     if not isinstance(sequence, list) or not sequence or any(not isinstance(s, str) or s not in goal_names for s in sequence):

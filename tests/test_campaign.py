@@ -25,7 +25,6 @@ from csqp.robot import load_robot
 from csqp.scenario import load
 from csqp.sim import Simulator
 
-pytest.importorskip("ray")
 
 # one sphere per scene keeps every generated solver small (K = 12): fast builds for CI
 SMALL_SPEC = {"obstacles": {"count": [1, 1], "shapes": {"sphere": 1.0}}, "push": {"probability": 0.5}}

@@ -74,7 +74,6 @@ def test_fault_tasks_have_their_own_ids_and_carry_the_schedule(tmp_path):
 
 @pytest.fixture(scope="module")
 def fault_campaign(tmp_path_factory) -> Path:
-    pytest.importorskip("ray")
     from csqp.campaign.runner import run_campaign
     from csqp.campaign.scenes import generate
     from csqp.campaign.spec import load_spec

@@ -17,13 +17,11 @@ import tempfile
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
-hypothesis = pytest.importorskip("hypothesis")
-from hypothesis import HealthCheck, given, settings  # noqa: E402
-from hypothesis import strategies as st  # noqa: E402
-
-from csqp.robot import load_robot  # noqa: E402
-from csqp.scenario import ScenarioError, load, resolve  # noqa: E402
+from csqp.robot import load_robot
+from csqp.scenario import ScenarioError, load, resolve
 
 BASES = {name: json.loads(resolve(name).read_text()) for name in ("panda_sphere", "colmpc_scene2")}
 
