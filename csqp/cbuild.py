@@ -36,15 +36,20 @@ def default_cache_dir() -> Path:
 
 
 def find_compiler(preferred: str | None = None) -> str:
-    """The C compiler to use: `preferred`, then $CC, then gcc, cc, clang."""
-    candidates = [c for c in (preferred, os.environ.get("CC"), "gcc", "cc", "clang") if c]
-    for candidate in candidates:
+    """The C compiler to use: `preferred`, else $CC, else the first of gcc, cc, clang on PATH. A
+    compiler asked for by name that is not there is an error, not a silent fall-back to another."""
+    requested = preferred or os.environ.get("CC")
+    if requested:
+        path = shutil.which(requested)
+        if path:
+            return path
+        source = "requested" if preferred else "$CC"
+        raise CompilerNotFoundError(f"the C compiler {requested!r} ({source}) was not found; install it, or unset CC to use gcc, cc or clang")
+    for candidate in ("gcc", "cc", "clang"):
         path = shutil.which(candidate)
         if path:
             return path
-    raise CompilerNotFoundError(
-        f"no C compiler found (tried {', '.join(candidates)}); install gcc (Debian: apt install gcc) or set CC"
-    )
+    raise CompilerNotFoundError("no C compiler found (tried gcc, cc, clang); install gcc (Debian: apt install gcc) or set CC")
 
 
 def compiler_identity(compiler: str) -> str:

@@ -344,6 +344,9 @@ def main(argv: list[str] | None = None) -> int:
     except (CompilerNotFoundError, CompileError) as error:  # the environment, not the input: one line, no traceback
         print(f"csqp: cannot build the solver: {error}", file=sys.stderr)
         return 3
+    except OSError as error:  # a path given that cannot be read or written
+        print(f"csqp: {error}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("csqp: interrupted", file=sys.stderr)
         return 130

@@ -17,6 +17,25 @@ def test_a_missing_compiler_is_one_line(tmp_path):
     assert "no C compiler found" in result.stderr or "`make` was not found" in result.stderr
 
 
+def test_a_compiler_asked_for_and_missing_is_one_line_not_a_fall_back(tmp_path):
+    """CC names a compiler that is not there: an error naming it, not a silent build with gcc."""
+    env = {**os.environ, "CC": "/nonexistent/cc", "CSQP_CACHE_DIR": str(tmp_path / "cache")}
+    result = _csqp("generate", "panda_sphere", "--pairs", "1", "-o", str(tmp_path / "out"), env=env)
+    assert result.returncode == 3 and "Traceback" not in result.stderr
+    assert result.stderr.strip().splitlines() == [
+        "csqp: cannot build the solver: the C compiler '/nonexistent/cc' ($CC) was not found; install it, or unset CC to use gcc, cc or clang"
+    ]
+    assert not (tmp_path / "out" / "libpanda_sphere_k1.so").exists()
+
+
+def test_an_unwritable_output_is_one_line(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    result = _csqp("generate", "panda_sphere", "--pairs", "1", "--no-build", "-o", str(blocker / "out"))
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1 and str(blocker) in result.stderr
+
+
 def _csqp(*args: str, **kwargs) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "csqp.cli", *args], capture_output=True, text=True, timeout=600, **kwargs)
 
