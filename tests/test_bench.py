@@ -43,9 +43,15 @@ def test_tiny_benchmark(tmp_path):
     for name, entry in entries.items():
         expected_steps = 5 if bench.METHODS[name].reference_duration else 20
         assert entry["steps"] == expected_steps == len(entry["step_min_s"])
-        assert entry["min_over_passes_ms"]["mean"] <= entry["first_pass_ms"]["mean"] + 1e-12
+        step_min_ms = 1e3 * np.asarray(entry["step_min_s"])  # the reported statistics are the per-step minima's
+        assert entry["min_over_passes_ms"]["mean"] == pytest.approx(step_min_ms.mean(), rel=1e-9)
+        assert entry["min_over_passes_ms"]["max"] == pytest.approx(step_min_ms.max(), rel=1e-9)
         assert entry["deterministic"], name
-        assert entry["sqp_iterations_mean"] >= 0 and not entry["collided"]
+        assert sum(entry["status_counts"].values()) == entry["steps"] and not any(entry["fallbacks"].values()), name
+        if name.endswith("-rti"):
+            assert entry["sqp_iterations_mean"] == 1.0, name  # one SQP iteration per step, by definition
+        else:
+            assert 1.0 <= entry["sqp_iterations_mean"] <= 10.0, name  # every step iterates, within the profile's 10
         if bench.METHODS[name].needs == "anchors":
             assert entry["anchor_check"]["dynamics_max_abs_error"] < 1e-8
     if "mim-csqp" in entries:
@@ -118,15 +124,19 @@ def test_crocoddyl_ocp_equals_csqp_ocp(panda, penalty):
 
 @anchors
 def test_mim_csqp_settings_follow_the_scenario(panda):
+    import dataclasses
+
     from csqp.baselines.crocoddyl_ocp import CrocoddylSolver
+    from csqp.scenario import CsqpSettings
 
     scenario, robot = panda
+    wanted = CsqpSettings(termination_tolerance=3e-4, max_qp_iters=77, eps_abs=2e-5, eps_rel=3e-5, use_filter_line_search=False)
+    assert wanted != scenario.solver.csqp  # other values than the file's, so that they must travel
+    scenario = dataclasses.replace(scenario, solver=dataclasses.replace(scenario.solver, csqp=wanted))
     solver = CrocoddylSolver(scenario, robot, 5).solver
-    wanted = scenario.solver.csqp
-    assert solver.termination_tolerance == wanted.termination_tolerance == 1e-4
-    assert solver.max_qp_iters == wanted.max_qp_iters == 100
-    assert solver.eps_abs == solver.eps_rel == wanted.eps_abs == wanted.eps_rel == 1e-5
-    assert solver.use_filter_line_search is wanted.use_filter_line_search is True
+    assert solver.termination_tolerance == wanted.termination_tolerance and solver.max_qp_iters == wanted.max_qp_iters
+    assert (solver.eps_abs, solver.eps_rel) == (wanted.eps_abs, wanted.eps_rel)
+    assert solver.use_filter_line_search is wanted.use_filter_line_search
 
 
 @anchors

@@ -60,14 +60,37 @@ def _example_numbers(output: str) -> dict[str, float]:
     }
 
 
-def test_make_build_outside_the_repo_runs_the_example(built):
+def test_make_build_outside_the_repo_runs_the_example(built, scenario, robot):
+    """The example's open-loop solve is the Python reference's: same iterations, cost, terminal
+    error and closest node distance (each to the digits the example prints)."""
+    import numpy as np
+    import pinocchio as pin
+
+    from csqp.constraints import DEFAULT_SAFETY
+    from csqp.ocp import OCP, OcpOptions
+    from csqp.solver import Status
+    from csqp.solver.sqp import SQPSolver, SqpOptions
+
     assert REPO not in built.parents
     numbers = _example_numbers(run(["./example"], built).stdout)
-    assert numbers["kkt"] <= 1e-6
-    assert numbers["cost"] == pytest.approx(1.1299001689, abs=1e-9)  # swept rows (the default form)
-    assert numbers["error"] == pytest.approx(0.0162, abs=5e-4)
-    assert numbers["distance"] >= 0.05 - 1e-6
     assert (built / f"lib{NAME}.so").is_file() and (built / f"lib{NAME}.a").is_file()
+    ocp = OCP(scenario, robot, OcpOptions(K=5, safety=DEFAULT_SAFETY))
+    start, target = scenario.goal(scenario.open_loop.start_goal), scenario.open_loop.target_goal
+    params = ocp.params(target)
+    reference = SQPSolver(ocp, SqpOptions(tolerance=1e-6, compiled=True)).solve(
+        np.concatenate([start.q_ik, np.zeros(ocp.nq)]), params, None, max_iter=scenario.open_loop.max_iters
+    )
+    assert reference.status == Status.CONVERGED and numbers["kkt"] <= 1e-6
+    assert numbers["iterations"] == reference.iterations
+    assert numbers["cost"] == pytest.approx(reference.cost, rel=1e-8)
+    data = robot.model.createData()
+    pin.framesForwardKinematics(robot.model, data, reference.xs[-1, : robot.nq])
+    error = np.linalg.norm(data.oMf[robot.ee_frame_id].translation - params.goal_position)
+    assert numbers["error"] == pytest.approx(error, abs=1e-4)
+    p = params.matrix(ocp.layout, ocp.N)
+    g = np.concatenate([np.ravel(ocp.constraint_values(x, p[t + 1]))[: ocp.n_obstacle_rows] for t, x in enumerate(reference.xs[1:])])
+    assert numbers["distance"] == pytest.approx(g.min() + params.eps, abs=1e-5)
+    assert numbers["distance"] >= params.eps - 1e-6
 
 
 @pytest.mark.skipif(not HAVE_CMAKE, reason="cmake not installed")

@@ -69,14 +69,23 @@ def test_the_harness_steps_any_plant(scenario, robot, ocp_k2):
     assert np.abs(log["q"][-1] - log["q"][0]).max() > 1e-6 and np.all(np.isfinite(log["tau"]))
 
 
-def test_short_closed_loop_is_safe_and_consistent(scenario, robot, ocp_k2):
+def _goal_distance(robot, scenario, q, goal: str) -> float:
+    data = robot.model.createData()
+    pin.framesForwardKinematics(robot.model, data, q)
+    return float(np.linalg.norm(data.oMf[robot.ee_frame_id].translation - scenario.goal(goal).translation))
+
+
+def test_short_closed_loop_heads_for_the_goal_and_logs_consistently(scenario, robot, ocp_k2):
+    """0.3 s, far from the first crossing (~4 s): what it can show is progress and a consistent
+    log; safety needs a crossing (test_swept_rows_keep_the_true_arm_above_eps_through_a_crossing)."""
     solver = SQPSolver(ocp_k2, SqpOptions(tolerance=1e-4))
     controller = MpcController(ocp_k2, solver, max_iter=10)
     log = run_closed_loop(scenario, robot, controller, duration=0.3)
     assert log["t"].size == 300 and log["t_mpc"].size == 30
     assert np.all(np.isfinite(log["tau"])) and np.all(np.isfinite(log["q"]))
     assert set(log["status"]) <= {s.value for s in Status}
-    assert log["true_distances"].min() >= 0
+    start, end = (_goal_distance(robot, scenario, log["q"][k], "A") for k in (0, -1))
+    assert end < 0.8 * start  # measured: 0.545 -> 0.321 m
     data = robot.model.createData()
     for k in (0, 150, 299):  # the logged true distances are coal's on the logged q
         pin.forwardKinematics(robot.model, data, log["q"][k])
@@ -180,7 +189,7 @@ def test_simulate_writes_log_summary_plots_and_animation(tmp_path):
     assert json.loads((tmp_path / "summary.json").read_text())["mpc_steps"] == 20 == summary["mpc_steps"]
     log = load_log(tmp_path / "log.npz")
     assert log["q"].shape == (200, 7) and log["true_distances"].shape == (200, 12, 4)
-    assert not summary["collided"]
+    assert summary["min_distance_all"] == log["true_distances"].min()  # the summary is the log's
     assert set(summary["status_counts"]) <= {"converged", "max_iter"}, summary["status_counts"]
 
 
@@ -274,7 +283,7 @@ def test_a_plan_beyond_the_effort_limits_is_applied_saturated_and_counted(scenar
 def test_simulate_with_feedback_logs_torques_that_vary_between_updates(tmp_path):
     request = SimulationRequest(scenario="panda_sphere", K=5, duration=0.1, out=tmp_path, animation=False, feedback=True)
     summary = simulate(request, progress=None)
-    assert summary["configuration"]["feedback"] and not summary["collided"]
+    assert summary["configuration"]["feedback"]
     tau = load_log(tmp_path / "log.npz")["tau"]
     assert np.all(np.isfinite(tau))
     assert np.abs(np.diff(tau[1:10], axis=0)).max() > 0  # corrected at 1 kHz, not held for 10 ms

@@ -72,7 +72,7 @@ def test_open_loop_parity(native, reference, ocp, x0):
     params = ocp.params("B")
     ours, theirs = native.solve(x0, params), reference.solve(x0, params)
     _assert_same(ocp, params, ours, theirs)
-    assert ours.iterations == 19 and len(_active(ocp, params, ours)) >= 3
+    assert len(_active(ocp, params, ours)) >= 3  # iterations: the reference's (_assert_same), no stored count
     assert ours.max_violation < 1e-6 and not ours.elastic
     assert set(ours.timings) == {"derivatives", "qp", "line_search", "total", "prepare"} and ours.timings["total"] > 0
 
@@ -412,3 +412,51 @@ def test_swept_rows_parity_with_moving_obstacles(scenario, robot, build_cache, x
     rows = np.array([np.array(ocp.constraint_values(ours.xs[k], matrix[k])).ravel() for k in range(1, ocp.N + 1)])
     assert rows.shape == (ocp.N, 4 * ocp.K) and rows.min() > -1e-6
     assert np.sort(rows.ravel())[3] < 1e-6  # the rows are active, not vacuous
+
+
+def test_c_embedding_calls_write_and_return_what_they_say(library, ocp, x0):
+    """The README's embedding snippet through the C API itself: set_goal / set_x_ref write every
+    node's goal and reference, the solve then equals NativeSolver's on the same parameters,
+    get_u0 is the plan's first torque, and shift_warm_start moves the plan one node ahead with the
+    last node held."""
+    import ctypes
+    import dataclasses
+
+    dll, name, N, nx, nu = library._dll, library.name, ocp.N, ocp.nx, ocp.nu
+    P, I, H = ctypes.c_void_p, ctypes.c_int, ctypes.c_void_p
+    signatures = {"create": (H, []), "free": (None, [H]), "set_x0": (I, [H, P]), "set_goal": (I, [H, P]), "set_x_ref": (I, [H, P]),
+                  "get_node_params": (I, [H, I, P]), "solve": (I, [H, I, ctypes.c_double]), "get_u0": (I, [H, P]),
+                  "get_xs": (I, [H, P]), "get_us": (I, [H, P]), "shift_warm_start": (I, [H])}  # fmt: skip
+    c = {}
+    for function, (restype, argtypes) in signatures.items():
+        c[function] = getattr(dll, f"{name}_{function}")
+        c[function].restype, c[function].argtypes = restype, argtypes
+    params = ocp.params("A")  # the library's default goal is B
+    params = dataclasses.replace(params, x_ref=params.x_ref + 0.01 * np.arange(nx))
+    wanted = params.vector(ocp.layout)
+    handle = c["create"]()
+    try:
+        goal, x_ref = np.ascontiguousarray(wanted[ocp.layout.goal]), np.ascontiguousarray(wanted[ocp.layout.x_ref])
+        assert c["set_x0"](handle, x0.ctypes.data) == 0 and c["set_goal"](handle, goal.ctypes.data) == 0
+        assert c["set_x_ref"](handle, x_ref.ctypes.data) == 0
+        for t in range(N + 1):
+            node = np.empty(ocp.layout.size)
+            assert c["get_node_params"](handle, t, node.ctypes.data) == 0
+            np.testing.assert_array_equal(node, wanted)
+        assert c["solve"](handle, 200, math.inf) == 0
+        xs, us, u0 = np.empty((N + 1, nx)), np.empty((N, nu)), np.empty(nu)
+        for getter, array in (("get_xs", xs), ("get_us", us), ("get_u0", u0)):
+            assert c[getter](handle, array.ctypes.data) == 0
+        np.testing.assert_array_equal(u0, us[0])
+        expected = NativeSolver(library, ocp, max_iter=200).solve(x0, params)
+        np.testing.assert_allclose(us, expected.us, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(xs, expected.xs, rtol=0, atol=1e-12)
+        assert c["shift_warm_start"](handle) == 0
+        shifted_xs, shifted_us = np.empty_like(xs), np.empty_like(us)
+        assert c["get_xs"](handle, shifted_xs.ctypes.data) == 0 and c["get_us"](handle, shifted_us.ctypes.data) == 0
+        np.testing.assert_array_equal(shifted_xs, np.vstack([xs[1:], xs[-1:]]))
+        np.testing.assert_array_equal(shifted_us, np.vstack([us[1:], us[-1:]]))
+        assert c["get_u0"](handle, u0.ctypes.data) == 0
+        np.testing.assert_array_equal(u0, us[1])
+    finally:
+        c["free"](handle)

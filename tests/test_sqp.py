@@ -49,11 +49,12 @@ def test_open_loop_is_collision_free_and_the_constraint_is_active(robot, scenari
 
 
 def test_open_loop_terminal_error(robot, scenario, solution):
+    """An upper bound only (the optimum trades the goal against the margin over the sphere: about
+    1-2 cm at the horizon's end); a better solver passes, the cost's optimality is the NLP test's."""
     data = robot.model.createData()
     pin.framesForwardKinematics(robot.model, data, solution.xs[-1, : robot.nq])
     error = np.linalg.norm(data.oMf[robot.ee_frame_id].translation - scenario.goal("B").translation)
-    print(f"terminal position error {100 * error:.3f} cm")
-    assert 0.01 <= error <= 0.025
+    assert error <= 0.025
 
 
 def test_independent_nlp_solver_reaches_the_same_cost(ocp, x0, solution):
