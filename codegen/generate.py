@@ -279,12 +279,13 @@ def generate_ocp(ocp: OCP, out_dir: Path | str, name: str, progress: Progress | 
     values.update(_coal_values(ocp, values))
     outputs = {
         f"{name}.h": "solver.h.in", f"{name}.c": "solver.c.in", "example.c": "example.c.in",
+        "controller_example.cpp": "controller_example.cpp.in",
         "Makefile": "Makefile.in", "CMakeLists.txt": "CMakeLists.txt.in", f"{name}Config.cmake": "Config.cmake.in",
         "README.md": "README.md.in",
     }  # fmt: skip
     for file, template in outputs.items():
         (out / file).write_text(_render(template, values))
-    (out / ".gitignore").write_text(f"build/\n*.o\nlib{name}.a\nlib{name}.so\nexample\n")
+    (out / ".gitignore").write_text(f"build/\n*.o\nlib{name}.a\nlib{name}.so\nexample\ncontroller_example\n")
     files += [*outputs, ".gitignore"]
     seconds = time.perf_counter() - start
     say(f"wrote {len(files)} files to {out} in {seconds:.1f} s")

@@ -101,6 +101,8 @@ def test_cmake_build_install_and_find_package(tmp_path):
     run(["cmake", "-S", str(source), "-B", str(tmp_path / "build"), *flags], tmp_path)
     run(["cmake", "--build", str(tmp_path / "build"), "-j2"], tmp_path)
     assert "status converged" in run([str(tmp_path / "build" / "example")], tmp_path).stdout
+    if shutil.which("c++"):  # the C++ control-loop skeleton is a target (run at -O2 under TSan below; -O0 is too slow for its budget)
+        assert (tmp_path / "build" / "controller_example").is_file()
     run(["cmake", "--install", str(tmp_path / "build"), "--prefix", str(tmp_path / "prefix")], tmp_path)
     consumer = tmp_path / "consumer"
     consumer.mkdir()
@@ -230,3 +232,14 @@ def test_a_clock_hook_replaces_the_posix_clock(built, tmp_path):
     status, iterations, total, readings = run([str(program)], built).stdout.split()
     assert int(status) == 2 and int(iterations) <= 1  # TIME_BUDGET after at most one step: 1 "s" per reading
     assert float(total) == int(float(total)) >= 3 and int(readings) >= 4
+
+
+@pytest.mark.skipif(shutil.which("g++") is None, reason="needs g++")
+def test_the_cpp_controller_skeleton_is_race_free_under_thread_sanitizer(built):
+    """controller_example.cpp: 1 kHz loop and 100 Hz solver thread share only the triple buffers."""
+    program = built / "controller_tsan"
+    run(["g++", "-std=c++17", "-O1", "-g", "-fsanitize=thread", "-I", str(built), str(built / "controller_example.cpp"),
+         str(built / f"lib{NAME}.a"), "-lm", "-pthread", "-o", str(program)], built)  # fmt: skip
+    result = subprocess.run([str(program), "1"], cwd=built, capture_output=True, text=True, timeout=120, check=False)
+    assert result.returncode == 0 and "ThreadSanitizer" not in result.stderr, result.stdout + result.stderr[-3000:]
+    assert result.stdout.startswith("ok: 1000 control cycles")
