@@ -475,14 +475,14 @@ static int initial_guess(csqp_sqp *s)
 {
     const csqp_model *m = s->m;
     int t;
-    for (t = 0; t <= m->N; ++t)
-        memcpy(s->X + t * m->nx, s->x0, sizeof(double) * (size_t)m->nx);
     s->arg[0] = s->x0;
-    s->res[0] = s->U;
+    s->res[0] = s->scratch; /* nothing changes unless gravity evaluates */
     if (call(s, &m->gravity))
         return CSQP_ERR_EVAL;
-    for (t = 1; t < m->N; ++t)
-        memcpy(s->U + t * m->nu, s->U, sizeof(double) * (size_t)m->nu);
+    for (t = 0; t <= m->N; ++t)
+        memcpy(s->X + t * m->nx, s->x0, sizeof(double) * (size_t)m->nx);
+    for (t = 0; t < m->N; ++t)
+        memcpy(s->U + t * m->nu, s->scratch, sizeof(double) * (size_t)m->nu);
     memset(s->duals, 0, sizeof(double) * (size_t)s->n_duals);
     return 0;
 }
