@@ -38,6 +38,10 @@ struct csqp_sqp {
      * cost sum, and how long that took); any change of either clears the flag */
     int prepared;
     double prepared_cost, t_prepare;
+    /* the running solve's deadline on the monotonic clock (INFINITY: none, as in prepare), and
+     * whether an evaluation stopped at it (between lane batches, between line-search trials) */
+    double deadline;
+    int out_of_time;
 
     double *p; /* (N+1) x np: node t's parameters at p + t * np */
     double *x0;
@@ -551,6 +555,10 @@ static double eval_running(csqp_sqp *s, int first, int last, double *cost0)
             else
                 *cost0 = s->lane_cost[l];
         }
+        if (isfinite(s->deadline) && t + L < last && now() >= s->deadline) {
+            s->out_of_time = 1; /* the rest of the sweep would run past the deadline */
+            return NAN;
+        }
     }
     return cost;
 }
@@ -617,6 +625,7 @@ int csqp_sqp_prepare(csqp_sqp *s)
     }
     start = now();
     s->prepared = 0;
+    s->deadline = INFINITY; /* a preparation is not bounded by the last solve's budget */
     if (isfinite(cost = eval_running(s, 1, s->m->N, &node0_cost)))
         cost += eval_terminal(s);
     if (!isfinite(cost))
@@ -851,6 +860,10 @@ static int line_search(csqp_sqp *s, double *accepted_cost, violation *accepted)
         if ((err = eval_merit(s, &cost, &v)) || !isfinite(cost) || !isfinite(v.l1)) {
             if (alpha <= s->opt.min_step)
                 return CSQP_EVAL_FAILED;
+            if (isfinite(s->deadline) && now() >= s->deadline) {
+                s->out_of_time = 1;
+                return CSQP_TIME_BUDGET;
+            }
             alpha *= 0.5;
             continue;
         }
@@ -858,6 +871,10 @@ static int line_search(csqp_sqp *s, double *accepted_cost, violation *accepted)
             filter_add(s, cost, v.l1);
             *accepted_cost = cost, *accepted = v;
             break;
+        }
+        if (isfinite(s->deadline) && now() >= s->deadline) {
+            s->out_of_time = 1; /* no time for a shorter trial: no step, the iterate stays */
+            return CSQP_TIME_BUDGET;
         }
         alpha *= 0.5;
     }
@@ -899,9 +916,26 @@ int csqp_sqp_solve(csqp_sqp *s, int max_iter, double budget)
     st->failed_node = st->failed_pair = -1;
     if (m->distance_counters)
         m->distance_counters(&retries0, &failures0, NULL);
+    s->deadline = start + budget, s->out_of_time = 0; /* INFINITY + start: none */
     for (;;) {
+        double linearised;
         tic = now();
-        cost = eval_qp(s);
+        linearised = eval_qp(s);
+        if (s->out_of_time) {
+            /* the budget ran out inside the linearisation: after a step, that step is the result
+             * (its cost, violation and rows are the line search's, as below); before any, the
+             * warm start, whose rows are not known */
+            st->t_derivatives += now() - tic;
+            if (iterations)
+                memcpy(s->g, s->gt, sizeof(double) * (size_t)(m->N * m->ng));
+            else
+                for (i = 0; i < m->N * m->ng; ++i)
+                    s->g[i] = NAN;
+            kkt_value = NAN;
+            status = CSQP_TIME_BUDGET;
+            break;
+        }
+        cost = linearised;
         v = current_violation(s);
         /* the iterate (the warm start, or the last accepted point) cannot be linearised: a failed
          * evaluation (NaN), or values that overflowed (a finite but absurd x0 such as 1e300); a
@@ -962,6 +996,11 @@ int csqp_sqp_solve(csqp_sqp *s, int max_iter, double budget)
         st->t_line_search += now() - tic;
         if (err == CSQP_EVAL_FAILED) {
             status = err;
+            break;
+        }
+        if (err == CSQP_TIME_BUDGET) { /* no step: the iterate, its rows, cost and KKT are this linearisation's */
+            status = CSQP_TIME_BUDGET;
+            --iterations;
             break;
         }
         if (iterations >= max_iter || now() - start >= budget) {

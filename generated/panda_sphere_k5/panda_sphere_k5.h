@@ -75,6 +75,8 @@ typedef struct {
     int elastic; /* the last QP needed L1 slacks */
     /* kkt is NaN when the solve stopped at max_iter or at the budget right after a step: the
      * returned iterate is not re-linearised (one derivative evaluation less per RTI step) */
+    /* cost and max_violation are NaN too when the budget ran out before the first step, inside
+     * the linearisation of the warm start */
     double kkt, cost, max_violation, max_slack;
     double t_total, t_derivatives, t_qp, t_line_search; /* seconds */
     double t_prepare; /* the _prepare call this solve used (not part of t_total), else 0 */
@@ -146,7 +148,8 @@ PANDA_SPHERE_K5_API int panda_sphere_k5_get_u0(const panda_sphere_k5_solver *sol
 PANDA_SPHERE_K5_API int panda_sphere_k5_get_xs(const panda_sphere_k5_solver *solver, double *xs);
 PANDA_SPHERE_K5_API int panda_sphere_k5_get_us(const panda_sphere_k5_solver *solver, double *us);
 PANDA_SPHERE_K5_API int panda_sphere_k5_get_duals(const panda_sphere_k5_solver *solver, double *duals);
-/* g = d - eps at nodes 1..N of the last solve's final iterate. */
+/* g = d - eps at nodes 1..N of the last solve's final iterate; NaN when the budget ran out
+ * before the first step (TIME_BUDGET with 0 iterations: the warm start, not linearised). */
 PANDA_SPHERE_K5_API int panda_sphere_k5_get_constraints(const panda_sphere_k5_solver *solver, double *g);
 PANDA_SPHERE_K5_API int panda_sphere_k5_get_status(const panda_sphere_k5_solver *solver);
 /* Local feedback of the last solve: tau = u0 + K (x - x0) to first order, K row-major

@@ -77,6 +77,10 @@ static void after_solve(P(solver) * s, int status, const char *what)
         check_finite(us, N * NU, "us after a usable solve");
         check_finite(u0, NU, "u0 after a usable solve");
         check_finite(duals, ND, "duals after a usable solve");
+        /* documented: a budget spent before the first step (inside the linearisation) leaves the
+         * warm start with its rows, cost and violation unknown (NaN) */
+        if (status == PANDA_SPHERE_K5_TIME_BUDGET && stats.iterations == 0)
+            return;
         check_not_nan(g, N * NG, "constraints after a usable solve");
         if (!isfinite(stats.cost) || !isfinite(stats.max_violation))
             fail("stats after a usable solve", status);
