@@ -201,6 +201,35 @@ def test_warm_start_saves_iterations(lib, rng):
     assert np.abs(warm.sol["u"] - cold.sol["u"]).max() < 1e-6
 
 
+@pytest.mark.parametrize("screen", [0.0, 0.7, 1.2])
+def test_screened_rows_solve_the_whole_qp(lib, rng, screen):
+    """settings.screen: rows satisfied at z = 0 with that margin are left out and checked at the
+    solution; violated ones join for another run. The result is the whole QP's (OSQP's), with
+    zero multipliers on the rows that stayed out, and active rows left out at first are found.
+    (These random QPs are a hard case: their solutions are far from z = 0.)"""
+    prob = H.random_problem(rng, ng=12, active_fraction=0.2, box=True)
+    full = solve(lib, prob, tol_comp=1e-10)
+    res = solve(lib, prob, screen=screen, tol_comp=1e-10)
+    assert full.status == res.status == H.SOLVED
+    assert_kkt(prob, res)
+    assert_matches_osqp(prob, res)
+    lg, lam = np.concatenate(prob.lg), full.sol["lam_lg"]
+    left_out = lg < -screen
+    assert 0 < left_out.sum() < lg.size
+    # an active row among those left out needs another run (the third, and a run after a failed
+    # one, take every row); rows never used have lam = 0
+    assert (res.rounds > 1) == bool((left_out & (lam > 1e-6)).any())
+    assert res.rounds <= 4 and (res.rounds > 1 or res.rows < lg.size)
+    assert (res.sol["lam_lg"] == 0.0).sum() >= lg.size - res.rows
+    assert abs(res.obj - full.obj) <= 1e-8 * max(1.0, abs(full.obj))
+
+
+def test_screening_is_off_with_upper_rows_or_slacks(lib, rng):
+    for prob in (H.random_problem(rng, ng=5, ug=True), H.random_problem(rng, ng=5, elastic=True)):
+        res = solve(lib, prob, screen=0.0)
+        assert res.status == H.SOLVED and res.rows == 5 * prob.N and res.rounds == 1
+
+
 def test_deadline_stops_the_iteration_with_the_last_iterate(lib, rng):
     """settings.clock / deadline: a fake clock that advances one unit per call stops the solve
     after `deadline` iterations with CSQP_QP_DEADLINE and finite outputs; without a clock the same

@@ -15,7 +15,9 @@
  * where val = (signed) D z:
  *   LG : C_t x_t + s   (d = lg)      UG : -C_t x_t (d = -ug)   S : s (d = 0)
  *   LBU: u  (d = lbu)  UBU: -u (d = -ubu)   LBX: x (d = lbx)  UBX: -x (d = -ubx) */
-enum { SEG_LG, SEG_UG, SEG_S, SEG_LBU, SEG_UBU, SEG_LBX, SEG_UBX, SEG_COUNT };
+enum { SEG_LBU, SEG_UBU, SEG_LBX, SEG_UBX, SEG_UG, SEG_S, SEG_LG, SEG_COUNT };
+/* LG comes last: with row screening, the iteration's loops over inequalities stop at the rows in
+ * use (mu = seg[SEG_LG] + ngtu), the LG positions past them are never touched. */
 
 #define STEP_FRACTION 0.995 /* fraction to the boundary */
 #define ALPHA_STALL 1e-10   /* steps shorter than this mean the method is stuck */
@@ -41,6 +43,12 @@ struct csqp_qp_ws {
     int ngt, ngmax, m; /* sum(ng), max(ng), inequality count */
     int seg[SEG_COUNT + 1]; /* segment offsets into the flat arrays */
     int *ng, *ngoff;        /* N+1 each */
+    /* row screening (settings.screen): the iteration uses ngu[t] rows of node t, at positions
+     * uoff[t].. of the compacted row arrays (ngtu in all, mu inequalities); rowmap gives the
+     * original (flat) index of each position, inuse flags rows by original index. Without
+     * screening, ngu = ng, uoff = ngoff, mu = m and rowmap is the identity. */
+    int *ngu, *uoff, *rowmap, *inuse;
+    int ngtu, mu;
     int owns_memory;
 
     double *L;   /* N+1 blocks np x np: chol of [Rbar Sbar; Sbar' Qbar], P_t at (nup, nup) */
@@ -122,6 +130,10 @@ static size_t layout(const csqp_qp_dims *dims, struct csqp_qp_ws *ws, char *mem)
     off = (sizeof(struct csqp_qp_ws) + 7u) & ~(size_t)7u;
     CARVE(ng, int, N + 1);
     CARVE(ngoff, int, N + 2);
+    CARVE(ngu, int, N + 1);
+    CARVE(uoff, int, N + 2);
+    CARVE(rowmap, int, ngt);
+    CARVE(inuse, int, ngt);
     CARVE(L, double, (size_t)(N + 1) * np * np);
     CARVE(H, double, (size_t)(N + 1) * np * np);
     CARVE(XT, double, (size_t)N * np * nx);
@@ -184,10 +196,16 @@ static size_t layout(const csqp_qp_dims *dims, struct csqp_qp_ws *ws, char *mem)
         ws->ngmax = ngmax;
         ws->m = m;
         memcpy(ws->seg, seg, sizeof(seg));
-        ws->ngoff[0] = 0;
+        ws->ngoff[0] = ws->uoff[0] = 0;
         for (t = 0; t <= N; ++t) {
-            ws->ng[t] = dims->ng[t];
-            ws->ngoff[t + 1] = ws->ngoff[t] + dims->ng[t];
+            ws->ng[t] = ws->ngu[t] = dims->ng[t];
+            ws->ngoff[t + 1] = ws->uoff[t + 1] = ws->ngoff[t] + dims->ng[t];
+        }
+        ws->ngtu = ngt;
+        ws->mu = m;
+        for (t = 0; t < ngt; ++t) {
+            ws->rowmap[t] = t;
+            ws->inuse[t] = 1;
         }
         ws->owns_memory = 0;
     }
@@ -239,6 +257,7 @@ void csqp_qp_default_settings(csqp_qp_settings *set)
     set->objective = 1;
     set->deadline = INFINITY;
     set->clock = NULL;
+    set->screen = INFINITY;
 }
 
 /* ------------------------------------------------------------ validation */
@@ -355,16 +374,8 @@ static int load_data(struct csqp_qp_ws *ws, const csqp_qp_data *dt)
             }
         }
     }
-    for (t = 1; t <= N; ++t) { /* CT: rows of C_t as padded columns */
-        const int ng = ws->ng[t], o = ws->ngoff[t], nxp = ws->np - ws->nup;
-        const double *C = dt->C + (size_t)nx * o;
-        int j;
-        for (j = 0; j < nx; ++j) /* column by column: contiguous reads */
-            for (i = 0; i < ng; ++i) {
-                ws->CT[(size_t)(o + i) * nxp + j] = C[i + j * ng];
-                bad |= nonfinite_bits(C[i + j * ng]);
-            }
-    }
+    if (ngt > 0 && !all_finite(dt->C, ngt * nx))
+        return CSQP_QP_ERR_INPUT;
     for (t = 0; t < N; ++t) { /* XT_t = [B_t A_t]', the padding rows stay zero */
         const double *A = dt->A + (size_t)t * nx * nx, *B = dt->B + (size_t)t * nx * nu;
         double *X = ws->XT + (size_t)t * ws->np * nx;
@@ -383,6 +394,91 @@ static int load_data(struct csqp_qp_ws *ws, const csqp_qp_data *dt)
     if ((bad >> 63) || !all_finite(dt->b, N * nx) || !all_finite(dt->r, N * nu) || !all_finite(dt->q + nx, N * nx))
         return CSQP_QP_ERR_INPUT;
     return (infeasible && !(f & CSQP_QP_ELASTIC)) ? CSQP_QP_INFEASIBLE : 0;
+}
+
+/* The rows the iteration uses (ws->rowmap, ws->ngu, ws->uoff), after load_data: CT holds their
+ * rows of C_t as padded columns and the LG segment of d / mask their bounds, at their positions. */
+static void load_rows(struct csqp_qp_ws *ws, const csqp_qp_data *dt)
+{
+    const int nx = ws->nx, nxp = ws->np - ws->nup, lg0 = ws->seg[SEG_LG];
+    int t, i, j;
+    for (t = 1; t <= ws->N; ++t) {
+        const int ng = ws->ng[t], nu_ = ws->ngu[t], o = ws->ngoff[t], u = ws->uoff[t];
+        const double *C = dt->C + (size_t)nx * o;
+        if (nu_ == ng) /* every row, in order: column by column, contiguous reads */
+            for (j = 0; j < nx; ++j)
+                for (i = 0; i < ng; ++i)
+                    ws->CT[(size_t)(u + i) * nxp + j] = C[i + j * ng];
+        else
+            for (i = 0; i < nu_; ++i) {
+                const int r = ws->rowmap[u + i] - o;
+                double *c = ws->CT + (size_t)(u + i) * nxp;
+                for (j = 0; j < nx; ++j)
+                    c[j] = C[r + j * ng];
+            }
+        for (i = 0; i < nu_; ++i)
+            set_bound(dt->lg[ws->rowmap[u + i]], 1.0, ws->d + lg0 + u + i, ws->mask + lg0 + u + i);
+    }
+}
+
+/* rowmap, ngu, uoff, ngtu and mu from inuse. */
+static void map_rows(struct csqp_qp_ws *ws)
+{
+    int t, i, k = 0;
+    for (t = 0; t <= ws->N; ++t) {
+        const int o = ws->ngoff[t];
+        ws->uoff[t] = k;
+        for (i = 0; i < ws->ng[t]; ++i)
+            if (ws->inuse[o + i])
+                ws->rowmap[k++] = o + i;
+        ws->ngu[t] = k - ws->uoff[t];
+    }
+    ws->uoff[ws->N + 1] = ws->ngtu = k;
+    ws->mu = ws->seg[SEG_LG] + k;
+}
+
+/* Row screening: with settings.screen finite (and neither upper rows nor elastic slacks), the
+ * rows with lg < -screen (satisfied with that margin at z = 0, the SQP's step origin) are left
+ * out of the iteration; after it, csqp_qp_solve checks them at the solution and solves again with
+ * the violated ones. Selects the rows (inuse, rowmap, ngu); returns the count left out. */
+static int screen_rows(struct csqp_qp_ws *ws, const csqp_qp_data *dt, double screen)
+{
+    int i, out = 0;
+    const int can = isfinite(screen) && !(ws->flags & (CSQP_QP_UG | CSQP_QP_ELASTIC));
+    for (i = 0; i < ws->ngt; ++i) {
+        ws->inuse[i] = !can || !(dt->lg[i] < -screen);
+        out += !ws->inuse[i];
+    }
+    map_rows(ws);
+    return out;
+}
+
+/* Rows left out whose value at x is below lg - tol join the rows in use. Returns the number
+ * added. */
+static int add_violated_rows(struct csqp_qp_ws *ws, const csqp_qp_data *dt, const double *x, double tol)
+{
+    const int nx = ws->nx;
+    int t, i, added = 0;
+    double *v = ws->val; /* scratch here */
+    for (t = 1; t <= ws->N; ++t) {
+        const int ng = ws->ng[t], o = ws->ngoff[t];
+        if (ws->ngu[t] == ng)
+            continue;
+        for (i = 0; i < ng; ++i) /* C_t x_t, every row: contiguous columns */
+            v[i] = 0.0;
+        csqp_gemv_n(ng, nx, 1.0, dt->C + (size_t)nx * o, ng, x + t * nx, v);
+        for (i = 0; i < ng; ++i) {
+            if (ws->inuse[o + i])
+                continue;
+            if (v[i] - dt->lg[o + i] < -tol) {
+                ws->inuse[o + i] = 1;
+                ++added;
+            }
+        }
+    }
+    if (added)
+        map_rows(ws);
+    return added;
 }
 
 /* --------------------------------------------------------------- helpers */
@@ -419,7 +515,7 @@ static void eval_c(const struct csqp_qp_ws *ws, const double *x, double *out)
     for (i = ws->nx; i < nxp; ++i)
         xp[i] = 0.0;
     for (t = 1; t <= ws->N; ++t) {
-        const int ng = ws->ng[t], o = ws->ngoff[t];
+        const int ng = ws->ngu[t], o = ws->uoff[t];
         memcpy(xp, x + t * ws->nx, sizeof(double) * (size_t)ws->nx);
         for (i = 0; i < ng; ++i)
             out[o + i] = 0.0;
@@ -465,7 +561,7 @@ static void xdyn(const struct csqp_qp_ws *ws, int t, const double *zu, double *y
 static double stationarity(struct csqp_qp_ws *ws, const csqp_qp_data *dt, const qp_point *z,
                            int affine, double *ru, double *rx, double *rs)
 {
-    const int N = ws->N, nx = ws->nx, nu = ws->nu, ngt = ws->ngt;
+    const int N = ws->N, nx = ws->nx, nu = ws->nu, ngt = ws->ngtu;
     const int np = ws->np, nup = ws->nup, nxp = np - nup;
     const int *seg = ws->seg;
     const int ug = ws->flags & CSQP_QP_UG, elastic = ws->flags & CSQP_QP_ELASTIC;
@@ -477,7 +573,7 @@ static double stationarity(struct csqp_qp_ws *ws, const csqp_qp_data *dt, const 
         ws->yg[i] = z->lam[seg[SEG_LG] + i] - (ug ? z->lam[seg[SEG_UG] + i] : 0.0);
     memset(rx, 0, sizeof(double) * (size_t)nx);
     for (t = 0; t <= N; ++t) {
-        const int ng = ws->ng[t], o = ws->ngoff[t];
+        const int ng = ws->ngu[t], o = ws->uoff[t];
         const int c0 = t < N ? 0 : nup, c1 = t > 0 ? np : nup;
         /* dual part: [B'pi_t; A'pi_t - pi_{t-1} - C'(lam_lg - lam_ug)] - box multipliers */
         if (t < N)
@@ -536,7 +632,7 @@ static double stationarity(struct csqp_qp_ws *ws, const csqp_qp_data *dt, const 
  * part of the stationarity and stores the Farkas value d'lam + b'pi. */
 static double residuals(struct csqp_qp_ws *ws, const csqp_qp_data *dt, double *farkas)
 {
-    const int N = ws->N, nx = ws->nx, nu = ws->nu, m = ws->m;
+    const int N = ws->N, nx = ws->nx, nu = ws->nu, m = ws->mu;
     const qp_point *z = &ws->it;
     const qp_rhs *r = &ws->res;
     int t, i;
@@ -600,7 +696,7 @@ static void build_stage(struct csqp_qp_ws *ws, int t, double *M)
 static int factor_stage(struct csqp_qp_ws *ws, int t, double shift)
 {
     const int N = ws->N, nx = ws->nx, nu = ws->nu, nup = ws->nup, np = ws->np;
-    const int nxp = np - nup, ng = t > 0 ? ws->ng[t] : 0, o = ws->ngoff[t];
+    const int nxp = np - nup, ng = t > 0 ? ws->ngu[t] : 0, o = ws->uoff[t];
     const int koff = t < N ? nx : 0;
     double *M = LBLK(ws, t), *Yc = ws->Y + (size_t)np * koff, dmax = 0.0;
     int i, j;
@@ -715,10 +811,10 @@ static void riccati_solve(struct csqp_qp_ws *ws, const double *rdyn, qp_point *o
  * Returns max W. */
 static double newton_weights(struct csqp_qp_ws *ws, double cap)
 {
-    const int *seg = ws->seg, ngt = ws->ngt;
+    const int *seg = ws->seg, ngt = ws->ngtu;
     double wmax = 0.0;
     int i;
-    for (i = 0; i < ws->m; ++i) {
+    for (i = 0; i < ws->mu; ++i) {
         ws->W[i] = fmin(ws->mask[i] * ws->it.lam[i] / ws->it.t[i], cap);
         wmax = ws->W[i] > wmax ? ws->W[i] : wmax;
     }
@@ -741,7 +837,7 @@ static double newton_weights(struct csqp_qp_ws *ws, double cap)
 static void newton_step(struct csqp_qp_ws *ws, const qp_rhs *r,
                         qp_point *out, int want_pi)
 {
-    const int N = ws->N, nx = ws->nx, nu = ws->nu, ngt = ws->ngt, m = ws->m;
+    const int N = ws->N, nx = ws->nx, nu = ws->nu, ngt = ws->ngtu, m = ws->mu;
     const int *seg = ws->seg;
     const int elastic = ws->flags & CSQP_QP_ELASTIC;
     const double *t_ = ws->it.t, *lam = ws->it.lam;
@@ -767,7 +863,7 @@ static void newton_step(struct csqp_qp_ws *ws, const qp_rhs *r,
     memcpy(ws->rt, r->ru, sizeof(double) * (size_t)(N * nu));
     memcpy(ws->qt, r->rx, sizeof(double) * (size_t)((N + 1) * nx));
     for (t = 1; t <= N; ++t) { /* qt_t += C_t' yg_t */
-        const int ng = ws->ng[t], o = ws->ngoff[t], nxp = ws->np - ws->nup;
+        const int ng = ws->ngu[t], o = ws->uoff[t], nxp = ws->np - ws->nup;
         double *h = ws->tmp;
         if (ng == 0)
             continue;
@@ -810,7 +906,7 @@ static void newton_step(struct csqp_qp_ws *ws, const qp_rhs *r,
  * same factors when above tol. Returns the residual before the correction. */
 static double refine_step(struct csqp_qp_ws *ws, const csqp_qp_data *dt, double tol)
 {
-    const int N = ws->N, nx = ws->nx, nu = ws->nu, ngt = ws->ngt, m = ws->m;
+    const int N = ws->N, nx = ws->nx, nu = ws->nu, ngt = ws->ngtu, m = ws->mu;
     const qp_rhs *r = &ws->res, *e = &ws->cres;
     qp_point *s = &ws->st, *c = &ws->cr;
     double err;
@@ -851,7 +947,7 @@ static double max_step(const struct csqp_qp_ws *ws)
     const double *t = ws->it.t, *lam = ws->it.lam, *dt = ws->st.t, *dlam = ws->st.lam;
     double a = 1.0;
     int i;
-    for (i = 0; i < ws->m; ++i) {
+    for (i = 0; i < ws->mu; ++i) {
         if (dt[i] < 0.0 && a * dt[i] < -t[i])
             a = -t[i] / dt[i];
         if (dlam[i] < 0.0 && a * dlam[i] < -lam[i])
@@ -863,8 +959,8 @@ static double max_step(const struct csqp_qp_ws *ws)
 static int point_finite(const struct csqp_qp_ws *ws, const qp_point *z)
 {
     const int N = ws->N, nx = ws->nx, nu = ws->nu;
-    return all_finite(z->u, N * nu) && all_finite(z->x, (N + 1) * nx) && all_finite(z->s, ws->ngt) &&
-           all_finite(z->pi, N * nx) && all_finite(z->t, ws->m) && all_finite(z->lam, ws->m);
+    return all_finite(z->u, N * nu) && all_finite(z->x, (N + 1) * nx) && all_finite(z->s, ws->ngtu) &&
+           all_finite(z->pi, N * nx) && all_finite(z->t, ws->mu) && all_finite(z->lam, ws->mu);
 }
 
 static void copy_point(const struct csqp_qp_ws *ws, qp_point *dst, const qp_point *src)
@@ -872,10 +968,10 @@ static void copy_point(const struct csqp_qp_ws *ws, qp_point *dst, const qp_poin
     const int N = ws->N, nx = ws->nx, nu = ws->nu;
     memcpy(dst->u, src->u, sizeof(double) * (size_t)(N * nu));
     memcpy(dst->x, src->x, sizeof(double) * (size_t)((N + 1) * nx));
-    memcpy(dst->s, src->s, sizeof(double) * (size_t)ws->ngt);
+    memcpy(dst->s, src->s, sizeof(double) * (size_t)ws->ngtu);
     memcpy(dst->pi, src->pi, sizeof(double) * (size_t)(N * nx));
-    memcpy(dst->t, src->t, sizeof(double) * (size_t)ws->m);
-    memcpy(dst->lam, src->lam, sizeof(double) * (size_t)ws->m);
+    memcpy(dst->t, src->t, sizeof(double) * (size_t)ws->mu);
+    memcpy(dst->lam, src->lam, sizeof(double) * (size_t)ws->mu);
 }
 
 static void axpy(int n, double a, const double *x, double *y)
@@ -887,15 +983,17 @@ static void axpy(int n, double a, const double *x, double *y)
 
 /* ------------------------------------------------------------ start/end */
 
+/* The starting point from the guess g (NULL: cold). internal_lam (or NULL): multipliers in the
+ * workspace's segment layout, LG part in the caller's row order, instead of g's. */
 static void initialize(struct csqp_qp_ws *ws, const csqp_qp_data *dt, const csqp_qp_settings *set,
-                       const csqp_qp_sol *g)
+                       const csqp_qp_sol *g, const double *internal_lam)
 {
     const int N = ws->N, nx = ws->nx, nu = ws->nu, ngt = ws->ngt;
     const int *seg = ws->seg;
     const double *lam_in[SEG_COUNT] = {0};
     const double thr = g ? set->warm_thr : 1.0;
     qp_point *z = &ws->it;
-    int k, i;
+    int k, i, src;
 
     memset(z->u, 0, sizeof(double) * (size_t)(N * nu));
     memset(z->x, 0, sizeof(double) * (size_t)((N + 1) * nx));
@@ -917,6 +1015,9 @@ static void initialize(struct csqp_qp_ws *ws, const csqp_qp_data *dt, const csqp
         lam_in[SEG_UBU] = g->lam_ubu;
         lam_in[SEG_LBX] = g->lam_lbx ? g->lam_lbx + nx : NULL;
         lam_in[SEG_UBX] = g->lam_ubx ? g->lam_ubx + nx : NULL;
+        if (internal_lam)
+            for (k = 0; k < SEG_COUNT; ++k)
+                lam_in[k] = internal_lam + seg[k];
         /* a non-finite guess is ignored rather than propagated */
         if (!all_finite(z->u, N * nu) || !all_finite(z->x, (N + 1) * nx) || !all_finite(z->s, ngt) ||
             !all_finite(z->pi, N * nx)) {
@@ -928,7 +1029,7 @@ static void initialize(struct csqp_qp_ws *ws, const csqp_qp_data *dt, const csqp
     }
     ineq_eval(ws, z->u, z->x, z->s, ws->val);
     for (k = 0; k < SEG_COUNT; ++k)
-        for (i = seg[k]; i < seg[k + 1]; ++i) {
+        for (i = seg[k]; i < (k == SEG_LG ? ws->mu : seg[k + 1]); ++i) {
             const double r = ws->val[i] - ws->d[i];
             const double *li = lam_in[k];
             if (ws->mask[i] == 0.0) {
@@ -937,8 +1038,10 @@ static void initialize(struct csqp_qp_ws *ws, const csqp_qp_data *dt, const csqp
                 continue;
             }
             z->t[i] = r > thr ? r : thr;
-            if (li && isfinite(li[i - seg[k]]))
-                z->lam[i] = li[i - seg[k]] > thr ? li[i - seg[k]] : thr;
+            /* guesses are in the caller's row order; the LG positions in use follow rowmap */
+            src = k == SEG_LG ? ws->rowmap[i - seg[k]] : i - seg[k];
+            if (li && isfinite(li[src]))
+                z->lam[i] = li[src] > thr ? li[src] : thr;
             else if ((k == SEG_S || k == SEG_LG) && (ws->flags & CSQP_QP_ELASTIC))
                 z->lam[i] = 0.5 * dt->w[i - seg[k]]; /* slack stationarity holds */
             else
@@ -992,7 +1095,12 @@ static void write_solution(const struct csqp_qp_ws *ws, csqp_qp_sol *sol)
     copy_out(sol->u, z->u, N * nu);
     copy_out(sol->x, z->x, (N + 1) * nx);
     copy_out(sol->pi, z->pi, N * nx);
-    copy_out(sol->lam_lg, z->lam + seg[SEG_LG], ngt);
+    if (sol->lam_lg) { /* rows left out by the screening have lam = 0 */
+        int i;
+        memset(sol->lam_lg, 0, sizeof(double) * (size_t)ngt);
+        for (i = 0; i < ws->ngtu; ++i)
+            sol->lam_lg[ws->rowmap[i]] = z->lam[seg[SEG_LG] + i];
+    }
     if (f & CSQP_QP_UG)
         copy_out(sol->lam_ug, z->lam + seg[SEG_UG], ngt);
     if (f & CSQP_QP_ELASTIC) {
@@ -1017,37 +1125,21 @@ static void write_solution(const struct csqp_qp_ws *ws, csqp_qp_sol *sol)
 
 /* ----------------------------------------------------------------- solve */
 
-int csqp_qp_solve(csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_settings *settings,
-                  const csqp_qp_sol *guess, csqp_qp_sol *sol, csqp_qp_stats *stats)
+/* One interior-point run over the rows in use, from the guess (initialize), counting iterations
+ * from iter0 (the limit and the history are over all runs of a solve). Returns the status;
+ * *iter_out is the iteration count after it, res the final residuals. */
+static int ipm(struct csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_settings *set,
+               const csqp_qp_sol *guess, const double *internal_lam, int status, int iter0,
+               int *iter_out, double res[3], csqp_qp_stats *stats)
 {
-    csqp_qp_settings set;
-    qp_point *z, *st;
-    int N, nx, nu, m, m_act = 0, iter = 0, status, i;
+    const int N = ws->N, nx = ws->nx, nu = ws->nu, m = ws->mu;
+    qp_point *z = &ws->it, *st = &ws->st;
+    int m_act = 0, iter, i, have_keep = 0;
     double res_stat = 0.0, res_eq = 0.0, res_comp = 0.0, price_scale = 1.0, kept[3] = {0.0, 0.0, 0.0};
-    int have_keep = 0;
 
-    if (!ws || !data)
-        return CSQP_QP_ERR_DIMS;
-    if (settings)
-        set = *settings;
-    else
-        csqp_qp_default_settings(&set);
-    N = ws->N, nx = ws->nx, nu = ws->nu, m = ws->m;
-    z = &ws->it;
-    st = &ws->st;
-
-    status = load_data(ws, data);
-    if (status == CSQP_QP_ERR_INPUT) {
-        if (stats)
-            stats->status = status;
-        return status;
-    }
-    initialize(ws, data, &set, guess);
+    load_rows(ws, data);
+    initialize(ws, data, set, guess, internal_lam);
     ws->has_iterate = 1;
-    /* the refinement step has no dynamics, inequality or complementarity residual */
-    memset(ws->cres.rdyn, 0, sizeof(double) * (size_t)(N * nx));
-    memset(ws->cres.rp, 0, sizeof(double) * (size_t)m);
-    memset(ws->cres.rc, 0, sizeof(double) * (size_t)m);
     for (i = 0; i < m; ++i)
         m_act += ws->mask[i] != 0.0;
     /* An iterate is acceptable when it meets the tolerances relative to the problem's scale:
@@ -1059,7 +1151,7 @@ int csqp_qp_solve(csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_settin
     for (i = 0; i < ((ws->flags & CSQP_QP_ELASTIC) ? ws->ngt : 0); ++i)
         price_scale = data->w[i] > price_scale ? data->w[i] : price_scale;
 
-    for (iter = 0; status != CSQP_QP_INFEASIBLE; ++iter) {
+    for (iter = iter0; status != CSQP_QP_INFEASIBLE; ++iter) {
         double farkas, dual_norm, mu = 0.0, alpha, sigma = 0.0, wmax, lam_scale;
         const qp_rhs *r = &ws->res;
         status = CSQP_QP_MAX_ITER;
@@ -1083,21 +1175,21 @@ int csqp_qp_solve(csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_settin
         }
         mu = m_act ? mu / m_act : 0.0;
 
-        if (res_stat <= set.tol_stat && res_eq <= set.tol_eq && res_comp <= set.tol_comp) {
+        if (res_stat <= set->tol_stat && res_eq <= set->tol_eq && res_comp <= set->tol_comp) {
             status = CSQP_QP_SOLVED;
             break;
         }
-        if (res_stat <= set.tol_stat * price_scale && res_eq <= set.tol_eq && res_comp <= set.tol_comp * lam_scale) {
+        if (res_stat <= set->tol_stat * price_scale && res_eq <= set->tol_eq && res_comp <= set->tol_comp * lam_scale) {
             copy_point(ws, &ws->keep, z);
             kept[0] = res_stat, kept[1] = res_eq, kept[2] = res_comp, have_keep = 1;
         }
-        if (res_eq > set.tol_eq && farkas > 0.0 && dual_norm <= EPS_INFEAS * farkas) {
+        if (res_eq > set->tol_eq && farkas > 0.0 && dual_norm <= EPS_INFEAS * farkas) {
             status = CSQP_QP_INFEASIBLE;
             break;
         }
-        if (iter >= set.max_iter)
+        if (iter >= set->max_iter)
             break;
-        if (set.clock && set.clock() >= set.deadline) {
+        if (set->clock && set->clock() >= set->deadline) {
             status = CSQP_QP_DEADLINE;
             break;
         }
@@ -1125,7 +1217,7 @@ int csqp_qp_solve(csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_settin
         }
         newton_step(ws, r, st, 1);
         if (wmax > W_REFINE)
-            refine_step(ws, data, 0.1 * set.tol_stat);
+            refine_step(ws, data, 0.1 * set->tol_stat);
         if (!point_finite(ws, st)) {
             status = CSQP_QP_NUMERICAL;
             break;
@@ -1147,7 +1239,7 @@ int csqp_qp_solve(csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_settin
         }
         axpy(N * nu, alpha, st->u, z->u);
         axpy(N * nx, alpha, st->x + nx, z->x + nx);
-        axpy(ws->ngt, alpha, st->s, z->s);
+        axpy(ws->ngtu, alpha, st->s, z->s);
         axpy(N * nx, alpha, st->pi, z->pi);
         axpy(m, alpha, st->t, z->t);
         axpy(m, alpha, st->lam, z->lam);
@@ -1158,14 +1250,91 @@ int csqp_qp_solve(csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_settin
         res_stat = kept[0], res_eq = kept[1], res_comp = kept[2];
         status = CSQP_QP_SOLVED;
     }
+    res[0] = res_stat, res[1] = res_eq, res[2] = res_comp;
+    *iter_out = iter;
+    return status;
+}
+
+int csqp_qp_solve(csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_settings *settings,
+                  const csqp_qp_sol *guess, csqp_qp_sol *sol, csqp_qp_stats *stats)
+{
+    csqp_qp_settings set;
+    csqp_qp_sol again;
+    int N, nx, m, iter = 0, status, left_out, rounds = 1, i;
+    double res[3] = {0.0, 0.0, 0.0};
+
+    if (!ws || !data)
+        return CSQP_QP_ERR_DIMS;
+    if (settings)
+        set = *settings;
+    else
+        csqp_qp_default_settings(&set);
+    N = ws->N, nx = ws->nx, m = ws->m;
+
+    status = load_data(ws, data);
+    if (status == CSQP_QP_ERR_INPUT) {
+        if (stats)
+            stats->status = status;
+        return status;
+    }
+    /* the refinement step has no dynamics, inequality or complementarity residual */
+    memset(ws->cres.rdyn, 0, sizeof(double) * (size_t)(N * nx));
+    memset(ws->cres.rp, 0, sizeof(double) * (size_t)m);
+    memset(ws->cres.rc, 0, sizeof(double) * (size_t)m);
+    left_out = screen_rows(ws, data, set.screen);
+    status = ipm(ws, data, &set, guess, NULL, status, 0, &iter, res, stats);
+    /* Rows left out that the solution violates join, and the solve runs again from this one's
+     * multipliers (the primal start as the caller's): the returned point then satisfies every
+     * row, and with zero multipliers on the rows left out it solves the whole QP. */
+    while (left_out && status == CSQP_QP_SOLVED) {
+        const int lg0 = ws->seg[SEG_LG];
+        double *lam = ws->keep.lam; /* free between runs */
+        if (guess)
+            again = *guess;
+        else
+            memset(&again, 0, sizeof again);
+        memcpy(lam, ws->it.lam, sizeof(double) * (size_t)lg0);
+        memset(lam + lg0, 0, sizeof(double) * (size_t)ws->ngt);
+        for (i = 0; i < ws->ngtu; ++i)
+            lam[lg0 + ws->rowmap[i]] = ws->it.lam[lg0 + i];
+        memcpy(ws->keep.pi, ws->it.pi, sizeof(double) * (size_t)(N * nx));
+        again.pi = ws->keep.pi;
+        i = add_violated_rows(ws, data, ws->it.x, set.tol_eq);
+        if (!i)
+            break;
+        left_out -= i;
+        if (rounds >= 2) { /* a third run takes every row: the runs stay at most three */
+            for (i = 0; i < ws->ngt; ++i)
+                ws->inuse[i] = 1;
+            map_rows(ws);
+            left_out = 0;
+        }
+        ++rounds;
+        status = ipm(ws, data, &set, &again, lam, status, iter, &iter, res, stats);
+    }
+    if ((left_out || rounds > 1) && (status == CSQP_QP_NUMERICAL || status == CSQP_QP_MAX_ITER)) {
+        /* a run over fewer rows broke down (rounding, at tight tolerances) or used up the
+         * iterations: every row, from the caller's guess, with max_iter more iterations, so that
+         * screening does not fail where the whole QP does not */
+        csqp_qp_settings more = set;
+        more.max_iter = set.max_iter + iter;
+        for (i = 0; i < ws->ngt; ++i)
+            ws->inuse[i] = 1;
+        map_rows(ws);
+        left_out = 0;
+        ++rounds;
+        status = ipm(ws, data, &more, guess, NULL, CSQP_QP_SOLVED, iter, &iter, res, stats);
+    }
     write_solution(ws, sol);
     if (stats) {
         stats->status = status;
         stats->iter = iter;
-        stats->res_stat = res_stat;
-        stats->res_eq = res_eq;
-        stats->res_comp = res_comp;
+        stats->res_stat = res[0];
+        stats->res_eq = res[1];
+        stats->res_comp = res[2];
         stats->obj = set.objective ? objective(ws, data) : NAN;
+        stats->rows = ws->ngt - left_out;
+        stats->rounds = rounds;
     }
     return status;
 }
@@ -1185,6 +1354,7 @@ int csqp_qp_feedback_gain(csqp_qp_ws *ws, const csqp_qp_data *data, double *K)
     status = load_data(ws, data);
     if (status == CSQP_QP_ERR_INPUT)
         return status;
+    load_rows(ws, data); /* the rows of the last solve's final iterate */
     /* capped: rows this strongly active stay enforced to 1e-10 relative, and weights of 1e16 and
      * more (a solve converged far below its tolerances) would leave the factor at rounding noise */
     newton_weights(ws, GAIN_W_CAP);

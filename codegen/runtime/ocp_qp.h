@@ -96,6 +96,12 @@ typedef struct {
      * NULL, no limit. The check costs one clock() call per iteration. */
     double deadline;
     double (*clock)(void);
+    /* row screening: rows with lg < -screen (satisfied with that margin at z = 0) are left out of
+     * the iteration; the solution is then checked against them, and violated ones join for
+     * another run from its multipliers, until it satisfies every row: the result solves the whole
+     * QP (zero multipliers on the rows left out), at the price of the rows in use. Only without
+     * CSQP_QP_UG and CSQP_QP_ELASTIC; default INFINITY: every row. */
+    double screen;
 } csqp_qp_settings;
 
 typedef struct {
@@ -105,6 +111,7 @@ typedef struct {
      * CSQP_QP_HIST_COLS doubles (res_stat, res_eq, res_comp, alpha, sigma) */
     double *hist;
     int hist_cap;
+    int rows, rounds; /* general rows in use at the end, interior-point runs (screening) */
 } csqp_qp_stats;
 #define CSQP_QP_HIST_COLS 5
 

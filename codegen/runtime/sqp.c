@@ -16,6 +16,9 @@
 #define LANE_IN 3        /* run_qp and run_merit: (x, u, p) */
 #define LANE_OUT 11       /* run_qp: f, A, B, Q, S, R, q, r, g, C, cost */
 #define LANE_OUT_MERIT 3  /* run_merit: f, cost, g */
+#ifndef CSQP_SCREEN
+#define CSQP_SCREEN 0.05 /* QP row screening (csqp_qp_settings.screen): rows with g > this, in m */
+#endif
 
 struct csqp_sqp {
     const csqp_model *m;
@@ -724,6 +727,7 @@ static int qp_solve(csqp_sqp *s, int elastic, double deadline, int *iterations)
     qp_data(s, elastic, &d);
     csqp_qp_default_settings(&settings);
     settings.objective = 0; /* the SQP measures its own cost */
+    settings.screen = CSQP_SCREEN;
     if (isfinite(deadline))
         settings.deadline = deadline, settings.clock = now;
     ret = -1;

@@ -54,13 +54,14 @@ class Settings(ctypes.Structure):
     _fields_ = [("max_iter", ctypes.c_int), ("tol_stat", ctypes.c_double),
                 ("tol_eq", ctypes.c_double), ("tol_comp", ctypes.c_double),
                 ("mu0", ctypes.c_double), ("warm_thr", ctypes.c_double), ("objective", ctypes.c_int),
-                ("deadline", ctypes.c_double), ("clock", CLOCK)]
+                ("deadline", ctypes.c_double), ("clock", CLOCK), ("screen", ctypes.c_double)]
 
 
 class Stats(ctypes.Structure):
     _fields_ = [("status", ctypes.c_int), ("iter", ctypes.c_int), ("res_stat", ctypes.c_double),
                 ("res_eq", ctypes.c_double), ("res_comp", ctypes.c_double),
-                ("obj", ctypes.c_double), ("hist", _dp), ("hist_cap", ctypes.c_int)]
+                ("obj", ctypes.c_double), ("hist", _dp), ("hist_cap", ctypes.c_int),
+                ("rows", ctypes.c_int), ("rounds", ctypes.c_int)]
 
 
 def compile_library(out_dir: Path, extra_sources: list[Path] = (), flags: list[str] = ("-O2",),
@@ -141,6 +142,8 @@ class Result:
     obj: float
     sol: dict[str, np.ndarray]
     hist: np.ndarray = field(default_factory=lambda: np.zeros((0, HIST_COLS)))
+    rows: int = 0  # general rows in use at the end (settings.screen)
+    rounds: int = 1  # interior-point runs
 
 
 def _colmajor(blocks: np.ndarray) -> np.ndarray:
@@ -237,7 +240,7 @@ class Solver:
         out["x"] = out["x"].reshape(self.N + 1, self.nx)
         out["pi"] = out["pi"].reshape(self.N, self.nx)
         return Result(status, stats.iter, stats.res_stat, stats.res_eq, stats.res_comp, stats.obj,
-                      out, hist[: min(stats.iter, hist_cap)])
+                      out, hist[: min(stats.iter, hist_cap)], stats.rows, stats.rounds)
 
 
 # ------------------------------------------------------------------ problems
