@@ -54,10 +54,11 @@ def distance_request(gjk_tolerance: float = GJK_TOLERANCE, epa_tolerance: float 
 def usable(result, d: float) -> bool:
     """Whether coal's answer is one: w_b - w_a = d n with a unit n. This also rejects its "no
     answer" (+-DBL_MAX distance, NaN witness points), as every comparison with NaN is false."""
+    if not abs(d) < 1e300:  # -DBL_MAX (or NaN): its witness points would overflow the products below
+        return False
     normal = result.normal
     gap = result.getNearestPoint2() - result.getNearestPoint1()
-    with np.errstate(over="ignore", invalid="ignore"):  # a no-answer's witness points overflow the dot products
-        return bool(abs(normal.dot(normal) - 1.0) < 1e-6 and abs(normal.dot(gap) - d) < CONSISTENCY_TOLERANCE)
+    return bool(abs(normal.dot(normal) - 1.0) < 1e-6 and abs(normal.dot(gap) - d) < CONSISTENCY_TOLERANCE)
 
 
 def distance_jacobian(

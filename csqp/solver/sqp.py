@@ -182,14 +182,14 @@ class SQPSolver:
         status, iterations, qp_iterations, elastic, max_slack = Status.MAX_ITER, 0, 0, False, 0.0
         kkt = math.inf
         cost, gaps, g = math.nan, np.zeros(0), np.zeros(0)
-        self._eval_failures, self._last_failure, message = 0, "", ""
+        failures: list[str] = []  # why each failed evaluation of this solve failed (it names the pair)
         while True:
             tic = time.perf_counter()
             try:
                 P_dm, q, A_dm, l, u, cost, gaps, g = self.transcription.subproblem(X, U, p)
             except RuntimeError as error:  # a distance without an answer (coal): this iterate cannot be linearised
-                status, message = Status.EVAL_FAILED, _distance_failure(error)
-                self._eval_failures += 1
+                failures.append(_distance_failure(error))
+                status = Status.EVAL_FAILED
                 break
             P_values, A_values = np.array(P_dm.nonzeros()), np.array(A_dm.nonzeros())
             q, l, u, gaps, g = (np.array(v) for v in (q, l, u, gaps, g))
@@ -236,10 +236,10 @@ class SQPSolver:
                 break
             max_slack = float(w[L.n_primal :].max(initial=0.0)) if elastic else 0.0
             tic = time.perf_counter()
-            step = self._line_search(X, U, p, w, y, y_qp, accepted)
+            step = self._line_search(X, U, p, w, y, y_qp, accepted, failures)
             timings["line_search"] += time.perf_counter() - tic
             if step is None:
-                status, message = Status.EVAL_FAILED, self._last_failure
+                status = Status.EVAL_FAILED
                 break
             X, U, y, (cost, gaps, g) = step
             if iterations >= max_iter or time.perf_counter() - start >= budget:
@@ -256,12 +256,13 @@ class SQPSolver:
         return Result(
             xs=X.T.copy(), us=U.T.copy(), status=status, iterations=iterations, qp_iterations=qp_iterations, kkt=kkt,
             cost=cost, max_violation=violation, elastic=elastic, max_slack=max_slack, timings=timings, duals=y.copy(),
-            message=message, eval_failures=self._eval_failures,
+            message=failures[-1] if status is Status.EVAL_FAILED and failures else "", eval_failures=len(failures),
         )  # fmt: skip
 
-    def _line_search(self, X, U, p, w, y, y_qp, accepted: _Filter):
+    def _line_search(self, X, U, p, w, y, y_qp, accepted: _Filter, failures: list[str]):
         """Backtrack along the QP step until the filter accepts; the last trial is taken anyway.
-        A trial whose evaluation fails is rejected; None if even the shortest one fails."""
+        A trial whose evaluation fails is rejected (why, appended to `failures`); None if even the
+        shortest one fails."""
         dX, dU = self.layout.split(w)
         alpha = 1.0
         while True:
@@ -271,8 +272,7 @@ class SQPSolver:
             try:
                 cost, gaps, g = (np.array(v) for v in self.transcription.merit_terms(X_trial, U_trial, p))
             except RuntimeError as error:  # as the C runtime: a failed evaluation is a rejected trial
-                self._eval_failures += 1
-                self._last_failure = _distance_failure(error)
+                failures.append(_distance_failure(error))
                 if alpha <= self.options.min_step:
                     return None
                 alpha *= 0.5

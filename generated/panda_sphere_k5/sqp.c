@@ -42,7 +42,7 @@ struct csqp_sqp {
     int prepared;
     double prepared_cost, t_prepare;
     /* the running solve's deadline on the monotonic clock (INFINITY: none, as in prepare), and
-     * whether an evaluation stopped at it (between lane batches, between line-search trials) */
+     * whether the linearisation stopped at it between lane batches (its NaN is not a failure) */
     double deadline;
     int out_of_time;
 
@@ -845,14 +845,15 @@ static int qp_solve(csqp_sqp *s, int elastic, double deadline, int *iterations)
 /* Backtracks along the QP step until the filter accepts; the last trial is taken anyway.
  * A trial whose evaluation fails (a coal query without an answer) is rejected like one the
  * filter refuses; if even the shortest one fails, the iterate stays and CSQP_EVAL_FAILED is
- * returned. Returns the accepted point's cost and violation (its constraint values are in s->gt). */
+ * returned, and CSQP_TIME_BUDGET (the iterate stays too) when the deadline comes before another
+ * trial. Returns the accepted point's cost and violation (its constraint values are in s->gt). */
 static int line_search(csqp_sqp *s, double *accepted_cost, violation *accepted)
 {
     const csqp_model *m = s->m;
     const int N = m->N, nx = m->nx, nu = m->nu;
-    double alpha = 1.0, cost;
+    double alpha = 1.0, cost = NAN;
     violation v;
-    int i, err;
+    int i, err, failed;
     memcpy(s->Xt, s->X, sizeof(double) * (size_t)nx);
     for (;;) {
         for (i = nx; i < (N + 1) * nx; ++i)
@@ -861,25 +862,16 @@ static int line_search(csqp_sqp *s, double *accepted_cost, violation *accepted)
             s->Ut[i] = s->U[i] + alpha * s->sol.u[i];
         /* a trial whose merit overflowed (absurd but finite parameters) is no better than one
          * that failed to evaluate: accepting it would return a usable status with inf cost */
-        if ((err = eval_merit(s, &cost, &v)) || !isfinite(cost) || !isfinite(v.l1)) {
-            if (alpha <= s->opt.min_step)
-                return CSQP_EVAL_FAILED;
-            if (isfinite(s->deadline) && now() >= s->deadline) {
-                s->out_of_time = 1;
-                return CSQP_TIME_BUDGET;
-            }
-            alpha *= 0.5;
-            continue;
-        }
-        if (filter_acceptable(s, cost, v.l1) || alpha <= s->opt.min_step) {
+        failed = (err = eval_merit(s, &cost, &v)) || !isfinite(cost) || !isfinite(v.l1);
+        if (!failed && (filter_acceptable(s, cost, v.l1) || alpha <= s->opt.min_step)) {
             filter_add(s, cost, v.l1);
             *accepted_cost = cost, *accepted = v;
             break;
         }
-        if (isfinite(s->deadline) && now() >= s->deadline) {
-            s->out_of_time = 1; /* no time for a shorter trial: no step, the iterate stays */
-            return CSQP_TIME_BUDGET;
-        }
+        if (failed && alpha <= s->opt.min_step)
+            return CSQP_EVAL_FAILED;
+        if (isfinite(s->deadline) && now() >= s->deadline)
+            return CSQP_TIME_BUDGET; /* no time for a shorter trial: no step, the iterate stays */
         alpha *= 0.5;
     }
     memcpy(s->X, s->Xt, sizeof(double) * (size_t)((N + 1) * nx));
@@ -895,7 +887,7 @@ int csqp_sqp_solve(csqp_sqp *s, int max_iter, double budget)
 {
     const csqp_model *m;
     const double start = now();
-    double tic, cost;
+    double tic, cost = NAN; /* unknown until the first linearisation completes */
     violation v = {NAN, NAN}; /* known after the first linearisation */
     int status, elastic = 0, iterations = 0, qp_iterations = 0, ret, err, i;
     double kkt_value = INFINITY, max_slack = 0;
@@ -1004,6 +996,7 @@ int csqp_sqp_solve(csqp_sqp *s, int max_iter, double budget)
         }
         if (err == CSQP_TIME_BUDGET) { /* no step: the iterate, its rows, cost and KKT are this linearisation's */
             status = CSQP_TIME_BUDGET;
+            elastic = 0; /* as for a QP stopped by the deadline: its step was not taken */
             --iterations;
             break;
         }
