@@ -3,13 +3,13 @@
 `record`: runs one `csqp bench` method's closed loop (static variant by default) and saves every
 C call of the solver (x0, parameters, warm start, max_iter) with the library's path, in an .npz.
 `replay`: loads only numpy + ctypes, replays the calls in order on a fresh solver; run it under
-`valgrind --tool=callgrind --toggle-collect='csqp_sqp_solve'` to count the solve's instructions
+`valgrind --tool=callgrind --toggle-collect='*csqp_sqp_solve'` to count the solve's instructions
 (the closed loop's Python and the simulator are outside the count; a replay of a recording made
 with another build is not the same sequence of problems, so record each build's own).
 
     python scripts/callgrind_solver.py record csqp-native-converge /tmp/rec.npz
     valgrind --tool=callgrind --callgrind-out-file=/tmp/cg.out --collect-atstart=no \
-        --toggle-collect='csqp_sqp_solve' python scripts/callgrind_solver.py replay /tmp/rec.npz
+        --toggle-collect='*csqp_sqp_solve' python scripts/callgrind_solver.py replay /tmp/rec.npz
 """
 
 from __future__ import annotations
@@ -27,10 +27,10 @@ def record(method_name: str, out: str, variant: str = "static", K: int = 5) -> N
     from csqp.native import NativeSolver
     from csqp.ocp import OCP, OcpOptions
     from csqp.robot import load_robot
-    from csqp.scenario import DEFAULT_SCENARIO, load
+    from csqp.scenario import BENCHMARK_SCENARIO, load
 
     method = bench.METHODS[method_name]
-    scenario = load(DEFAULT_SCENARIO)
+    scenario = load(BENCHMARK_SCENARIO)
     robot = load_robot(scenario)
     ocp = OCP(scenario, robot, OcpOptions(K=K, safety=method.safety))
     solver = method.make(ocp, scenario, robot, K)

@@ -231,20 +231,39 @@ def test_screening_is_off_with_upper_rows_or_slacks(lib, rng):
 
 
 def test_deadline_stops_the_iteration_with_the_last_iterate(lib, rng):
-    """settings.clock / deadline: a fake clock that advances one unit per call stops the solve
-    after `deadline` iterations with CSQP_QP_DEADLINE and finite outputs; without a clock the same
+    """settings.clock / deadline: the clock is read before each iteration and inside it (during
+    the factorisation and before the corrector). Whichever reading first finds the deadline
+    passed, the solve stops with CSQP_QP_DEADLINE and returns the iterate of the last complete
+    iteration, bit for bit the one a max_iter cap at that count returns; without a clock the same
     problem is solved, and a deadline beyond the solve changes nothing."""
     prob = H.random_problem(rng, ng=5, box=True)
     solver = H.Solver.for_problem(lib, prob)
     full = solver.solve(prob)
     assert full.status == H.SOLVED and full.iter > 3
-    ticks = iter(range(10**6))
-    clock = H.CLOCK(lambda: float(next(ticks)))
-    stopped = solver.solve(prob, deadline=3.0, clock=clock)
-    assert stopped.status == H.DEADLINE and stopped.iter == 3
-    assert all(np.all(np.isfinite(v)) for v in stopped.sol.values())
-    ticks = iter(range(10**6))
-    late = solver.solve(prob, deadline=1e6, clock=clock)
+    readings = [0]
+
+    def tripping_clock(trip: int) -> H.CLOCK:
+        def clock() -> float:
+            readings[0] += 1
+            return 1.0 if readings[0] >= trip else 0.0
+        return H.CLOCK(clock)
+
+    readings[0] = 0
+    solver.solve(prob, deadline=2.0, clock=tripping_clock(10**9))
+    calls = readings[0]
+    assert calls > 2 * (full.iter + 1)  # more than one reading per iteration
+    stopped_at = []
+    for trip in range(1, calls + 1):
+        readings[0] = 0
+        stopped = solver.solve(prob, deadline=1.0, clock=tripping_clock(trip))
+        assert stopped.status == H.DEADLINE and readings[0] == trip
+        capped = solver.solve(prob, max_iter=stopped.iter)
+        for key, value in stopped.sol.items():
+            assert np.all(np.isfinite(value)) and np.array_equal(value, capped.sol[key]), (trip, key)
+        stopped_at.append(stopped.iter)
+    assert stopped_at == sorted(stopped_at) and stopped_at[-1] == full.iter - 1
+    assert len(stopped_at) > len(set(stopped_at))  # readings inside an iteration
+    late = solver.solve(prob, deadline=1e6, clock=tripping_clock(10**9))
     assert late.status == H.SOLVED and late.iter == full.iter and np.array_equal(late.sol["u"], full.sol["u"])
 
 

@@ -732,16 +732,30 @@ static int factor_stage(struct csqp_qp_ws *ws, int t, double shift)
     return 0;
 }
 
+/* The factorisation is most of an interior-point iteration (about 0.1 ms for the Panda at
+ * N = 20): with a deadline it looks at the clock every FACTOR_CLOCK_STAGES stages, so that a
+ * budget is overrun by a few stages' work rather than a whole iteration. */
+#define FACTOR_CLOCK_STAGES 4
+
+static int past_deadline(const csqp_qp_settings *set)
+{
+    return set && set->clock && set->clock() >= set->deadline;
+}
+
 /* Factorises the Newton matrix for the current weights W (and wg). Very large
  * weights near convergence can make Rbar numerically indefinite; the node is
  * then refactorised with a diagonal shift just above the rounding level (an
- * inexact Newton step; the residuals stay exact). Returns 0 or -1. */
-static int factorize(struct csqp_qp_ws *ws)
+ * inexact Newton step; the residuals stay exact). Returns 0, -1 (numerical) or
+ * 1 (set's deadline reached part way: the factor is incomplete, the iterate untouched). */
+static int factorize(struct csqp_qp_ws *ws, const csqp_qp_settings *set)
 {
     int t;
-    for (t = ws->N; t >= 0; --t)
+    for (t = ws->N; t >= 0; --t) {
         if (factor_stage(ws, t, 0.0) != 0 && (t == ws->N || factor_stage(ws, t, 1e-12) != 0))
             return -1;
+        if (t > 0 && t % FACTOR_CLOCK_STAGES == 0 && past_deadline(set))
+            return 1;
+    }
     return 0;
 }
 
@@ -1189,14 +1203,15 @@ static int ipm(struct csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_se
         }
         if (iter >= set->max_iter)
             break;
-        if (set->clock && set->clock() >= set->deadline) {
+        if (past_deadline(set)) {
             status = CSQP_QP_DEADLINE;
             break;
         }
 
         wmax = newton_weights(ws, INFINITY);
-        if (factorize(ws) != 0) {
-            status = CSQP_QP_NUMERICAL;
+        i = factorize(ws, set);
+        if (i != 0) {
+            status = i > 0 ? CSQP_QP_DEADLINE : CSQP_QP_NUMERICAL;
             break;
         }
         /* predictor: pure Newton (affine scaling) direction */
@@ -1214,6 +1229,10 @@ static int ipm(struct csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_se
             /* corrector: centring + second-order term */
             for (i = 0; i < m; ++i)
                 r->rc[i] = ws->mask[i] * (z->t[i] * z->lam[i] + st->t[i] * st->lam[i] - sigma * mu);
+        }
+        if (past_deadline(set)) { /* the corrector and refinement cost as much again */
+            status = CSQP_QP_DEADLINE;
+            break;
         }
         newton_step(ws, r, st, 1);
         if (wmax > W_REFINE)
@@ -1358,7 +1377,7 @@ int csqp_qp_feedback_gain(csqp_qp_ws *ws, const csqp_qp_data *data, double *K)
     /* capped: rows this strongly active stay enforced to 1e-10 relative, and weights of 1e16 and
      * more (a solve converged far below its tolerances) would leave the factor at rounding noise */
     newton_weights(ws, GAIN_W_CAP);
-    if (factorize(ws) != 0)
+    if (factorize(ws, NULL) != 0)
         return CSQP_QP_NUMERICAL;
     nx = ws->nx, nu = ws->nu, nup = ws->nup, np = ws->np;
     csqp_gemm_nl(np, np - nup, nx, ws->XT, np, PBLK(ws, 1), np, ws->Y, np); /* [B' L; A' L] */

@@ -93,9 +93,11 @@ typedef struct {
     double mu0;      /* cold start: slack t = max(residual, 1), lam = mu0 / t; default 1 */
     double warm_thr; /* warm start: t, lam clipped from below to this; default 1e-2 */
     int objective;   /* compute stats->obj (a pass over the data); default 1 */
-    /* wall-clock limit: before each iteration, clock() >= deadline stops the solve with
-     * CSQP_QP_DEADLINE (clock in the caller's units, e.g. monotonic seconds). Default: clock
-     * NULL, no limit. The check costs one clock() call per iteration. */
+    /* wall-clock limit: clock() >= deadline stops the solve with CSQP_QP_DEADLINE (clock in the
+     * caller's units, e.g. monotonic seconds), looked at before each iteration, every 4 stages of
+     * its factorisation and before its corrector step, so that the limit is overrun by a fraction
+     * of an iteration. Default: clock NULL, no limit. About N / 4 + 2 clock() calls per
+     * iteration. */
     double deadline;
     double (*clock)(void);
     /* row screening: rows with lg < -screen (satisfied with that margin at z = 0) are left out of

@@ -814,6 +814,8 @@ static int qp_solve(csqp_sqp *s, int elastic, double deadline, int *iterations)
     settings.screen = CSQP_SCREEN;
     if (isfinite(deadline))
         settings.deadline = deadline, settings.clock = now;
+    if (isfinite(deadline) && now() >= deadline)
+        return CSQP_QP_DEADLINE; /* not started: loading the data alone is ~20 us at K = 5 */
     ret = -1;
     if (!elastic && s->qp_guess) {
         /* Warm start: the last hard QP's multipliers with a zero primal step (the QPs of
@@ -832,8 +834,12 @@ static int qp_solve(csqp_sqp *s, int elastic, double deadline, int *iterations)
         *iterations += ret >= 0 ? st.iter : 0;
     }
     if (ret != CSQP_QP_SOLVED && ret != CSQP_QP_DEADLINE) {
-        ret = csqp_qp_solve(elastic ? s->qp_elastic : s->qp, &d, &settings, NULL, &s->sol, &st);
-        *iterations += ret >= 0 ? st.iter : 0;
+        if (isfinite(deadline) && now() >= deadline) {
+            ret = CSQP_QP_DEADLINE;
+        } else {
+            ret = csqp_qp_solve(elastic ? s->qp_elastic : s->qp, &d, &settings, NULL, &s->sol, &st);
+            *iterations += ret >= 0 ? st.iter : 0;
+        }
     }
     s->last_qp = elastic;
     s->qp_guess = !elastic && ret == CSQP_QP_SOLVED;
