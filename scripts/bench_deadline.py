@@ -20,12 +20,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from csqp.mpc import goal_index, shift  # noqa: E402
 from csqp.native import native_solver  # noqa: E402
 from csqp.ocp import OCP, OcpOptions  # noqa: E402
+from csqp.replay import replay  # noqa: E402
 from csqp.robot import load_robot  # noqa: E402
 from csqp.scenario import BENCHMARK_SCENARIO, load  # noqa: E402
-from csqp.solver import WarmStart  # noqa: E402
 
 
 def main() -> None:
@@ -37,21 +36,12 @@ def main() -> None:
     scenario = load(BENCHMARK_SCENARIO)
     ocp = OCP(scenario, load_robot(scenario), OcpOptions(K=args.pairs))
     solver = native_solver(ocp)
-    log = np.load(args.log, allow_pickle=True)
-    fraction = scenario.simulation.mpc_period / ocp.dt
-    stride = round(scenario.simulation.mpc_period / scenario.simulation.sim_dt)
-    warm, over, statuses = None, [], {}
-    for k in range(0, len(log["t"]), stride):
-        x = np.concatenate([log["q"][k], log["v"][k]])
-        goal = scenario.goals[goal_index(scenario, float(log["t"][k]))].name
-        result = solver.solve(x, ocp.params(goal), warm, max_iter=10, time_budget=args.budget)
+    over, statuses = [], {}
+    for _, result in replay(args.log, scenario, ocp, lambda step: solver.solve(
+            step.x0, step.params, step.warm_start, max_iter=10, time_budget=args.budget)):
         statuses[result.status.value] = statuses.get(result.status.value, 0) + 1
         if result.status.value == "time_budget":
             over.append(result.timings["total"] - args.budget)
-        if result.new_plan:
-            xs, us = shift(result.xs, fraction), shift(result.us, fraction)
-            xs[0] = x
-            warm = WarmStart(xs, us, result.duals)
     over_ms = np.array(over) * 1e3
     print(f"K = {args.pairs}, budget {args.budget * 1e3:g} ms: statuses {statuses}")
     if over_ms.size:
