@@ -43,14 +43,18 @@ from csqp.shapes import Box, Capsule, Cylinder, Ellipsoid, Shape, Sphere
 
 # (bracketing steps on phi'(s) over [0, 1], a bisection every n-th step or 0 for none), per kind:
 # measured on 24000 random capsule poses per shape against 5x the steps, the value converges to
-# 1e-8 m (box, cylinder) and 1e-15 m (ellipsoid). phi' of the box and the cylinder has kinks where
+# 1e-8 m (box, cylinder; fewer steps leave 1e-6 m errors near the kinks: 16 cylinder steps on
+# close poses, 20 box steps); for the ellipsoids (three shapes x sphere / capsule, 3000 poses each,
+# against 60 segment / 20 Newton / 40 polish steps) 8 / 4 / 6 steps give 3.3e-10 m and normals to
+# 4e-5 at 2.66k SX instructions per capsule pair, where 12 / 4 / 8 gave 2e-16 at 3.68k (7 segment
+# steps: 4e-7 m; 5 polish steps: 2e-7 m). phi' of the box and the cylinder has kinks where
 # the nearest feature changes (face, edge, rim), where Illinois alone slows down; the bisections
 # bound those cases. Where phi is nearly flat (a segment parallel to a face) the minimiser is
 # ill-conditioned and the normal only ~1e-3 accurate, which the value and dd/dq do not see (the
 # gradient's error is of the order of phi' there).
-SEGMENT_STEPS = {Box: (24, 3), Cylinder: (24, 3), Ellipsoid: (12, 0)}
+SEGMENT_STEPS = {Box: (24, 3), Cylinder: (24, 3), Ellipsoid: (8, 0)}
 ELLIPSOID_STEPS = 4  # Newton steps on H per segment step (warm-started; 3 misjudged phi' signs)
-ELLIPSOID_POLISH = 8  # Newton steps at the final segment point
+ELLIPSOID_POLISH = 6  # Newton steps at the final segment point
 _TINY = 1e-15  # guards divisions by norms that vanish only on measure-zero sets
 
 
