@@ -24,6 +24,7 @@ import casadi as ca
 import numpy as np
 
 from codegen.coal_external import SOURCE as COAL_SOURCE
+from codegen.coal_external import prefix_symbols as prefix_coal_symbols
 from codegen.coal_external import write_shape_table
 from codegen.functions import node_functions
 from codegen.lanes import lanes_name, write_lanes
@@ -120,9 +121,9 @@ def _coal_values(ocp: OCP, values: dict[str, str]) -> dict[str, str]:
         "CMAKE_COAL": _render("CMakeLists_coal.in", values),
         "CMAKE_COAL_LIBS": " ${COAL_LIBRARY} stdc++",
         "CMAKE_COAL_TARGET": "  set_target_properties(${target} PROPERTIES INSTALL_RPATH ${COAL_PREFIX}/lib)\n",
-        "DISTANCE_COUNTERS": "csqp_coal_counters",
+        "DISTANCE_COUNTERS": f"{values['NAME']}_csqp_coal_counters",
         "COAL_COUNTERS_DECLARATION": "/* coal_distance_external.cpp: retries and failures of its queries, per thread */\n"
-        "void csqp_coal_counters(int *retries, int *failures, int *last_failed_pair);\n",
+        f"void {values['NAME']}_csqp_coal_counters(int *retries, int *failures, int *last_failed_pair);\n",
     }
 
 
@@ -248,7 +249,9 @@ def generate_ocp(ocp: OCP, out_dir: Path | str, name: str, progress: Progress | 
     coal = ocp.coal_pairs
     if coal:  # entry i of the shape table is the i-th coal pair, as the node functions index them
         shutil.copyfile(COAL_SOURCE, out / COAL_SOURCE.name)
-        write_shape_table([(pair.shape_a, pair.shape_b) for pair in coal], out / "coal_shapes.h")
+        write_shape_table([(pair.shape_a, pair.shape_b) for pair in coal], out / "coal_shapes.h", f"{name}_")
+        for file in files:  # the node functions call the external by the solver's prefixed names
+            (out / file).write_text(prefix_coal_symbols((out / file).read_text(), f"{name}_"))
         files += [COAL_SOURCE.name, "coal_shapes.h"]
 
     start_goal = scenario.goal(scenario.open_loop.start_goal)

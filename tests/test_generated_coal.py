@@ -164,6 +164,17 @@ def test_generated_directory_has_the_external_and_is_deterministic(box_ocp, tmp_
     assert refused.returncode != 0 and "COAL_PREFIX is not set" in refused.stderr
 
 
+def test_every_global_symbol_of_the_objects_carries_the_solvers_prefix(built):
+    """The coal external's entry points are renamed like the runtime's: a second coal solver
+    linked statically into the same program defines none of these names."""
+    objects = sorted(str(path) for path in built.directory.glob("*.o"))
+    assert any(path.endswith("coal_distance_external.o") for path in objects)
+    listing = subprocess.run(["nm", "-g", "--defined-only", *objects], capture_output=True, text=True, check=True).stdout
+    names = [line.split()[-1] for line in listing.splitlines() if len(line.split()) == 3 and line.split()[1] in "TDBR"]
+    assert any(n == f"{built.name}_csqp_coal_distance_gradient" for n in names)
+    assert [n for n in names if not n.startswith(f"{built.name}_")] == []
+
+
 def test_built_library_links_libcoal_by_rpath(built):
     ldd = subprocess.run(["ldd", str(built.library)], capture_output=True, text=True, check=True).stdout
     assert "libcoal.so" in ldd and "not found" not in ldd
