@@ -10,6 +10,7 @@ from pathlib import Path
 
 from csqp import report
 from csqp.constraints import DEFAULT_SAFETY
+from csqp.estimation import DeadReckoning
 from csqp.faults import FaultyPlant, FaultySolver, parse_faults
 from csqp.harness import run_closed_loop, stderr_progress
 from csqp.mpc import MpcController
@@ -126,7 +127,8 @@ def run(request: SimulationRequest, progress=stderr_progress, solver_factory: So
         preview_solver = make_solver(ocp, request.solver, scenario.solver.sqp_termination_tolerance)
     controller = MpcController(ocp, solver, scenario.solver.profiles[profile], budget, eps + request.robust_margin, request.feedback,
                                prepare_ahead=request.prepare_ahead, predictor=make_predictor(request.predictor, variant.obstacles, request.lookahead),
-                               preview=request.preview, preview_solver=preview_solver)  # fmt: skip
+                               preview=request.preview, preview_solver=preview_solver,
+                               estimator=DeadReckoning(robot.model, scenario.simulation.sim_dt))  # fmt: skip
     plant = Simulator(robot, scenario, request.variant)
     if faults:
         plant = FaultyPlant(plant, faults)
@@ -137,7 +139,7 @@ def run(request: SimulationRequest, progress=stderr_progress, solver_factory: So
     summary["configuration"] = {
         "scenario": scenario.name, "variant": request.variant, "solver": request.solver, "pairs": len(pairs),
         "eps": eps, "profile": profile, "penalty": request.penalty, "time_budget": budget, "latency": request.latency,
-        "feedback": request.feedback, "prepare_ahead": request.prepare_ahead, "fallbacks": controller.fallbacks,
+        "feedback": request.feedback, "prepare_ahead": request.prepare_ahead, "fallbacks": controller.fallbacks, "dead_reckoned": controller.dead_reckoned,
         "saturated_samples": controller.saturated_samples, "faults": request.faults,
         "solver_errors": controller.solver_errors, "ignored_measurements": controller.ignored_measurements,
         "evaluation_failures": controller.evaluation_failures, "distance_retries": controller.distance_retries,

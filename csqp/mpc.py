@@ -7,7 +7,9 @@ solves, and returns the first torque. A failed solve never reaches the robot as 
 back to the previous plan (read at its age), then, once that plan has run out, to a brake: the
 gravity torque minus M(q) v / BRAKE_TIME, which compensates gravity and takes the arm's velocity
 down by 1 - MPC period / BRAKE_TIME per update (a bare gravity hold keeps whatever velocity the
-arm has: after a stale plan the Panda coasted at up to 170 rad/s).
+arm has: after a stale plan the Panda coasted at up to 170 rad/s). A state measurement that is
+not finite is replaced, while an estimator is given and its estimate recent, by the last good
+state carried through the dynamics (csqp.estimation), and the MPC solves from that.
 
 Goal preview (`preview` > 0, with a second solver instance): the schedule says when the goal
 changes, so during the `preview` seconds before a switch, after each step's torque is out, a few
@@ -25,6 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from csqp.estimation import DeadReckoning
 from csqp.ocp import OCP
 from csqp.prediction import ObstaclePredictor, StaticPredictor
 from csqp.scenario import Scenario
@@ -106,6 +109,10 @@ class MpcController:
     preview_solver: Solver | None = None
     preview_iterations: int = 3
     preview_plan: Result | None = None
+    # a state measurement that is not finite: solve from the last good one carried through the
+    # dynamics (csqp.estimation) while it is recent enough; without one, the fallbacks
+    estimator: DeadReckoning | None = None
+    dead_reckoned: int = 0  # MPC steps solved from the estimate
     _observed_at: float = field(default=float("nan"), repr=False)
 
     def __post_init__(self) -> None:
@@ -223,6 +230,7 @@ class MpcController:
 
     def step(self, t: float, x: np.ndarray, obstacle_poses: np.ndarray) -> tuple[np.ndarray, StepRecord]:
         """Torque to apply from t until the next update, and what happened."""
+        x = self._state_for(x)
         self._observe(t, obstacle_poses)
         params = self.ocp.relax_first_interval(x, self._params(t))
         warm = self._warm_start(x, t)
@@ -249,6 +257,16 @@ class MpcController:
         record.preview_time = self._preview(t, solve_time)
         self._prepare_next(t + self.ocp.scenario.simulation.mpc_period, x)
         return tau, record
+
+    def _state_for(self, x: np.ndarray) -> np.ndarray:
+        """The measured state, or while it is not finite the estimator's carried-forward one (if any)."""
+        if self.estimator is None or self.estimator.measured(x):
+            return x
+        estimate = self.estimator.estimate()
+        if estimate is None:
+            return x
+        self.dead_reckoned += 1
+        return estimate
 
     def _count_evaluation_trouble(self, result: Result | None) -> None:
         if result is None:
@@ -301,4 +319,6 @@ class MpcController:
         clipped = np.clip(tau, -limit, limit)
         if np.any(clipped != tau):
             self.saturated_samples += 1
+        if self.estimator is not None:
+            self.estimator.applied(clipped)
         return clipped

@@ -97,7 +97,8 @@ def test_a_two_scene_fault_campaign_measures_every_run(fault_campaign, tmp_path)
         assert len(row["hand_error_series"]) == 9
         assert (row["fault_window"] is None) == (row["faults"] == "")
     state_nan = [r for r in rows if r["faults"].startswith("state_nan")]
-    assert all(r["fault_window"] == pytest.approx([0.3, 0.4]) and r["fallbacks"]["previous_plan"] == 10 for r in state_nan)
+    assert all(r["fault_window"] == pytest.approx([0.3, 0.4]) and r["dead_reckoned"] == 10 and
+               not any(r["fallbacks"].values()) for r in state_nan)  # bridged by the estimate
     table = fault_table(rows)
     assert [e["fault"] for e in table] == ["none", "state_nan", "torque_limit"]
     assert all(e["runs"] == 2 and e["nan_torque_runs"] == 0 for e in table)

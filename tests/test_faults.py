@@ -7,10 +7,15 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from csqp.closed_loop import SimulationRequest, run
+from csqp.estimation import DEAD_RECKONING_LIMIT, DeadReckoning
 from csqp.faults import Fault, parse_faults
+from csqp.robot import load_robot
+from csqp.scenario import load
+from csqp.sim import Simulator
 
 
 def test_schedule_parses_defaults_and_values():
@@ -47,14 +52,44 @@ def _steps(log, kind: str) -> np.ndarray:
     return np.array([kind in f for f in log["faults"]])
 
 
-def test_measurement_faults_fall_back_and_are_logged():
+def test_measurement_faults_are_bridged_and_logged():
     log, configuration = _run("state_nan@0.5:0.05,obstacle_missing@0.8:0.1", feedback=True)
     nan_steps = _steps(log, "state_nan")
-    assert nan_steps.sum() == 5 and np.all(log["status"][nan_steps] == "bad_input")
-    assert np.all(log["fallback"][nan_steps] == "previous_plan")
+    # the lost state is carried through the dynamics: the MPC keeps solving from the estimate
+    assert nan_steps.sum() == 5 and configuration["dead_reckoned"] == 5
+    assert np.all(np.isin(log["status"][nan_steps], ["converged", "max_iter"]))
     assert _steps(log, "obstacle_missing").sum() == 10 and configuration["ignored_measurements"] == 10
-    assert np.all(log["fallback"][_steps(log, "obstacle_missing")] == "")  # the predictor carried on
-    assert np.all(log["fallback"][~nan_steps] == "")
+    assert np.all(log["fallback"] == "")  # the predictor carried on; the estimate stood in for the state
+
+
+def test_a_dropout_longer_than_the_estimates_limit_falls_back():
+    log, configuration = _run("state_nan@0.3:0.7")
+    nan_steps = np.flatnonzero(_steps(log, "state_nan"))
+    bridged = round(DEAD_RECKONING_LIMIT / 0.01)  # MPC steps of 10 ms within the limit
+    assert nan_steps.size == 70 and configuration["dead_reckoned"] == bridged
+    assert np.all(log["fallback"][nan_steps[:bridged]] == "")
+    assert np.all(log["status"][nan_steps[bridged:]] == "bad_input")
+    assert np.all(log["fallback"][nan_steps[bridged:]] == "previous_plan")
+
+
+def test_dead_reckoning_reproduces_the_simulator_without_disturbance(rng):
+    scenario = load("panda_sphere")
+    robot = load_robot(scenario)
+    plant = Simulator(robot, scenario, "static")
+    estimator = DeadReckoning(robot.model, plant.dt)
+    assert estimator.estimate() is None  # no good measurement yet
+    assert estimator.measured(np.concatenate([plant.q, plant.v]))
+    assert not estimator.measured(np.full(2 * robot.nv, np.nan))  # a bad one keeps the last good one
+    gravity = np.array([float(v) for v in pin.computeGeneralizedGravity(robot.model, robot.model.createData(), plant.q)])
+    for k in range(300):
+        tau = gravity + rng.normal(scale=2.0, size=robot.nv)
+        estimator.applied(tau)
+        plant.step(tau)
+        if k % 97 == 0:
+            np.testing.assert_allclose(estimator.estimate(), np.concatenate([plant.q, plant.v]), rtol=0, atol=1e-9)
+    for _ in range(round(DEAD_RECKONING_LIMIT / plant.dt)):
+        estimator.applied(gravity)
+    assert estimator.estimate() is None  # past the limit
 
 
 def test_a_raising_solver_is_a_failed_solve():

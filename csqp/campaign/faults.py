@@ -41,7 +41,7 @@ SCHEDULES: dict[str, str] = {
 # from correct measurements): there the campaign's target is 0 collisions
 RESPONSES: dict[str, tuple[str, bool]] = {
     "none": ("-", True),
-    "state_nan": ("solver refuses: previous plan, then the brake", True),
+    "state_nan": ("dead reckoning (0.5 s), then previous plan, then the brake", True),
     "state_stale": ("solves from the stale state (undetected)", False),
     "state_delay": ("solves from the old state (undetected)", False),
     "obstacle_missing": ("measurement ignored: prediction from the last good poses", True),

@@ -112,6 +112,7 @@ def _row(task: Task, result, solver_id: str, seconds: float) -> dict:
         "mpc_steps": summary["mpc_steps"],
         "status_counts": summary["status_counts"],
         "fallbacks": summary["configuration"]["fallbacks"],
+        "dead_reckoned": summary["configuration"]["dead_reckoned"],
         "sqp_iterations_mean": summary["sqp_iterations_mean"],
         "solver_id": solver_id,
         "setup_s": seconds,
