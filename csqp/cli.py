@@ -144,9 +144,9 @@ def _campaign_run(args: argparse.Namespace) -> int:
     eps = [float(v) for v in args.eps.split(",")] if args.eps else None
     faults = None
     if args.faults:
-        from csqp.campaign.faults import SCHEDULES, fault_names
+        from csqp.campaign.faults import fault_names
 
-        faults = [SCHEDULES[name] for name in fault_names(args.faults)]
+        faults = fault_names(args.faults)  # each kind drawn per scene (csqp.campaign.faults.DRAWS)
     tally = run_campaign(Path(args.directory), methods(args.methods), eps, args.duration, args.workers, args.address,
                          progress=lambda text: print(text, end="", file=sys.stderr, flush=True), scenes=args.scenes,
                          latency=args.latency, faults=faults)  # fmt: skip
@@ -193,8 +193,8 @@ def _add_campaign_commands(commands) -> None:
     run.add_argument("--latency", action="store_true",
                      help="closed loops in csqp simulate's latency-aware mode (tasks apart from those without)")
     run.add_argument("--faults", default=None,
-                     help="run every scene once per fault: comma-separated names of csqp.campaign.faults.SCHEDULES "
-                          "(none, state_nan, ..., torque_limit) or all")  # fmt: skip
+                     help="run every scene once per fault: comma-separated kinds (none, state_nan, ..., torque_limit; "
+                          "each scene's schedule drawn from csqp.campaign.faults.DRAWS) or all")  # fmt: skip
     run.set_defaults(run=_campaign_run)
     faults = sub.add_parser("faults", help="table faults x response x measured outcome of a fault campaign")
     faults.add_argument("directory")

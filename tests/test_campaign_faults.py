@@ -3,14 +3,16 @@ on synthetic logs, and a 2-scene fault campaign on a local Ray through to its ta
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from csqp.campaign.faults import (SAMPLE_PERIOD, SCHEDULES, fault_kind, fault_names, fault_table, markdown, status_recovery,
-                                  tracking_recovery, write_fault_table)  # fmt: skip
+from csqp.campaign.faults import (DRAWS, KINDS, SAMPLE_PERIOD, START_RANGE, fault_kind, fault_names, fault_table, markdown,
+                                  scene_schedule, status_recovery, tracking_recovery, write_fault_table)  # fmt: skip
+from csqp.faults import parse_faults
 from csqp.campaign.methods import methods
 
 # as tests/test_campaign.py's fixture (same seed: its first scenes, so the solvers are cached once)
@@ -18,9 +20,9 @@ SMALL_SPEC = {"obstacles": {"count": [1, 1], "shapes": {"sphere": 1.0}}, "push":
 
 
 def test_fault_names_cover_every_kind_and_name_a_bad_one():
-    from csqp.faults import KINDS
+    from csqp.faults import KINDS as FAULT_KINDS
 
-    assert fault_names("all") == list(SCHEDULES) and set(SCHEDULES) == {"none", *KINDS}
+    assert fault_names("all") == KINDS and set(KINDS) == {"none", *FAULT_KINDS}
     assert fault_names("none, state_nan") == ["none", "state_nan"]
     with pytest.raises(ValueError, match="unknown fault 'quake'"):
         fault_names("state_nan,quake")
@@ -34,7 +36,7 @@ def test_a_bad_fault_name_is_a_one_line_cli_error(tmp_path):
     command = [sys.executable, "-m", "csqp.cli", "campaign", "run", str(tmp_path), "--faults", "none,quake"]
     result = subprocess.run(command, capture_output=True, text=True, timeout=120, check=False)
     assert result.returncode == 2 and result.stderr.strip().splitlines() == [
-        f"csqp: --faults: unknown fault 'quake' (valid: all, {', '.join(SCHEDULES)})"]
+        f"csqp: --faults: unknown fault 'quake' (valid: all, {', '.join(KINDS)})"]
 
 
 def _log(status: list[str], fallback: list[str]) -> dict:
@@ -66,10 +68,26 @@ def test_fault_tasks_have_their_own_ids_and_carry_the_schedule(tmp_path):
     spec = tmp_path / "spec.json"
     spec.write_text(json.dumps(SMALL_SPEC))
     generate(load_spec(spec), 1, 3, tmp_path / "c")
-    tasks, _ = plan_tasks(tmp_path / "c", methods("csqp"), [None], None, faults=["", SCHEDULES["state_nan"]])
-    assert [t.faults for t in tasks] == ["", SCHEDULES["state_nan"]]
-    assert tasks[1].task_id == tasks[0].task_id + f"/faults={SCHEDULES['state_nan']}"
-    assert _request(tasks[1], methods("csqp")[0]).faults == SCHEDULES["state_nan"]
+    fixed = "state_nan@4.2:0.2"
+    tasks, _ = plan_tasks(tmp_path / "c", methods("csqp"), [None], None, faults=["none", fixed, "state_nan"])
+    drawn = scene_schedule("state_nan", tasks[0].scene_sha256)
+    assert [t.faults for t in tasks] == ["", fixed, drawn] and drawn != fixed
+    assert tasks[1].task_id == tasks[0].task_id + f"/faults={fixed}"
+    assert _request(tasks[2], methods("csqp")[0]).faults == drawn
+    again, _ = plan_tasks(tmp_path / "c", methods("csqp"), [None], None, faults=["state_nan"])
+    assert again[0].task_id == tasks[2].task_id  # the same draw on a rerun: resumable
+
+
+def test_schedules_are_drawn_per_scene_within_each_kinds_ranges():
+    scenes = [hashlib.sha256(str(i).encode()).hexdigest() for i in range(40)]
+    for kind, draw in DRAWS.items():
+        faults = [parse_faults(scene_schedule(kind, sha))[0] for sha in scenes]
+        assert all(f.kind == kind and START_RANGE[0] <= f.start <= START_RANGE[1] for f in faults)
+        assert all(draw.duration[0] <= f.duration <= draw.duration[1] + 1e-3 for f in faults)
+        if draw.value:
+            assert all(draw.value[0] - 1e-3 <= f.value <= draw.value[1] + 1e-3 for f in faults)
+        assert len({(f.start, f.duration) for f in faults}) == len(scenes)  # a different schedule per scene
+    assert scene_schedule("state_nan", scenes[0]) != scene_schedule("state_stale", scenes[0]).replace("state_stale", "state_nan")
 
 
 @pytest.fixture(scope="module")

@@ -1,10 +1,12 @@
 """Fault campaigns: every scene of a campaign run once per fault kind (`csqp campaign run --faults`),
 and the table faults x response x measured outcome (`csqp campaign faults`).
 
-Each kind has one schedule (SCHEDULES), applied to every scene at FAULT_START, just after the
-first goal switch (4 s in the bundled schedules): the arm is then moving past the obstacles, the
-worst moment to lose a sensor. "none" is the same scene without a fault, the reference of the
-recovery time.
+Each kind's schedule is drawn per scene (DRAWS): a start in START_RANGE, after the first goal
+switch (4 s in the bundled schedules) while the arm moves past the obstacles, the worst moment to
+lose a sensor, and a duration and value from the kind's ranges; the draw is seeded by the scene's
+hash and the kind, so a rerun or a resumed campaign gets the same schedules. A full spec
+(`kind@start:duration=value`) instead applies that one schedule to every scene. "none" is the
+same scene without a fault, the reference of the recovery time.
 
 Recovery time (s, from the fault's end): the later of (a) the first MPC step from which
 RECOVERY_STEPS consecutive solves are usable (converged, max_iter or time_budget) and need no
@@ -18,25 +20,57 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Iterable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from csqp.faults import parse_faults
 
-FAULT_START = 4.2
-SCHEDULES: dict[str, str] = {
-    "none": "",
-    "state_nan": f"state_nan@{FAULT_START}:0.2",
-    "state_stale": f"state_stale@{FAULT_START}:0.2",
-    "state_delay": f"state_delay@{FAULT_START}:1.0=0.03",
-    "obstacle_missing": f"obstacle_missing@{FAULT_START}:0.5",
-    "obstacle_stale": f"obstacle_stale@{FAULT_START}:0.5",
-    "obstacle_jump": f"obstacle_jump@{FAULT_START}:0.2=0.3",
-    "solve_error": f"solve_error@{FAULT_START}:0.1",
-    "stall": f"stall@{FAULT_START}:0.1=0.03",
-    "torque_limit": f"torque_limit@{FAULT_START}:0.5=0.5",
+START_RANGE = (4.05, 5.5)  # s
+
+
+@dataclass(frozen=True)
+class FaultDraw:
+    """Ranges of a kind's schedule (uniform): its duration, and its value where the kind has one."""
+
+    duration: tuple[float, float]
+    value: tuple[float, float] | None = None
+
+    def describe(self, kind: str) -> str:
+        text = f"{kind}@[{START_RANGE[0]:g}, {START_RANGE[1]:g}]:[{self.duration[0]:g}, {self.duration[1]:g}]"
+        return text + (f"=[{self.value[0]:g}, {self.value[1]:g}]" if self.value else "")
+
+    def draw(self, kind: str, rng: np.random.Generator) -> str:
+        text = f"{kind}@{rng.uniform(*START_RANGE):.3f}:{rng.uniform(*self.duration):.3f}"
+        return text + (f"={rng.uniform(*self.value):.3g}" if self.value else "")
+
+
+DRAWS: dict[str, FaultDraw] = {
+    "state_nan": FaultDraw((0.05, 0.4)),
+    "state_stale": FaultDraw((0.05, 0.4)),
+    "state_delay": FaultDraw((0.5, 1.5), (0.01, 0.05)),  # delay [s]
+    "obstacle_missing": FaultDraw((0.2, 1.0)),
+    "obstacle_stale": FaultDraw((0.2, 1.0)),
+    "obstacle_jump": FaultDraw((0.1, 0.3), (0.1, 0.3)),  # jump [m]
+    "solve_error": FaultDraw((0.03, 0.2)),
+    "stall": FaultDraw((0.05, 0.2), (0.015, 0.04)),  # extra solve time [s]
+    "torque_limit": FaultDraw((0.2, 1.0), (0.3, 0.8)),  # fraction of the effort limit
 }
+KINDS = ["none", *DRAWS]
+
+
+def scene_schedule(item: str, scene_sha256: str) -> str:
+    """The `--faults` item for one scene: a kind name is drawn for it (seeded by the scene's hash
+    and the kind), a full spec is taken as is, "none" is no fault."""
+    if item in ("", "none"):
+        return ""
+    if item not in DRAWS:
+        return item
+    rng = np.random.default_rng([int(scene_sha256, 16), KINDS.index(item)])
+    return DRAWS[item].draw(item, rng)
+
+
 # the README's response per kind, and whether it leaves the controller a safe option (a plan made
 # from correct measurements): there the campaign's target is 0 collisions
 RESPONSES: dict[str, tuple[str, bool]] = {
@@ -58,11 +92,12 @@ USABLE = ("converged", "max_iter", "time_budget")
 
 
 def fault_names(text: str) -> list[str]:
-    """`--faults` of campaign run: comma-separated names of SCHEDULES, or "all"; ValueError naming a bad one."""
-    names = list(SCHEDULES) if text.strip() == "all" else [n.strip() for n in text.split(",") if n.strip()]
-    unknown = [n for n in names if n not in SCHEDULES]
+    """`--faults` of campaign run: comma-separated kinds (KINDS, each drawn per scene) or "all";
+    ValueError naming a bad one."""
+    names = list(KINDS) if text.strip() == "all" else [n.strip() for n in text.split(",") if n.strip()]
+    unknown = [n for n in names if n not in KINDS]
     if unknown or not names:
-        raise ValueError(f"--faults: unknown fault {unknown[0] if unknown else text!r} (valid: all, {', '.join(SCHEDULES)})")
+        raise ValueError(f"--faults: unknown fault {unknown[0] if unknown else text!r} (valid: all, {', '.join(KINDS)})")
     return names
 
 
@@ -152,14 +187,14 @@ def fault_table(rows: Iterable[dict]) -> list[dict]:
     groups: dict[tuple[str, bool], list[dict]] = {}
     for row in rows:
         groups.setdefault((fault_kind(row.get("faults", "")), bool(row.get("latency"))), []).append(row)
-    order = list(SCHEDULES)
+    order = list(KINDS)
     table = []
     for (name, latency), chosen in sorted(groups.items(), key=lambda g: (g[0][1], order.index(g[0][0]) if g[0][0] in order else len(order))):
         times = [recovery(r, reference.get(_reference_key(r))) for r in chosen]
         recovered = [t for t in times if t is not None]
         response, safe = RESPONSES.get(name, ("combined faults", False))
         table.append({
-            "fault": name, "latency": latency, "schedule": ", ".join(sorted({r.get("faults", "") or "-" for r in chosen})),
+            "fault": name, "latency": latency, "schedule": _schedules(name, [r.get("faults", "") for r in chosen]),
             "response": response, "safe_response": safe,
             "runs": len(chosen), "nan_torque_runs": sum(r["nan_torque_samples"] > 0 for r in chosen),
             "max_torque_ratio": max(r["max_torque_ratio"] for r in chosen),
@@ -173,6 +208,14 @@ def fault_table(rows: Iterable[dict]) -> list[dict]:
             "not_recovered": 0 if name == "none" else len(times) - len(recovered),
         })  # fmt: skip
     return table
+
+
+def _schedules(kind: str, schedules: list[str]) -> str:
+    """The schedules of a row: up to three as they are, more as the draw's ranges."""
+    distinct = sorted({s or "-" for s in schedules})
+    if len(distinct) <= 3 or kind not in DRAWS:
+        return ", ".join(distinct)
+    return f"{len(distinct)} drawn: {DRAWS[kind].describe(kind)}"
 
 
 def _s(value: float | None) -> str:

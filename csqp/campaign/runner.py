@@ -55,8 +55,10 @@ def scene_files(directory: Path, limit: int | None = None) -> list[Path]:
 
 def plan_tasks(directory: Path, methods: list[CampaignMethod], eps_values: list[float | None], duration: float | None,
                limit: int | None = None, latency: bool = False, faults: list[str] | None = None) -> tuple[list[Task], list[dict]]:  # fmt: skip
-    """All tasks of the campaign (per scene, method, margin and fault schedule), and error rows for
-    the tasks of scenes that do not load."""
+    """All tasks of the campaign (per scene, method, margin and fault: a kind drawn per scene or a
+    full schedule, csqp.campaign.faults.scene_schedule), and error rows for the tasks of scenes
+    that do not load."""
+    from csqp.campaign.faults import scene_schedule
     from csqp.campaign.scenes import content_hash
 
     commit = csqp_commit()
@@ -70,7 +72,8 @@ def plan_tasks(directory: Path, methods: list[CampaignMethod], eps_values: list[
                 problem = f"{path}: variants: has no '{VARIANT}' variant (campaign scenes run in it)"
         except ScenarioError as error:
             problem = str(error)
-        for chosen, eps, schedule in itertools.product(methods, eps_values, faults or [""]):
+        for chosen, eps, item in itertools.product(methods, eps_values, faults or [""]):
+            schedule = scene_schedule(item, sha)
             task = Task(task_id(sha, chosen.name, eps, duration, latency, schedule), path.name, sha, text, chosen.name, eps, duration,
                         VARIANT, commit, latency, schedule)  # fmt: skip
             if problem is None:

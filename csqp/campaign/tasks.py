@@ -37,7 +37,7 @@ class Task:
     variant: str
     csqp_commit: str
     latency: bool = False  # csqp simulate --latency: each torque reaches the plant after its solve time
-    faults: str = ""  # csqp simulate --faults schedule (csqp.campaign.faults.SCHEDULES), '' for none
+    faults: str = ""  # csqp simulate --faults schedule (csqp.campaign.faults.scene_schedule), '' for none
 
     def header(self) -> dict:
         """The fields that identify this task in its results row (everything but the scene text)."""
