@@ -5,8 +5,10 @@ run (a number of executions, never a wall time) finds nothing."""
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -37,7 +39,7 @@ def test_corpus_keeps_seeds_and_regression_inputs_small():
 
 
 def test_corpus_and_random_inputs_replay_clean_with_gcc(built):
-    flags = [*SANITIZERS, MALLOC_WRAP, "-Wall", "-Wextra", "-Werror"]
+    flags = [*SANITIZERS, MALLOC_WRAP, "-DCSQP_CLOCK_HOOK=fuzz_clock", "-Wall", "-Wextra", "-Werror"]  # the harness's clock
     program = link(built, "fuzz_driver", [str(C_TESTS / "api_libfuzzer.c"), str(C_TESTS / "fuzz_driver.c")], flags)
     corpus = _corpus()
     result = subprocess.run([str(program), "1", "150", *corpus], capture_output=True, text=True, timeout=900, check=False)
@@ -55,11 +57,13 @@ def _libfuzzer_available(tmp_path: Path) -> bool:
 
 
 def test_bounded_libfuzzer_run_finds_nothing(built, tmp_path):
-    """scripts/fuzz_c_api.sh with -runs (the same build as the long run), the CasADi objects of the make build."""
+    """scripts/fuzz_c_api.sh with -runs (the same build as the long run: the short-horizon solver it
+    generates), the CasADi objects of the make build."""
     if not _libfuzzer_available(tmp_path):
         pytest.skip("clang with libFuzzer not installed (Debian: apt-get install clang)")
     command = ["bash", str(REPO / "scripts" / "fuzz_c_api.sh"), "-r", "400", "-o", str(tmp_path / "fuzz"), "-b", str(built), "--", "-seed=1"]
-    result = subprocess.run(command, capture_output=True, text=True, timeout=1800, check=False)
+    environment = {**os.environ, "PYTHON": sys.executable}  # generates the short-horizon solver
+    result = subprocess.run(command, capture_output=True, text=True, timeout=1800, check=False, env=environment)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     assert "executions: 400" in result.stdout and "findings: 0" in result.stdout
     assert not any((tmp_path / "fuzz" / "findings").iterdir())

@@ -5,12 +5,19 @@
  * the call, its indices (in range, one past either end, INT_MIN / INT_MAX), and its doubles: raw
  * (any bit pattern), from the nasty set (NaN, +-inf, subnormals, +-1e300, -0.0) or mapped into
  * a realistic range; long arrays come from a byte-seeded generator. Poses may be rotations or
- * garbage matrices, solves are cheap (max_iter mostly <= 3) with now and then a real one. Checked
- * after every call (tests/c/api_invariants.h): documented codes only, finite outputs after a usable
- * status, a rejected setter leaves the parameters unchanged, nothing allocates after create.
+ * garbage matrices, solves are cheap (max_iter mostly <= 3) with now and then a real one, and an
+ * input's solves share SQP_ITERATIONS iterations, so that no input costs more than a few
+ * milliseconds. Checked after every call (tests/c/api_invariants.h): documented codes only, finite
+ * outputs after a usable status, a rejected setter leaves the parameters unchanged, nothing
+ * allocates after create.
  *
- * Built with clang -fsanitize=fuzzer,address,undefined (scripts/fuzz_c_api.sh, tests/test_c_fuzz.py),
- * or with gcc plus tests/c/fuzz_driver.c, which replays files and pseudo-random inputs. The corpus,
+ * The solver's clock is fuzz_clock (build the runtime with -DCSQP_CLOCK_HOOK=fuzz_clock): it
+ * advances CLOCK_TICK per read, so that a time budget ends a solve at the same point on every
+ * replay (in the linearisation, part way through a factorisation, before a QP, after a step).
+ *
+ * Built with clang -fsanitize=fuzzer,address,undefined against a short-horizon copy of the solver
+ * (scripts/fuzz_c_api.sh, tests/test_c_fuzz.py), or with gcc plus tests/c/fuzz_driver.c, which
+ * replays files and pseudo-random inputs (against generated/panda_sphere_k5). The corpus,
  * tests/c/fuzz_corpus: seed-* (hand-made call sequences) and regress-* (the input of each fixed
  * finding, named after it). Changing the decoding changes what every corpus file means: keep it. */
 #include <limits.h>
@@ -21,6 +28,14 @@
 #include "malloc_count.h"
 
 #define MAX_CALLS 48 /* per input: keeps executions cheap; libFuzzer's -max_len bounds it too */
+#define SQP_ITERATIONS 16 /* per input, over all its solves: a solve gets what is left of them */
+#define CLOCK_TICK 5e-5   /* seconds per clock read: a budget of 0.02 s lasts about 400 reads */
+
+static double fuzz_time;
+static int sqp_left; /* of the input's SQP_ITERATIONS */
+
+double fuzz_clock(void);
+double fuzz_clock(void) { return fuzz_time += CLOCK_TICK; }
 
 typedef struct {
     const uint8_t *data;
@@ -227,11 +242,23 @@ static void options_call(bytes *b, P(solver) * s)
     check_code(P(set_options)(s, &options), "set_options");
 }
 
+/* the SQP iterations a solve took, off the input's; a QP stopped by the budget counts as one (a
+ * refused solve took none) */
+static void spent(const P(solver) * s, int status)
+{
+    P(stats) stats;
+    int took;
+    if (status < 0 || P(get_stats)(s, &stats) != 0)
+        return;
+    took = stats.iterations > 0 ? stats.iterations : stats.qp_iterations > 0;
+    sqp_left = took < sqp_left ? sqp_left - took : 0;
+}
+
 /* one call chosen by the next byte */
 static void one_call(bytes *b, P(solver) * s)
 {
-    static double x[(N + 1) * NX], u[N * NU], duals[ND];
-    int node, index;
+    static double x[(N + 1) * NX + NP], u[N * NU], duals[ND]; /* x: states, a pose or one node's parameters */
+    int node, index, limit, status;
     read_params(s, params_before);
     switch (take(b) % 22) {
     case 0: case 1: /* set_x0, the common case: a realistic state with now and then a bad entry */
@@ -305,11 +332,17 @@ static void one_call(bytes *b, P(solver) * s)
         check_code(P(reset_warm_start)(s), "reset_warm_start");
         break;
     case 15: case 16:
-        node = max_iter(b); /* the iteration limit */
-        after_solve(s, P(solve)(s, node, budget(b)), "solve");
+        limit = max_iter(b); /* an invalid limit goes through as it is, a valid one is capped */
+        if (limit >= 0 && limit <= PANDA_SPHERE_K5_MAX_ITER_CAP && limit > sqp_left)
+            limit = sqp_left;
+        status = P(solve)(s, limit, budget(b));
+        after_solve(s, status, "solve");
+        spent(s, status);
         break;
-    case 17:
-        after_solve(s, P(solve_rti)(s, budget(b)), "solve_rti");
+    case 17: /* once the input's iterations are spent, a linearisation only (max_iter 0) */
+        status = sqp_left ? P(solve_rti)(s, budget(b)) : P(solve)(s, 0, budget(b));
+        after_solve(s, status, "solve_rti");
+        spent(s, status);
         break;
     case 18:
         check_code(P(prepare)(s), "prepare");
@@ -336,6 +369,8 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         fail("create returned NULL", 0);
     after_create = allocations;
     last_status = -100;
+    sqp_left = SQP_ITERATIONS;
+    fuzz_time = 0.0;
     for (call = 0; call < MAX_CALLS && more(&b); ++call) {
         one_call(&b, s);
         if (allocations != after_create)
