@@ -155,7 +155,8 @@ PANDA_SPHERE_K5_API int panda_sphere_k5_get_status(const panda_sphere_k5_solver 
 /* Local feedback of the last solve: tau = u0 + K (x - x0) to first order, K row-major
  * NU x NX (K[i * NX + j] = d u0_i / d x0_j), the stage-0 Riccati gain of the final QP with its
  * active set (collision rows and bounds that are active damp it). Lets a faster inner loop
- * (e.g. 1 kHz) correct between solves. Costs about one QP factorisation; no allocation. */
+ * (e.g. 1 kHz) correct between solves. Costs about one QP factorisation; no allocation.
+ * ERR_NO_SOLVE before any QP, ERR_NUMERICAL when the gain is not finite (the last QP failed). */
 PANDA_SPHERE_K5_API int panda_sphere_k5_get_feedback_gain(panda_sphere_k5_solver *solver, double *K);
 PANDA_SPHERE_K5_API int panda_sphere_k5_get_stats(const panda_sphere_k5_solver *solver, panda_sphere_k5_stats *stats);
 PANDA_SPHERE_K5_API const char *panda_sphere_k5_status_string(int code);

@@ -1096,7 +1096,9 @@ const char *csqp_sqp_status_string(int code)
 }
 
 /* du_0 = K dx_0 around the last solve (K row-major nu x nx): the stage-0 Riccati gain of the
- * QP at the final iterate, with the active set of the last QP. Fails before any QP. */
+ * QP at the final iterate, with the active set of the last QP. Fails before any QP, and when
+ * the gain is not finite: the last QP may have failed (an earlier solve's, when this one ran
+ * none), and its rows then give a NaN factor although the iterate's data are finite. */
 int csqp_sqp_get_feedback_gain(csqp_sqp *s, double *K)
 {
     csqp_qp_data d;
@@ -1110,7 +1112,7 @@ int csqp_sqp_get_feedback_gain(csqp_sqp *s, double *K)
     Kc = s->scratch; /* nu x nx column-major from the QP, transposed below */
     qp_data(s, s->last_qp, &d);
     ret = csqp_qp_feedback_gain(s->last_qp ? s->qp_elastic : s->qp, &d, Kc);
-    if (ret != 0)
+    if (ret != 0 || !finite_vec(Kc, nu * nx))
         return CSQP_ERR_NUMERICAL;
     for (i = 0; i < nu; ++i)
         for (j = 0; j < nx; ++j)
