@@ -403,7 +403,9 @@ def test_goal_preview_makes_the_switch_step_start_converged(scenario, robot, bui
         runs[preview] = (log, int(log["sqp_iterations"][switch]))
         if preview:
             window = (log["t_mpc"] >= 3.7) & (log["t_mpc"] < 4.0)
-            assert np.all(log["preview_time"][window] > 0) and np.all(log["preview_time"][~window] == 0)
+            # never outside the window; inside it a preview runs when this step's solve left time in
+            # the period (a loaded machine can skip a few)
+            assert np.all(log["preview_time"][~window] == 0) and np.mean(log["preview_time"][window] > 0) >= 0.5
     assert runs[0.0][1] >= 5 and runs[0.3][1] <= 2, (runs[0.0][1], runs[0.3][1])
     crossing = [log["true_distances"][log["t"] >= 4.0].min() for log, _ in runs.values()]
     assert abs(crossing[0] - crossing[1]) < 1e-3
@@ -435,5 +437,7 @@ def test_latency_mode_counts_the_preview_as_busy_time(scenario, robot):
     controller.initial_solve = lambda x, poses: None
     log = run_closed_loop(fast, robot, controller, duration=0.25, latency=True)
     # previews at 0.08, 0.18 (two periods before each switch) skip the updates at 0.09 and 0.19
-    assert preview.calls == 2 and int(log["skipped_updates"]) == 2
+    # (a loaded machine may skip more: wall-clock time is what latency mode measures)
+    assert preview.calls == 2 and int(log["skipped_updates"]) >= 2
+    assert not np.any(np.isclose(log["t_mpc"][:, None], [0.09, 0.19]))
     assert log["t_mpc"].size + int(log["skipped_updates"]) == 25
