@@ -41,7 +41,8 @@ def _print_summary(summary: dict, out: Path) -> None:
     if summary["configuration"].get("faults"):
         c = summary["configuration"]
         print(f"  injected faults {c['faults']}: solver errors {c['solver_errors']}, "
-              f"obstacle measurements ignored {c['ignored_measurements']}")
+              f"obstacle measurements ignored {c['ignored_measurements']}, steps solved from a dead-reckoned state "
+              f"{c['dead_reckoned']}")
     if summary.get("first_interval"):
         plan = summary["first_interval"]
         if plan["max_shortfall_m"] <= 0:
