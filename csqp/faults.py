@@ -6,7 +6,7 @@ distances are never touched. Kinds (`kind@start[:duration][=value]`, times in s)
 
 | kind | what the controller sees during [start, start + duration) | response (csqp.mpc) |
 |---|---|---|
-| state_nan | the measured q, v are NaN | dead reckoning (csqp.estimation) for up to 0.5 s, then the solver refuses (bad_input): previous plan, then the brake; feedback keeps the plan's torque |
+| state_nan | the measured q, v are NaN | dead reckoning (csqp.estimation) for up to 0.5 s, then the solver refuses (bad_input): previous plan, then a gravity hold at the last known pose; feedback keeps the plan's torque |
 | state_stale | q, v frozen at their value at `start` | solves from the stale state (nothing tells it); the log shows the cost |
 | state_delay | q, v as they were `value` s earlier (default 0.02) | solves from the old state (nothing tells it), as from a late sensor |
 | obstacle_missing | obstacle poses are NaN | measurement ignored: the predictor extrapolates from the last good ones |

@@ -114,6 +114,7 @@ class MpcController:
     estimator: DeadReckoning | None = None
     dead_reckoned: int = 0  # MPC steps solved from the estimate
     _observed_at: float = field(default=float("nan"), repr=False)
+    _last_known: np.ndarray | None = field(default=None, repr=False)  # last finite state used (measured or estimated)
 
     def __post_init__(self) -> None:
         if self.feedback and not hasattr(self.solver, "feedback_gain"):
@@ -224,6 +225,10 @@ class MpcController:
         if self.plan is not None and self.plan_age + 1 < horizon_periods:
             self.plan_age += 1
             return shift(self.plan.us, self.period_fraction * self.plan_age)[0], "previous_plan"
+        if not np.all(np.isfinite(x)):  # no state to brake on: hold gravity at the last known pose
+            if self._last_known is None:
+                return np.zeros(self.ocp.nu), "brake"
+            x = np.concatenate([self._last_known[: self.ocp.nq], np.zeros(self.ocp.nx - self.ocp.nq)])
         q, v = x[: self.ocp.nq], x[self.ocp.nq :]
         inertia = np.array(self.ocp.symbolic.crba(q))
         return np.array(self.ocp.gravity(q)).ravel() - inertia @ v / BRAKE_TIME, "brake"
@@ -231,6 +236,8 @@ class MpcController:
     def step(self, t: float, x: np.ndarray, obstacle_poses: np.ndarray) -> tuple[np.ndarray, StepRecord]:
         """Torque to apply from t until the next update, and what happened."""
         x = self._state_for(x)
+        if np.all(np.isfinite(x)):
+            self._last_known = x
         self._observe(t, obstacle_poses)
         params = self.ocp.relax_first_interval(x, self._params(t))
         warm = self._warm_start(x, t)

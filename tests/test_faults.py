@@ -38,8 +38,8 @@ def test_bad_schedules_name_the_item(spec, message):
     assert repr(spec.split(",")[0]) in str(error.value)
 
 
-def _run(faults: str, **options):
-    request = SimulationRequest("panda_sphere", duration=1.4, faults=faults, animation=False, **options)
+def _run(faults: str, duration: float = 1.4, **options):
+    request = SimulationRequest("panda_sphere", duration=duration, faults=faults, animation=False, **options)
     result = run(request, progress=None)
     log, configuration = result.log, result.summary["configuration"]
     limit = result.robot.effort_limit
@@ -70,6 +70,14 @@ def test_a_dropout_longer_than_the_estimates_limit_falls_back():
     assert np.all(log["fallback"][nan_steps[:bridged]] == "")
     assert np.all(log["status"][nan_steps[bridged:]] == "bad_input")
     assert np.all(log["fallback"][nan_steps[bridged:]] == "previous_plan")
+
+
+def test_a_dropout_outlasting_the_previous_plan_brakes_on_the_last_known_pose():
+    """Past the estimate's limit and the previous plan (1 s), the brake has no measured state: it
+    holds gravity at the last known pose instead of braking on NaN (which gave NaN torques)."""
+    log, _ = _run("state_nan@0.2:1.7", duration=2.0)
+    nan_steps = _steps(log, "state_nan")
+    assert np.any(log["fallback"][nan_steps] == "brake")
 
 
 def test_dead_reckoning_reproduces_the_simulator_without_disturbance(rng):
