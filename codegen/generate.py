@@ -242,6 +242,7 @@ def generate_ocp(ocp: OCP, out_dir: Path | str, name: str, progress: Progress | 
         files += [f"{function.name()}.c", f"{function.name()}.h"]
         if function in batched:
             files += write_lanes(function, out)
+    function_files = list(files)
     for file in RUNTIME_FILES:
         shutil.copyfile(RUNTIME_DIR / file, out / file)
     write_prefix_header(name, out / PREFIX_HEADER)
@@ -250,7 +251,7 @@ def generate_ocp(ocp: OCP, out_dir: Path | str, name: str, progress: Progress | 
     if coal:  # entry i of the shape table is the i-th coal pair, as the node functions index them
         shutil.copyfile(COAL_SOURCE, out / COAL_SOURCE.name)
         write_shape_table([(pair.shape_a, pair.shape_b) for pair in coal], out / "coal_shapes.h", f"{name}_")
-        for file in files:  # the node functions call the external by the solver's prefixed names
+        for file in function_files:  # the node functions call the external by the solver's prefixed names
             (out / file).write_text(prefix_coal_symbols((out / file).read_text(), f"{name}_"))
         files += [COAL_SOURCE.name, "coal_shapes.h"]
 

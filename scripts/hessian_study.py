@@ -64,9 +64,9 @@ class LagrangianCurvature:
         return sum(np.array(self.terms[name](w, x0, p, pi, lam)) for name in names)
 
 
-def iterate(ocp: OCP, step: ReplayedStep, mode: str, curvature: LagrangianCurvature, iterations: int) -> list[float]:
+def iterate(tr: Transcription, step: ReplayedStep, mode: str, curvature: LagrangianCurvature, iterations: int) -> list[float]:
     """KKT residual after each full step of `mode` from the step's warm start."""
-    tr = Transcription(ocp)
+    ocp = tr.ocp
     L, N, nx, ng = tr.layout, ocp.N, ocp.nx, ocp.ng
     n = L.n_primal
     p = step.params.matrix(ocp.layout, N).T
@@ -126,14 +126,14 @@ def main() -> None:
     ocp = OCP(scenario, load_robot(scenario), OcpOptions(K=args.pairs, safety=args.safety))
     tolerance = scenario.solver.sqp_termination_tolerance  # the closed loop's, with its converge profile
     solver = native_solver(ocp, tolerance=tolerance, max_iter=scenario.solver.profiles["converge"])
-    curvature = LagrangianCurvature(ocp)
+    curvature, transcription = LagrangianCurvature(ocp), Transcription(ocp)
     for step, result in replay(args.log, scenario, ocp, lambda s: solver.solve(s.x0, s.params, s.warm_start)):
         if not any(abs(step.t - t) < 1e-6 for t in args.times):
             continue
         print(f"t = {step.t:.2f} s: the C solver took {result.iterations} iterations ({result.status.value});"
               f" KKT after each full step (tolerance {tolerance:g}):")
         for mode in args.modes.split(","):
-            history = iterate(ocp, step, mode, curvature, args.iterations)
+            history = iterate(transcription, step, mode, curvature, args.iterations)
             first = next((k + 1 for k, v in enumerate(history) if v <= tolerance), None)
             print(f"  {mode:14s} {' '.join(f'{v:.1e}' for v in history)}   <= tol after {first or '>' + str(args.iterations)}")
         if step.t >= max(args.times) - 1e-6:
