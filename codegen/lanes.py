@@ -16,6 +16,7 @@ operations; only fused multiply-adds may be contracted differently).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import casadi as ca
@@ -95,6 +96,128 @@ def _statement(function: ca.Function, k: int) -> str | None:
     return None
 
 
+@dataclass(frozen=True)
+class _Block:
+    """Consecutive instructions run only when one of `guard`'s condition slots is nonzero in some
+    lane (an empty guard: always). `zeroed`: the block's slots read after it, set to zero when it
+    is skipped (only masked out by an IF_ELSE_ZERO there, but never left uninitialised)."""
+
+    guard: tuple[int, ...]
+    instructions: tuple[int, ...]
+    zeroed: tuple[int, ...] = ()
+
+
+def _operands(function: ca.Function, k: int) -> list[int]:
+    """The work slots instruction k reads (INPUT and CONST read none)."""
+    return [] if _op(function, k) in ("INPUT", "CONST") else list(function.instruction_input(k))
+
+
+def _op(function: ca.Function, k: int) -> str:
+    return _OPS.get(function.instruction_id(k), "?")
+
+
+def _consumers(function: ca.Function) -> list[list[tuple[int, int]]]:
+    """Per instruction, the (instruction, operand position) pairs that read its slot (no slot reuse)."""
+    n = function.n_instructions()
+    producer = {function.instruction_output(k)[0]: k for k in range(n) if _op(function, k) != "OUTPUT"}
+    consumers: list[list[tuple[int, int]]] = [[] for _ in range(n)]
+    for k in range(n):
+        for position, slot in enumerate(_operands(function, k)):
+            consumers[producer[slot]].append((k, position))
+    return consumers
+
+
+def _gates(function: ca.Function, consumers: list[list[tuple[int, int]]]) -> set[int]:
+    """The IF_ELSE_ZERO instructions that guard: output entries if_else(c, e, 0), read by outputs only."""
+    return {
+        k
+        for k in range(function.n_instructions())
+        if _op(function, k) == "IF_ELSE_ZERO" and consumers[k] and all(_op(function, c) == "OUTPUT" for c, _ in consumers[k])
+    }
+
+
+def _has_guards(function: ca.Function) -> bool:
+    return function.is_a("SXFunction") and any(_op(function, k) == "IF_ELSE_ZERO" for k in range(function.n_instructions()))
+
+
+def _needs(function: ca.Function, consumers: list[list[tuple[int, int]]], gates: set[int]) -> list[frozenset[int] | None]:
+    """Per instruction, the condition slots under which its value can reach an output: None when it
+    always can; {c, ...} when it only feeds the value operand of gates IF_ELSE_ZERO(c, .)
+    (directly, or through instructions that do), so it is useless unless some c holds."""
+    n = function.n_instructions()
+    needs: list[frozenset[int] | None] = [None] * n
+    for k in reversed(range(n)):
+        if _op(function, k) == "OUTPUT":
+            continue
+        need: set[int] | None = set()
+        for consumer, position in consumers[k]:
+            if consumer in gates and position == 1:
+                share: frozenset[int] | None = frozenset([function.instruction_input(consumer)[0]])
+            else:
+                share = needs[consumer]
+            if share is None:
+                need = None
+                break
+            need |= share
+        needs[k] = frozenset(need) if need else None
+    return needs
+
+
+# guarded groups shorter than this are emitted unguarded: the lane test would cost more than it saves
+_MIN_GUARDED = 16
+
+
+def _schedule(function: ca.Function) -> list[_Block]:
+    """The instructions in an evaluation order where those under the same guard are contiguous.
+
+    First the always-needed instructions that no guarded one feeds (the conditions among them),
+    then the guarded ones grouped by guard (larger guards first: an instruction's guard contains
+    those of the instructions it feeds), then the gates and outputs. Groups shorter than
+    _MIN_GUARDED run unguarded. Falls back to the plain order, unguarded, if that is not a valid
+    evaluation order (it always is when gates are read by outputs only). Only valid without
+    work-slot reuse (live_variables off): instructions move."""
+    n = function.n_instructions()
+    plain = [_Block((), tuple(range(n)))]
+    if not _has_guards(function):
+        return plain
+    consumers = _consumers(function)
+    needs = _needs(function, consumers, _gates(function, consumers))
+    if all(need is None for need in needs):
+        return plain
+    producer = {function.instruction_output(k)[0]: k for k in range(n) if _op(function, k) != "OUTPUT"}
+    after_guarded = [False] * n
+    for k in range(n):
+        after_guarded[k] = any(needs[producer[s]] is not None or after_guarded[producer[s]] for s in _operands(function, k))
+    guarded = sorted((k for k in range(n) if needs[k] is not None), key=lambda k: (-len(needs[k]), sorted(needs[k]), k))
+    blocks = [_Block((), tuple(k for k in range(n) if needs[k] is None and not after_guarded[k]))]
+    while guarded:
+        guard = needs[guarded[0]]
+        group = [k for k in guarded if needs[k] == guard]
+        guarded = guarded[len(group) :]
+        if len(group) < _MIN_GUARDED:
+            blocks.append(_Block((), tuple(group)))
+        else:
+            blocks.append(_Block(tuple(sorted(guard)), tuple(group)))
+    blocks.append(_Block((), tuple(k for k in range(n) if needs[k] is None and after_guarded[k])))
+    done: set[int] = set()
+    for block in blocks:
+        if any(producer[c] not in done for c in block.guard):
+            return plain
+        for k in block.instructions:
+            if any(producer[s] not in done for s in _operands(function, k)):
+                return plain
+            done.add(k)
+    owner = {function.instruction_output(k)[0]: b for b, block in enumerate(blocks) for k in block.instructions}
+    read_elsewhere: dict[int, set[int]] = {}
+    for b, block in enumerate(blocks):
+        for k in block.instructions:
+            for slot in _operands(function, k):
+                if owner[slot] != b:
+                    read_elsewhere.setdefault(owner[slot], set()).add(slot)
+    return [_Block(block.guard, block.instructions, tuple(sorted(read_elsewhere.get(b, ())))) if block.guard else block
+            for b, block in enumerate(blocks) if block.instructions]  # fmt: skip
+
+
 def _vector_body(function: ca.Function) -> list[str] | None:
     """Statements of the vector branch, or None when the Function cannot have one."""
     if not function.is_a("SXFunction"):
@@ -108,7 +231,31 @@ def _vector_body(function: ca.Function) -> list[str] | None:
     declarations = [
         "    vd " + ", ".join(names[i : i + _LOCALS_PER_LINE]) + ";" for i in range(0, len(names), _LOCALS_PER_LINE)
     ]
-    return declarations + ["    int l = 0;", "    (void)l;"] + ["    " + s for s in statements]
+    body = []
+    for block in _schedule(function):
+        if not block.guard:
+            body += ["    " + statements[k] for k in block.instructions]
+            continue
+        body.append("    if (" + " || ".join(f"lane_any(w{c})" for c in block.guard) + ") {")
+        body += ["        " + statements[k] for k in block.instructions]
+        if block.zeroed:
+            body += ["    } else {"] + ["        " + f"w{s} = zero;" for s in block.zeroed]
+        body.append("    }")
+    return declarations + ["    int l = 0;", "    (void)l;"] + body
+
+
+def _unshared_slots(function: ca.Function) -> ca.Function:
+    """The same SX Function with one work slot per instruction, so that _schedule may reorder them
+    (CasADi otherwise reuses a slot once its value is dead); the Function itself when nothing
+    would be guarded, so that its lanes stay as they were."""
+    if not _has_guards(function):
+        return function
+    inputs = function.sx_in()
+    unshared = ca.Function(function.name(), inputs, function.call(inputs), function.name_in(), function.name_out(),
+                           {"cse": True, "live_variables": False})  # fmt: skip
+    consumers = _consumers(unshared)
+    gates = _gates(unshared, consumers)
+    return unshared if gates and any(need is not None for need in _needs(unshared, consumers, gates)) else function
 
 
 def _lane_macros(n_in: int, n_out: int) -> str:
@@ -124,7 +271,7 @@ def _lane_macros(n_in: int, n_out: int) -> str:
 
 def lanes_source(function: ca.Function) -> tuple[str, str]:
     """(header, source) of `<fn>_lanes` and `<fn>_lanes_width` for a generated function `<fn>`."""
-    return _lanes_source(function, _vector_body(function))
+    return _lanes_source(function, _vector_body(_unshared_slots(function)))
 
 
 def _lanes_source(function: ca.Function, body: list[str] | None) -> tuple[str, str]:
@@ -192,6 +339,8 @@ int {name}(const double *const *arg, double *const *res)
             "#endif",
             "typedef long long vm __attribute__((vector_size(8 * NL)));",
             "static inline vd lane_select(vm mask, vd a, vd b) { return (vd)(((vm)a & mask) | ((vm)b & ~mask)); }",
+            *(["static inline int lane_any(vd condition) { int l; for (l = 0; l < NL; ++l) if (condition[l] != 0.0) return 1; return 0; }"]
+              if any("lane_any(" in line for line in body) else []),
             _lane_macros(n_in, n_out),
             "",
             f"int {name}_width(void) {{ return NL; }}",
@@ -222,7 +371,7 @@ def write_lanes(function: ca.Function, directory: Path) -> list[str]:
     fallback, so `<fn>.c` is wrapped to compile only under the fallback's condition: its -O2
     compile is most of a large solver's build (52 of 147 s with 24 swept pairs) and bought nothing.
     """
-    body = _vector_body(function)
+    body = _vector_body(_unshared_slots(function))
     header, source = _lanes_source(function, body)
     name = lanes_name(function)
     (directory / f"{name}.h").write_text(header)

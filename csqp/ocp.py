@@ -13,6 +13,8 @@ needs no regeneration.
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, replace
 from functools import cached_property
 
@@ -128,6 +130,9 @@ class OcpOptions:
     safety: str = "nodes"  # collision rows: 'nodes' (the paper's), 'swept' (guaranteed between nodes) or 'sampled'
     safety_samples: int = 1  # pieces per interval of the swept / sampled forms
     self_pairs: int | None = None  # self-collision pairs; None: the scenario's self_collision.pairs
+    # obstacle pairs whose rows all exceed this [m] at the linearisation point enter the QP with a
+    # zero Jacobian (`OCP._gated`); math.inf: every pair always linearised
+    jacobian_gate: float = 0.10
 
 
 def _residual_weights(terms: CostTerms, scale: float, nq: int) -> tuple[float, np.ndarray, np.ndarray]:
@@ -244,15 +249,47 @@ class OCP:
         """The constraint model's rows g (>= 0 wanted) as an expression of the node's symbols."""
         return self.constraint.value(x, p, self.distance_source)
 
-    def _constraint_rows(self, x, p):
+    def _constraint_rows(self, x, p, gated: bool):
         """(g, dg/dx) of the hard constraints: the analytic Jacobian for closed-form pairs, CasADi's
-        chain rule through the coal callback otherwise (also n^T (J_wB - J_wA), from coal's witnesses)."""
+        chain rule through the coal callback otherwise (also n^T (J_wB - J_wA), from coal's witnesses).
+        gated: far pairs' rows zero (`_gated`); only where the lanes can skip them (running nodes)."""
         if not self.hard:
             return type(x)(0, 1), type(x)(0, self.nx)
         if not self.symbolic_distances:
             g = self._distance_expr(x, p)
             return g, ca.jacobian(g, x)
-        return self.constraint.value_and_jacobian(x, p, self.distance_source)
+        g, G = self.constraint.value_and_jacobian(x, p, self.distance_source)
+        return g, self._gated(g, G) if gated else G
+
+    @property
+    def jacobian_gated(self) -> bool:
+        """Whether the running nodes gate far pairs' Jacobian rows (closed-form hard rows only)."""
+        return math.isfinite(self.options.jacobian_gate) and self.K > 0 and self.hard and self.symbolic_distances
+
+    def _gated(self, g, G):
+        """G with the rows of every obstacle pair far from the arm set to zero.
+
+        A pair is far at a node when all its rows exceed `jacobian_gate`: its linearised rows
+        g + 0 dx >= 0 then hold for any step, as the QP's screening would have kept them out of
+        the factorisation anyway. Its values stay exact (the line search and the next
+        linearisation see them), so a step that brings it within the gate linearises it again,
+        and at a converged point every row holds. What it saves: the generated lanes skip every
+        instruction that only feeds a far pair's Jacobian (codegen.lanes), most of the
+        derivatives when many pairs are far (large K). The terminal node, one scalar call per
+        solve where both branches would be evaluated, keeps every row."""
+        if not self.jacobian_gated:
+            return G
+        gate = self.options.jacobian_gate
+        rows = [G[i, :] for i in range(G.shape[0])]
+        for pair in range(self.K):
+            own = range(pair, self.n_obstacle_rows, self.K)  # rows ordered (piece, variant, pair)
+            nearest = g[own[0]]
+            for i in own[1:]:
+                nearest = ca.fmin(nearest, g[i])
+            near = nearest < gate
+            for i in own:
+                rows[i] = ca.if_else(near, rows[i], 0)
+        return ca.vertcat(*rows)
 
     @cached_property
     def constraint_values(self) -> ca.Function:
@@ -281,7 +318,7 @@ class OCP:
             penalty = self._penalty_residual(x, p, self.dt)
             residual, Jr_x = ca.vertcat(residual, penalty), ca.vertcat(Jr_x, ca.jacobian(penalty, x))
             Jr_u = ca.vertcat(Jr_u, type(x)(penalty.shape[0], self.nu))
-        g, Jg_x = self._constraint_rows(x, p)
+        g, Jg_x = self._constraint_rows(x, p, gated=True)
         return ca.Function(
             "running_node",
             [x, u, p],
@@ -298,7 +335,7 @@ class OCP:
         if not self.hard:
             penalty = self._penalty_residual(x, p, 1.0)
             residual, Jr_x = ca.vertcat(residual, penalty), ca.vertcat(Jr_x, ca.jacobian(penalty, x))
-        g, Jg_x = self._constraint_rows(x, p)
+        g, Jg_x = self._constraint_rows(x, p, gated=False)
         return ca.Function("terminal_node", [x, p], [residual, Jr_x, g, Jg_x], ["x", "p"], ["r", "Jr_x", "g", "Jg_x"])
 
     @cached_property

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from codegen.generate import _write_function
-from codegen.lanes import lanes_name, write_lanes
+from codegen.lanes import lanes_name, lanes_source, write_lanes
 from csqp.cbuild import find_compiler
 
 WIDTHS = {"-mavx2 -mfma": 4, "": 2, "-DCSQP_SCALAR_LANES": 1}
@@ -116,6 +116,17 @@ def test_every_operation_with_clang(tmp_path, flags):
            compiler=shutil.which("clang"))  # fmt: skip
 
 
+def _draw_node_inputs(ocp, scenario, robot, rng: np.random.Generator):
+    """(x, u, p) of a running node: joints anywhere in their range, random velocities and torques."""
+    params = ocp.params(scenario.open_loop.target_goal).vector(ocp.layout)
+
+    def draw() -> list[np.ndarray]:
+        q = robot.position_lower + (robot.position_upper - robot.position_lower) * rng.random(robot.nq)
+        return [np.concatenate([q, rng.normal(size=ocp.nx - ocp.nq)]), rng.normal(size=ocp.nu) * 5, params.copy()]
+
+    return draw
+
+
 @pytest.mark.parametrize("flags", list(WIDTHS))
 def test_merit_node_function_matches_the_scalar_function(tmp_path, flags, scenario, robot):
     from codegen.functions import node_functions
@@ -123,14 +134,7 @@ def test_merit_node_function_matches_the_scalar_function(tmp_path, flags, scenar
 
     ocp = OCP(scenario, robot, OcpOptions(K=5))
     run_merit = node_functions(ocp, "lanes_test")[2]
-    params = ocp.params(scenario.open_loop.target_goal).vector(ocp.layout)
-    rng = np.random.default_rng(3)
-
-    def draw() -> list[np.ndarray]:
-        q = robot.position_lower + (robot.position_upper - robot.position_lower) * rng.random(robot.nq)
-        return [np.concatenate([q, rng.normal(size=ocp.nx - ocp.nq)]), rng.normal(size=ocp.nu) * 5, params.copy()]
-
-    _check(run_merit, tmp_path, flags, draw, rtol=1e-12)
+    _check(run_merit, tmp_path, flags, _draw_node_inputs(ocp, scenario, robot, np.random.default_rng(3)), rtol=1e-12)
 
 
 def test_a_function_without_vector_form_evaluates_one_node_per_call(tmp_path):
@@ -149,3 +153,51 @@ def test_an_instruction_without_vector_form_falls_back_to_one_node_per_call(tmp_
     assert lib[f"{lanes_name(function)}_width"]() == 1
     x0 = np.array([0.4, -2.0])
     np.testing.assert_allclose(_lanes(lib, function, [[x0]])[0][0], _scalar(lib, function, [x0])[0], rtol=1e-15)
+
+
+def _guarded() -> ca.Function:
+    """Two outputs gated by their own conditions beside always-needed ones: the shape of a node
+    function whose far pairs' Jacobian rows are if_else(near, row, 0)."""
+    x = ca.SX.sym("x", 4)
+    near_a, near_b = x[0] < 0, x[1] < 0
+    # long enough to be guarded (codegen.lanes._MIN_GUARDED instructions per group)
+    shared = sum(ca.sin(k * x[2]) * ca.cos(x[3] / k) for k in range(1, 10))  # feeds both rows: guarded by either
+    row_a = ca.if_else(near_a, sum(ca.exp(shared / k) * x[2] + ca.sqrt(ca.fabs(x[3] + k)) for k in range(1, 8)), 0)
+    row_b = ca.if_else(near_b, sum(shared * x[3] / (k + x[2] ** 2) for k in range(1, 8)), 0)
+    value = x[0] + x[1] * shared  # always needed, and it reads the guarded rows' operand
+    clamp = ca.if_else(x[2] < 0, ca.exp(shared), 0) + value  # an if_else read by more than outputs: not a guard
+    return ca.Function("guarded", [x], [ca.vertcat(row_a, row_b, clamp, value)])
+
+
+def test_guarded_instructions_run_only_when_a_lane_needs_them(tmp_path):
+    """The emitted code skips the blocks whose conditions no lane meets, and its values equal the
+    scalar function's for every mix of near and far lanes (all far, all near, mixed)."""
+    function = _guarded()
+    source = lanes_source(function)[1]
+    assert source.count("lane_any(") == 3  # the helper and the two rows' guards
+    for flags in WIDTHS:
+        width = WIDTHS[flags]
+        patterns = iter([[1.0] * width, [-1.0] * width, [(-1.0) ** lane for lane in range(width)], [1.0, *[-1.0] * (width - 1)], [np.nan] * width])
+        rng = np.random.default_rng(11)
+        signs: list[float] = []
+
+        def draw() -> list[np.ndarray]:
+            nonlocal signs
+            if not signs:
+                signs = list(next(patterns))
+            sign = signs.pop()
+            return [np.array([sign * (0.5 + rng.random()), -sign * (0.5 + rng.random()), rng.normal(), rng.normal()])]
+
+        _check(function, tmp_path, flags, draw, rtol=1e-15)
+
+
+@pytest.mark.parametrize("flags", list(WIDTHS))
+def test_running_node_function_with_far_pairs_matches_the_scalar_function(tmp_path, flags, scenario, robot):
+    """run_qp with swept rows: far pairs' Jacobian rows are guarded (codegen.lanes) and zero."""
+    from codegen.functions import node_functions
+    from csqp.ocp import OCP, OcpOptions
+
+    ocp = OCP(scenario, robot, OcpOptions(K=5, safety="swept"))
+    run_qp = node_functions(ocp, "lanes_qp_test")[0]
+    assert "lane_any(" in lanes_source(run_qp)[1]
+    _check(run_qp, tmp_path, flags, _draw_node_inputs(ocp, scenario, robot, np.random.default_rng(5)), rtol=1e-12)

@@ -77,6 +77,24 @@ def test_open_loop_parity(native, reference, ocp, x0):
     assert set(ours.timings) == {"derivatives", "qp", "line_search", "total", "prepare"} and ours.timings["total"] > 0
 
 
+def test_far_and_near_pairs_parity(native, reference, ocp, x0):
+    """The Jacobian gate (far pairs' zero Jacobian rows: guarded blocks in C's lanes, if_else in the
+    reference's CasADi) gives the same solutions: with the obstacle far from the arm every pair is
+    gated at every running node, and with it on the path the pairs switch between the two."""
+    assert ocp.jacobian_gated
+    poses = ocp.obstacle_poses_at(0.0)
+    for offset, expect_near in ((np.array([0.0, 0.0, 1.5]), False), (np.zeros(3), True)):
+        moved = poses.copy()
+        moved[:, :3] += offset
+        params = ocp.params("B", obstacle_poses=moved)
+        ours, theirs = native.solve(x0, params), reference.solve(x0, params)
+        _assert_same(ocp, params, ours, theirs, same_iterations=False)
+        p = params.matrix(ocp.layout, ocp.N)
+        g = np.array([np.array(ocp.constraint_values(x, p[t + 1])).ravel() for t, x in enumerate(ours.xs[1:-1])])
+        nearest = g[:, : ocp.n_obstacle_rows].reshape(len(g), -1, ocp.K).min(axis=1)
+        assert (nearest < ocp.options.jacobian_gate).any() == expect_near
+
+
 def test_iterates_match_step_by_step(native, reference, ocp, x0):
     """After k iterations both hold the same iterate, up to the QP accuracy propagated."""
     params = ocp.params("B")

@@ -6,6 +6,7 @@ block order, signs of the bounds) fails a test instead of silently changing the 
 """
 
 import dataclasses
+import math
 
 import casadi as ca
 import numpy as np
@@ -23,7 +24,8 @@ FD_STEP = 1e-6
 
 @pytest.fixture(scope="module")
 def ocp(scenario, robot) -> OCP:
-    return OCP(scenario, robot, OcpOptions(K=5))
+    """Every pair linearised: the derivative checks are of the rows, not of the gate (tested apart)."""
+    return OCP(scenario, robot, OcpOptions(K=5, jacobian_gate=math.inf))
 
 
 def _random_point(ocp: OCP, rng) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -58,7 +60,7 @@ def _close(analytic, numeric, tolerance: float = 1e-6) -> bool:
 
 @pytest.mark.parametrize("penalty", [None, 10.0])
 def test_node_derivatives_match_central_differences(scenario, robot, ocp, penalty):
-    ocp = ocp if penalty is None else OCP(scenario, robot, OcpOptions(K=5, penalty_weight=penalty))
+    ocp = ocp if penalty is None else OCP(scenario, robot, OcpOptions(K=5, penalty_weight=penalty, jacobian_gate=math.inf))
     rng = np.random.default_rng(0)
     run, term = ocp.running_node, ocp.terminal_node
     for _ in range(5):
@@ -72,6 +74,32 @@ def test_node_derivatives_match_central_differences(scenario, robot, ocp, penalt
         end = term(x=x, p=p)
         assert _close(end["Jr_x"], _central_difference(lambda z: term(x=z, p=p)["r"], x))
         assert _close(end["Jg_x"], _central_difference(lambda z: term(x=z, p=p)["g"], x))
+
+
+@pytest.mark.parametrize("safety", ["nodes", "swept"])
+def test_far_pairs_enter_the_qp_with_zero_jacobian_rows(scenario, robot, safety):
+    """The Jacobian gate at running nodes: a pair whose rows all exceed jacobian_gate gets zero
+    rows, every other row equals the ungated Jacobian, and the values are the same either way."""
+    gate = 0.1
+    gated, full = (OCP(scenario, robot, OcpOptions(K=5, safety=safety, jacobian_gate=g)) for g in (gate, math.inf))
+    rng = np.random.default_rng(12)
+    far_seen = near_seen = 0
+    for _ in range(20):
+        x, u, p = _random_point(gated, rng)
+        out, reference = gated.running_node(x=x, u=u, p=p), full.running_node(x=x, u=u, p=p)
+        g, G, G_full = np.array(out["g"]).ravel(), np.array(out["Jg_x"]), np.array(reference["Jg_x"])
+        np.testing.assert_array_equal(g, np.array(reference["g"]).ravel())
+        for pair in range(gated.K):
+            rows = np.arange(pair, gated.n_obstacle_rows, gated.K)
+            if g[rows].min() >= gate:
+                far_seen += 1
+                assert not G[rows].any()
+            else:
+                near_seen += 1
+                np.testing.assert_array_equal(G[rows], G_full[rows])
+        # the terminal node keeps every row (one scalar call: nothing to skip)
+        np.testing.assert_array_equal(np.array(gated.terminal_node(x=x, p=p)["Jg_x"]), np.array(full.terminal_node(x=x, p=p)["Jg_x"]))
+    assert far_seen and near_seen
 
 
 def test_analytic_node_jacobians_equal_ad(ocp):
