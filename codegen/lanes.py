@@ -12,6 +12,11 @@ that are not SX (the coal external is an MX call) and instructions without a vec
 one-lane fallback through the scalar CasADi function, so every build works and only the speed
 differs. Values agree with the scalar function to rounding (both are the same sequence of IEEE
 operations; only fused multiply-adds may be contracted differently).
+
+Straight-line code evaluates everything, but an output entry written as if_else(c, e, 0) (the
+Jacobian rows of a far pair, csqp.ocp.OCP._gated) needs e only where c holds: the instructions
+that feed nothing else are grouped by condition and run only when some lane of the batch needs
+them (`_schedule`), and the entries are exactly those of the scalar function either way.
 """
 
 from __future__ import annotations
@@ -136,7 +141,7 @@ def _gates(function: ca.Function, consumers: list[list[tuple[int, int]]]) -> set
     }
 
 
-def _has_guards(function: ca.Function) -> bool:
+def _has_if_else(function: ca.Function) -> bool:
     return function.is_a("SXFunction") and any(_op(function, k) == "IF_ELSE_ZERO" for k in range(function.n_instructions()))
 
 
@@ -178,7 +183,7 @@ def _schedule(function: ca.Function) -> list[_Block]:
     work-slot reuse (live_variables off): instructions move."""
     n = function.n_instructions()
     plain = [_Block((), tuple(range(n)))]
-    if not _has_guards(function):
+    if not _has_if_else(function):
         return plain
     consumers = _consumers(function)
     needs = _needs(function, consumers, _gates(function, consumers))
@@ -248,7 +253,7 @@ def _unshared_slots(function: ca.Function) -> ca.Function:
     """The same SX Function with one work slot per instruction, so that _schedule may reorder them
     (CasADi otherwise reuses a slot once its value is dead); the Function itself when nothing
     would be guarded, so that its lanes stay as they were."""
-    if not _has_guards(function):
+    if not _has_if_else(function):
         return function
     inputs = function.sx_in()
     unshared = ca.Function(function.name(), inputs, function.call(inputs), function.name_in(), function.name_out(),
