@@ -121,10 +121,14 @@ def _op(function: ca.Function, k: int) -> str:
     return _OPS.get(function.instruction_id(k), "?")
 
 
-def _consumers(function: ca.Function) -> list[list[tuple[int, int]]]:
-    """Per instruction, the (instruction, operand position) pairs that read its slot (no slot reuse)."""
+def _producers(function: ca.Function) -> dict[int, int]:
+    """Work slot -> the instruction that writes it (one writer each: no slot reuse)."""
+    return {function.instruction_output(k)[0]: k for k in range(function.n_instructions()) if _op(function, k) != "OUTPUT"}
+
+
+def _consumers(function: ca.Function, producer: dict[int, int]) -> list[list[tuple[int, int]]]:
+    """Per instruction, the (instruction, operand position) pairs that read its slot."""
     n = function.n_instructions()
-    producer = {function.instruction_output(k)[0]: k for k in range(n) if _op(function, k) != "OUTPUT"}
     consumers: list[list[tuple[int, int]]] = [[] for _ in range(n)]
     for k in range(n):
         for position, slot in enumerate(_operands(function, k)):
@@ -145,12 +149,18 @@ def _has_if_else(function: ca.Function) -> bool:
     return function.is_a("SXFunction") and any(_op(function, k) == "IF_ELSE_ZERO" for k in range(function.n_instructions()))
 
 
-def _needs(function: ca.Function, consumers: list[list[tuple[int, int]]], gates: set[int]) -> list[frozenset[int] | None]:
+Needs = list[frozenset[int] | None]
+
+
+def _needs(function: ca.Function) -> Needs | None:
     """Per instruction, the condition slots under which its value can reach an output: None when it
     always can; {c, ...} when it only feeds the value operand of gates IF_ELSE_ZERO(c, .)
-    (directly, or through instructions that do), so it is useless unless some c holds."""
+    (directly, or through instructions that do), so it is useless unless some c holds. None
+    when no instruction is guarded. Needs one work slot per instruction (_unshared_slots)."""
     n = function.n_instructions()
-    needs: list[frozenset[int] | None] = [None] * n
+    consumers = _consumers(function, _producers(function))
+    gates = _gates(function, consumers)
+    needs: Needs = [None] * n
     for k in reversed(range(n)):
         if _op(function, k) == "OUTPUT":
             continue
@@ -165,14 +175,14 @@ def _needs(function: ca.Function, consumers: list[list[tuple[int, int]]], gates:
                 break
             need |= share
         needs[k] = frozenset(need) if need else None
-    return needs
+    return needs if any(need is not None for need in needs) else None
 
 
 # guarded groups shorter than this are emitted unguarded: the lane test would cost more than it saves
 _MIN_GUARDED = 16
 
 
-def _schedule(function: ca.Function) -> list[_Block]:
+def _schedule(function: ca.Function, needs: Needs | None) -> list[_Block]:
     """The instructions in an evaluation order where those under the same guard are contiguous.
 
     First the always-needed instructions that no guarded one feeds (the conditions among them),
@@ -183,13 +193,9 @@ def _schedule(function: ca.Function) -> list[_Block]:
     work-slot reuse (live_variables off): instructions move."""
     n = function.n_instructions()
     plain = [_Block((), tuple(range(n)))]
-    if not _has_if_else(function):
+    if needs is None:
         return plain
-    consumers = _consumers(function)
-    needs = _needs(function, consumers, _gates(function, consumers))
-    if all(need is None for need in needs):
-        return plain
-    producer = {function.instruction_output(k)[0]: k for k in range(n) if _op(function, k) != "OUTPUT"}
+    producer = _producers(function)
     after_guarded = [False] * n
     for k in range(n):
         after_guarded[k] = any(needs[producer[s]] is not None or after_guarded[producer[s]] for s in _operands(function, k))
@@ -223,8 +229,9 @@ def _schedule(function: ca.Function) -> list[_Block]:
             for b, block in enumerate(blocks) if block.instructions]  # fmt: skip
 
 
-def _vector_body(function: ca.Function) -> list[str] | None:
-    """Statements of the vector branch, or None when the Function cannot have one."""
+def _vector_body(function: ca.Function, needs: Needs | None = None) -> list[str] | None:
+    """Statements of the vector branch, or None when the Function cannot have one. needs: its
+    guards (_unshared_slots), None for plain straight-line code."""
     if not function.is_a("SXFunction"):
         return None
     statements = [_statement(function, k) for k in range(function.n_instructions())]
@@ -237,7 +244,7 @@ def _vector_body(function: ca.Function) -> list[str] | None:
         "    vd " + ", ".join(names[i : i + _LOCALS_PER_LINE]) + ";" for i in range(0, len(names), _LOCALS_PER_LINE)
     ]
     body = []
-    for block in _schedule(function):
+    for block in _schedule(function, needs):
         if not block.guard:
             body += ["    " + statements[k] for k in block.instructions]
             continue
@@ -249,18 +256,17 @@ def _vector_body(function: ca.Function) -> list[str] | None:
     return declarations + ["    int l = 0;", "    (void)l;"] + body
 
 
-def _unshared_slots(function: ca.Function) -> ca.Function:
-    """The same SX Function with one work slot per instruction, so that _schedule may reorder them
-    (CasADi otherwise reuses a slot once its value is dead); the Function itself when nothing
-    would be guarded, so that its lanes stay as they were."""
+def _unshared_slots(function: ca.Function) -> tuple[ca.Function, Needs | None]:
+    """(the same SX Function with one work slot per instruction, its guards), so that _schedule
+    may reorder its instructions (CasADi otherwise reuses a slot once its value is dead); (the
+    Function itself, None) when nothing would be guarded, so that its lanes stay as they were."""
     if not _has_if_else(function):
-        return function
+        return function, None
     inputs = function.sx_in()
     unshared = ca.Function(function.name(), inputs, function.call(inputs), function.name_in(), function.name_out(),
                            {"cse": True, "live_variables": False})  # fmt: skip
-    consumers = _consumers(unshared)
-    gates = _gates(unshared, consumers)
-    return unshared if gates and any(need is not None for need in _needs(unshared, consumers, gates)) else function
+    needs = _needs(unshared)
+    return (unshared, needs) if needs is not None else (function, None)
 
 
 def _lane_macros(n_in: int, n_out: int) -> str:
@@ -276,7 +282,7 @@ def _lane_macros(n_in: int, n_out: int) -> str:
 
 def lanes_source(function: ca.Function) -> tuple[str, str]:
     """(header, source) of `<fn>_lanes` and `<fn>_lanes_width` for a generated function `<fn>`."""
-    return _lanes_source(function, _vector_body(_unshared_slots(function)))
+    return _lanes_source(function, _vector_body(*_unshared_slots(function)))
 
 
 def _lanes_source(function: ca.Function, body: list[str] | None) -> tuple[str, str]:
@@ -376,7 +382,7 @@ def write_lanes(function: ca.Function, directory: Path) -> list[str]:
     fallback, so `<fn>.c` is wrapped to compile only under the fallback's condition: its -O2
     compile is most of a large solver's build (52 of 147 s with 24 swept pairs) and bought nothing.
     """
-    body = _vector_body(_unshared_slots(function))
+    body = _vector_body(*_unshared_slots(function))
     header, source = _lanes_source(function, body)
     name = lanes_name(function)
     (directory / f"{name}.h").write_text(header)

@@ -283,10 +283,7 @@ class OCP:
         rows = [G[i, :] for i in range(G.shape[0])]
         for pair in range(self.K):
             own = range(pair, self.n_obstacle_rows, self.K)  # rows ordered (piece, variant, pair)
-            nearest = g[own[0]]
-            for i in own[1:]:
-                nearest = ca.fmin(nearest, g[i])
-            near = nearest < gate
+            near = ca.mmin(g[list(own)]) < gate
             for i in own:
                 rows[i] = ca.if_else(near, rows[i], 0)
         return ca.vertcat(*rows)
