@@ -277,6 +277,8 @@ def generate_ocp(ocp: OCP, out_dir: Path | str, name: str, progress: Progress | 
         "MAX_ITER": str(scenario.open_loop.max_iters), "BOUNDS": bounds, "GENERATED_SOURCES": " ".join(generated_sources),
         "FUNCTION_INCLUDES": "".join(f'#include "{header}.h"\n' for header in headers),
         "NODE_ROWS": ", ".join(["0"] + [str(ocp.ng)] * ocp.N),
+        "JACOBIAN_GATE": repr(float(ocp.options.jacobian_gate)) if ocp.jacobian_gated else "0.0",
+        "GATE_PAIRS": str(ocp.K) if ocp.jacobian_gated else "0",
         "COAL_RETRIES": ", then ".join(f"GJK {gjk:.0e} / EPA {epa:.0e}".replace("e-0", "e-") for gjk, epa in TOLERANCE_LADDER[1:]),
         **bound_entries,
     }  # fmt: skip

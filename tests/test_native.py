@@ -9,6 +9,7 @@ unchanged when both are tightened to 1e-8, where their iterations match step for
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -93,6 +94,16 @@ def test_far_and_near_pairs_parity(native, reference, ocp, x0):
         g = np.array([np.array(ocp.constraint_values(x, p[t + 1])).ravel() for t, x in enumerate(ours.xs[1:-1])])
         nearest = g[:, : ocp.n_obstacle_rows].reshape(len(g), -1, ocp.K).min(axis=1)
         assert (nearest < ocp.options.jacobian_gate).any() == expect_near
+
+
+def test_model_table_states_the_ocp_gate(library, ocp):
+    """The C runtime leaves a running node's pair out of the QP (data.rows) by the OCP's gate rule
+    (all its rows at or above jacobian_gate, rows ordered (piece, variant, pair)): the generated
+    model table must carry the OCP's gate, pair count and obstacle rows."""
+    source = (library.path.parent / f"{NAME}.c").read_text()
+    gate, pairs, rows = re.search(r"node_rows,\s*([^,]+), (\d+), (\d+),", source).groups()
+    assert (float(gate), int(pairs), int(rows)) == (ocp.options.jacobian_gate, ocp.K, ocp.n_obstacle_rows)
+    assert ocp.n_obstacle_rows % ocp.K == 0 and ocp.n_obstacle_rows <= ocp.ng
 
 
 def test_iterates_match_step_by_step(native, reference, ocp, x0):

@@ -224,6 +224,51 @@ def test_screened_rows_solve_the_whole_qp(lib, rng, screen):
     assert abs(res.obj - full.obj) <= 1e-8 * max(1.0, abs(full.obj))
 
 
+@pytest.mark.parametrize("screen", [np.inf, 0.7])
+def test_listed_rows_solve_the_qp_with_the_zero_rows_left_out(lib, rng, screen):
+    """data.rows: the rows not listed are zero rows of C with lg <= 0 (a gated far pair). The QP
+    over the listed rows is the whole QP: same solution as with every row, zero multipliers on
+    the rest, and their lg is not read (NaN there changes nothing)."""
+    prob = H.random_problem(rng, ng=12, active_fraction=0.2, box=True)
+    C = [c.copy() for c in prob.C]
+    lg = [v.copy() for v in prob.lg]
+    dead = rng.random(sum(c.shape[0] for c in C)) < 0.6
+    flat = 0
+    for t in range(len(C)):
+        for i in range(C[t].shape[0]):
+            if dead[flat]:
+                C[t][i] = 0.0
+                lg[t][i] = -0.2 - rng.random()
+            flat += 1
+    prob = replace(prob, C=C, lg=lg)
+    full = solve(lib, prob, screen=screen, tol_comp=1e-10)
+    listed = replace(prob, rows=np.flatnonzero(~dead))
+    unread = [v.copy() for v in lg]
+    flat = 0
+    for t in range(len(unread)):
+        for i in range(unread[t].shape[0]):
+            unread[t][i] = np.nan if dead[flat] else unread[t][i]
+            flat += 1
+    for variant in (listed, replace(listed, lg=unread)):
+        res = solve(lib, variant, screen=screen, tol_comp=1e-10)
+        assert full.status == res.status == H.SOLVED
+        assert_kkt(prob, res)
+        assert np.all(res.sol["lam_lg"][dead] == 0.0)
+        assert res.rows <= (~dead).sum()
+        for key in ("u", "x"):
+            assert np.abs(res.sol[key] - full.sol[key]).max() < 1e-7
+
+
+def test_a_bad_row_list_is_an_input_error(lib, rng):
+    prob = H.random_problem(rng, ng=4, box=True)
+    ngt = 4 * prob.N
+    for rows in ([3, 2], [1, 1], [-1, 0], [0, ngt], list(range(ngt + 1))):
+        assert solve(lib, replace(prob, rows=np.array(rows))).status == H.ERR_INPUT
+    elastic = H.random_problem(rng, ng=4, elastic=True)
+    assert solve(lib, replace(elastic, rows=np.arange(4 * elastic.N))).status == H.ERR_INPUT
+    assert solve(lib, replace(prob, rows=np.arange(ngt))).status == H.SOLVED
+
+
 def test_screening_is_off_with_upper_rows_or_slacks(lib, rng):
     for prob in (H.random_problem(rng, ng=5, ug=True), H.random_problem(rng, ng=5, elastic=True)):
         res = solve(lib, prob, screen=0.0)

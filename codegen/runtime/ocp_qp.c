@@ -46,9 +46,12 @@ struct csqp_qp_ws {
     /* row screening (settings.screen): the iteration uses ngu[t] rows of node t, at positions
      * uoff[t].. of the compacted row arrays (ngtu in all, mu inequalities); rowmap gives the
      * original (flat) index of each position, inuse flags rows by original index. Without
-     * screening, ngu = ng, uoff = ngoff, mu = m and rowmap is the identity. */
-    int *ngu, *uoff, *rowmap, *inuse;
-    int ngtu, mu;
+     * screening, ngu = ng, uoff = ngoff, mu = m and rowmap is the identity. The rows screened
+     * are the candidates: data.rows (node t's at cand[coff[t]] .. cand[coff[t+1] - 1]), every
+     * row when it is NULL (cand_all: cand is the identity, coff = ngoff); inuse is only read at
+     * candidates. */
+    int *ngu, *uoff, *rowmap, *inuse, *cand, *coff;
+    int ngtu, mu, cand_all;
     int owns_memory;
 
     double *L;   /* N+1 blocks np x np: chol of [Rbar Sbar; Sbar' Qbar], P_t at (nup, nup) */
@@ -134,6 +137,8 @@ static size_t layout(const csqp_qp_dims *dims, struct csqp_qp_ws *ws, char *mem)
     CARVE(uoff, int, N + 2);
     CARVE(rowmap, int, ngt);
     CARVE(inuse, int, ngt);
+    CARVE(cand, int, ngt);
+    CARVE(coff, int, N + 2);
     CARVE(L, double, (size_t)(N + 1) * np * np);
     CARVE(H, double, (size_t)(N + 1) * np * np);
     CARVE(XT, double, (size_t)N * np * nx);
@@ -196,15 +201,16 @@ static size_t layout(const csqp_qp_dims *dims, struct csqp_qp_ws *ws, char *mem)
         ws->ngmax = ngmax;
         ws->m = m;
         memcpy(ws->seg, seg, sizeof(seg));
-        ws->ngoff[0] = ws->uoff[0] = 0;
+        ws->ngoff[0] = ws->uoff[0] = ws->coff[0] = 0;
         for (t = 0; t <= N; ++t) {
             ws->ng[t] = ws->ngu[t] = dims->ng[t];
-            ws->ngoff[t + 1] = ws->uoff[t + 1] = ws->ngoff[t] + dims->ng[t];
+            ws->ngoff[t + 1] = ws->uoff[t + 1] = ws->coff[t + 1] = ws->ngoff[t] + dims->ng[t];
         }
         ws->ngtu = ngt;
         ws->mu = m;
+        ws->cand_all = 1;
         for (t = 0; t < ngt; ++t) {
-            ws->rowmap[t] = t;
+            ws->rowmap[t] = ws->cand[t] = t;
             ws->inuse[t] = 1;
         }
         ws->owns_memory = 0;
@@ -303,13 +309,71 @@ static int set_bound(double bnd, double sign, double *d, double *mask)
     return 1;
 }
 
-/* Checks the data and fills d / mask. Returns 0, CSQP_QP_ERR_INPUT, or
- * CSQP_QP_INFEASIBLE for lg > ug without elastic slacks. */
-static int load_data(struct csqp_qp_ws *ws, const csqp_qp_data *dt)
+/* The candidate rows (ws->cand, ws->coff, ws->cand_all) from data.rows. Returns 0 or
+ * CSQP_QP_ERR_INPUT (indices out of range or not ascending, or a list with UG / ELASTIC). */
+static int select_rows(struct csqp_qp_ws *ws, const csqp_qp_data *dt)
+{
+    const int N = ws->N;
+    int t, k = 0, prev = -1;
+    if (!dt->rows) {
+        if (!ws->cand_all) {
+            for (k = 0; k < ws->ngt; ++k)
+                ws->cand[k] = k;
+            memcpy(ws->coff, ws->ngoff, sizeof(int) * (size_t)(N + 2));
+            ws->cand_all = 1;
+        }
+        return 0;
+    }
+    if (dt->n_rows < 0 || dt->n_rows > ws->ngt || (ws->flags & (CSQP_QP_UG | CSQP_QP_ELASTIC)))
+        return CSQP_QP_ERR_INPUT;
+    ws->cand_all = 0;
+    for (t = 0; t <= N; ++t) {
+        ws->coff[t] = k;
+        for (; k < dt->n_rows && dt->rows[k] < ws->ngoff[t + 1]; ++k) {
+            if (dt->rows[k] <= prev)
+                return CSQP_QP_ERR_INPUT;
+            ws->cand[k] = prev = dt->rows[k];
+        }
+    }
+    ws->coff[N + 1] = k;
+    if (k != dt->n_rows)
+        return CSQP_QP_ERR_INPUT;
+    ws->cand_all = k == ws->ngt; /* every row listed: the identity */
+    return 0;
+}
+
+/* Every entry of C that the candidate rows read (every row: `all`) finite: a node's block at once
+ * unless few of its rows are candidates (a row on its own costs ~10x its share of the block). */
+static int rows_finite(const struct csqp_qp_ws *ws, const double *C, int all)
+{
+    const int nx = ws->nx;
+    uint64_t bad = 0;
+    int t, k, j;
+    if (all || ws->cand_all)
+        return all_finite(C, ws->ngt * nx);
+    for (t = 1; t <= ws->N; ++t) {
+        const int ng = ws->ng[t], o = ws->ngoff[t];
+        const double *Ct = C + (size_t)nx * o;
+        if (8 * (ws->coff[t + 1] - ws->coff[t]) > ng) {
+            if (!all_finite(Ct, ng * nx))
+                return 0;
+            continue;
+        }
+        for (k = ws->coff[t]; k < ws->coff[t + 1]; ++k)
+            for (j = 0; j < nx; ++j)
+                bad |= nonfinite_bits(Ct[ws->cand[k] - o + (size_t)j * ng]);
+    }
+    return !(bad >> 63);
+}
+
+/* Checks the data of the candidate rows (`all`: of every row) and the rest, and fills d / mask.
+ * Returns 0, CSQP_QP_ERR_INPUT, or CSQP_QP_INFEASIBLE for lg > ug without elastic slacks. */
+static int load_data(struct csqp_qp_ws *ws, const csqp_qp_data *dt, int all)
 {
     const int N = ws->N, nx = ws->nx, nu = ws->nu, f = ws->flags, ngt = ws->ngt;
     const int *seg = ws->seg;
-    int t, i, infeasible = 0;
+    const int nrows = all ? ngt : ws->coff[N + 1], *cand = all || ws->cand_all ? NULL : ws->cand;
+    int t, i, k, infeasible = 0;
     uint64_t bad = 0;
     if (!dt->A || !dt->B || !dt->b || !dt->Q || !dt->S || !dt->R || !dt->q || !dt->r)
         return CSQP_QP_ERR_INPUT;
@@ -320,7 +384,8 @@ static int load_data(struct csqp_qp_ws *ws, const csqp_qp_data *dt)
         ((f & CSQP_QP_BOXX) && (!dt->lbx || !dt->ubx)))
         return CSQP_QP_ERR_INPUT;
 
-    for (i = 0; i < ngt; ++i) {
+    for (k = 0; k < nrows; ++k) {
+        i = cand ? cand[k] : k;
         if (!set_bound(dt->lg[i], 1.0, ws->d + seg[SEG_LG] + i, ws->mask + seg[SEG_LG] + i))
             return CSQP_QP_ERR_INPUT;
         if (f & CSQP_QP_UG) {
@@ -374,7 +439,7 @@ static int load_data(struct csqp_qp_ws *ws, const csqp_qp_data *dt)
             }
         }
     }
-    if (ngt > 0 && !all_finite(dt->C, ngt * nx))
+    if (ngt > 0 && !rows_finite(ws, dt->C, all))
         return CSQP_QP_ERR_INPUT;
     for (t = 0; t < N; ++t) { /* XT_t = [B_t A_t]', the padding rows stay zero */
         const double *A = dt->A + (size_t)t * nx * nx, *B = dt->B + (size_t)t * nx * nu;
@@ -421,16 +486,15 @@ static void load_rows(struct csqp_qp_ws *ws, const csqp_qp_data *dt)
     }
 }
 
-/* rowmap, ngu, uoff, ngtu and mu from inuse. */
+/* rowmap, ngu, uoff, ngtu and mu from inuse (at the candidates). */
 static void map_rows(struct csqp_qp_ws *ws)
 {
-    int t, i, k = 0;
+    int t, c, k = 0;
     for (t = 0; t <= ws->N; ++t) {
-        const int o = ws->ngoff[t];
         ws->uoff[t] = k;
-        for (i = 0; i < ws->ng[t]; ++i)
-            if (ws->inuse[o + i])
-                ws->rowmap[k++] = o + i;
+        for (c = ws->coff[t]; c < ws->coff[t + 1]; ++c)
+            if (ws->inuse[ws->cand[c]])
+                ws->rowmap[k++] = ws->cand[c];
         ws->ngu[t] = k - ws->uoff[t];
     }
     ws->uoff[ws->N + 1] = ws->ngtu = k;
@@ -438,14 +502,16 @@ static void map_rows(struct csqp_qp_ws *ws)
 }
 
 /* Row screening: with settings.screen finite (and neither upper rows nor elastic slacks), the
- * rows with lg < -screen (satisfied with that margin at z = 0, the SQP's step origin) are left
- * out of the iteration; after it, csqp_qp_solve checks them at the solution and solves again with
- * the violated ones. Selects the rows (inuse, rowmap, ngu); returns the count left out. */
+ * candidate rows with lg < -screen (satisfied with that margin at z = 0, the SQP's step origin)
+ * are left out of the iteration; after it, csqp_qp_solve checks them at the solution and solves
+ * again with the violated ones. Selects the rows (inuse, rowmap, ngu); returns the count left
+ * out. */
 static int screen_rows(struct csqp_qp_ws *ws, const csqp_qp_data *dt, double screen)
 {
-    int i, out = 0;
+    int c, out = 0;
     const int can = isfinite(screen) && !(ws->flags & (CSQP_QP_UG | CSQP_QP_ELASTIC));
-    for (i = 0; i < ws->ngt; ++i) {
+    for (c = 0; c < ws->coff[ws->N + 1]; ++c) {
+        const int i = ws->cand[c];
         ws->inuse[i] = !can || !(dt->lg[i] < -screen);
         out += !ws->inuse[i];
     }
@@ -453,24 +519,43 @@ static int screen_rows(struct csqp_qp_ws *ws, const csqp_qp_data *dt, double scr
     return out;
 }
 
-/* Rows left out whose value at x is below lg - tol join the rows in use. Returns the number
- * added. */
+/* Every candidate row in use (the last resort of csqp_qp_solve). */
+static void use_every_row(struct csqp_qp_ws *ws)
+{
+    int c;
+    for (c = 0; c < ws->coff[ws->N + 1]; ++c)
+        ws->inuse[ws->cand[c]] = 1;
+    map_rows(ws);
+}
+
+/* Candidate rows left out whose value at x is below lg - tol join the rows in use. Returns the
+ * number added. */
 static int add_violated_rows(struct csqp_qp_ws *ws, const csqp_qp_data *dt, const double *x, double tol)
 {
     const int nx = ws->nx;
-    int t, i, added = 0;
+    int t, c, j, added = 0;
     double *v = ws->val; /* scratch here */
     for (t = 1; t <= ws->N; ++t) {
-        const int ng = ws->ng[t], o = ws->ngoff[t];
-        if (ws->ngu[t] == ng)
+        const int ng = ws->ng[t], o = ws->ngoff[t], out = ws->coff[t + 1] - ws->coff[t] - ws->ngu[t];
+        const int every = 4 * out > ng; /* a row on its own costs ~4x its share of C_t x_t */
+        const double *C = dt->C + (size_t)nx * o, *xt = x + t * nx;
+        if (!out)
             continue;
-        for (i = 0; i < ng; ++i) /* C_t x_t, every row: contiguous columns */
-            v[i] = 0.0;
-        csqp_gemv_n(ng, nx, 1.0, dt->C + (size_t)nx * o, ng, x + t * nx, v);
-        for (i = 0; i < ng; ++i) {
+        if (every) { /* C_t x_t, every row: contiguous columns */
+            memset(v, 0, sizeof(double) * (size_t)ng);
+            csqp_gemv_n(ng, nx, 1.0, C, ng, xt, v);
+        }
+        for (c = ws->coff[t]; c < ws->coff[t + 1]; ++c) {
+            const int i = ws->cand[c] - o;
+            double value = 0.0;
             if (ws->inuse[o + i])
                 continue;
-            if (v[i] - dt->lg[o + i] < -tol) {
+            if (every)
+                value = v[i];
+            else /* a few rows: each on its own */
+                for (j = 0; j < nx; ++j)
+                    value += C[i + (size_t)j * ng] * xt[j];
+            if (value - dt->lg[o + i] < -tol) {
                 ws->inuse[o + i] = 1;
                 ++added;
             }
@@ -1011,7 +1096,7 @@ static void initialize(struct csqp_qp_ws *ws, const csqp_qp_data *dt, const csqp
 
     memset(z->u, 0, sizeof(double) * (size_t)(N * nu));
     memset(z->x, 0, sizeof(double) * (size_t)((N + 1) * nx));
-    memset(z->s, 0, sizeof(double) * (size_t)ngt);
+    memset(z->s, 0, sizeof(double) * (size_t)ws->ngtu);
     memset(z->pi, 0, sizeof(double) * (size_t)(N * nx));
     if (g) {
         if (g->u)
@@ -1033,11 +1118,11 @@ static void initialize(struct csqp_qp_ws *ws, const csqp_qp_data *dt, const csqp
             for (k = 0; k < SEG_COUNT; ++k)
                 lam_in[k] = internal_lam + seg[k];
         /* a non-finite guess is ignored rather than propagated */
-        if (!all_finite(z->u, N * nu) || !all_finite(z->x, (N + 1) * nx) || !all_finite(z->s, ngt) ||
+        if (!all_finite(z->u, N * nu) || !all_finite(z->x, (N + 1) * nx) || !all_finite(z->s, ws->ngtu) ||
             !all_finite(z->pi, N * nx)) {
             memset(z->u, 0, sizeof(double) * (size_t)(N * nu));
             memset(z->x, 0, sizeof(double) * (size_t)((N + 1) * nx));
-            memset(z->s, 0, sizeof(double) * (size_t)ngt);
+            memset(z->s, 0, sizeof(double) * (size_t)ws->ngtu);
             memset(z->pi, 0, sizeof(double) * (size_t)(N * nx));
         }
     }
@@ -1288,15 +1373,19 @@ int csqp_qp_solve(csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_settin
         set = *settings;
     else
         csqp_qp_default_settings(&set);
-    N = ws->N, nx = ws->nx, m = ws->m;
+    N = ws->N, nx = ws->nx;
 
-    status = load_data(ws, data);
+    status = select_rows(ws, data);
+    if (!status)
+        status = load_data(ws, data, 0);
     if (status == CSQP_QP_ERR_INPUT) {
         if (stats)
             stats->status = status;
         return status;
     }
-    /* the refinement step has no dynamics, inequality or complementarity residual */
+    /* the refinement step has no dynamics, inequality or complementarity residual (entries past
+     * the candidate rows are never in use) */
+    m = ws->seg[SEG_LG] + ws->coff[N + 1];
     memset(ws->cres.rdyn, 0, sizeof(double) * (size_t)(N * nx));
     memset(ws->cres.rp, 0, sizeof(double) * (size_t)m);
     memset(ws->cres.rc, 0, sizeof(double) * (size_t)m);
@@ -1323,9 +1412,7 @@ int csqp_qp_solve(csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_settin
             break;
         left_out -= i;
         if (rounds >= 2) { /* a third run takes every row: the runs stay at most three */
-            for (i = 0; i < ws->ngt; ++i)
-                ws->inuse[i] = 1;
-            map_rows(ws);
+            use_every_row(ws);
             left_out = 0;
         }
         ++rounds;
@@ -1337,9 +1424,7 @@ int csqp_qp_solve(csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_settin
          * screening does not fail where the whole QP does not */
         csqp_qp_settings more = set;
         more.max_iter = set.max_iter + iter;
-        for (i = 0; i < ws->ngt; ++i)
-            ws->inuse[i] = 1;
-        map_rows(ws);
+        use_every_row(ws);
         left_out = 0;
         ++rounds;
         status = ipm(ws, data, &more, guess, NULL, CSQP_QP_SOLVED, iter, &iter, res, stats);
@@ -1352,7 +1437,7 @@ int csqp_qp_solve(csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_settin
         stats->res_eq = res[1];
         stats->res_comp = res[2];
         stats->obj = set.objective ? objective(ws, data) : NAN;
-        stats->rows = ws->ngt - left_out;
+        stats->rows = ws->ngtu;
         stats->rounds = rounds;
     }
     return status;
@@ -1370,7 +1455,7 @@ int csqp_qp_feedback_gain(csqp_qp_ws *ws, const csqp_qp_data *data, double *K)
         return CSQP_QP_ERR_DIMS;
     if (!ws->has_iterate)
         return CSQP_QP_ERR_INPUT;
-    status = load_data(ws, data);
+    status = load_data(ws, data, 1); /* every row: data.rows may differ from the last solve's */
     if (status == CSQP_QP_ERR_INPUT)
         return status;
     load_rows(ws, data); /* the rows of the last solve's final iterate */

@@ -70,6 +70,15 @@ typedef struct {
     const double *A, *B, *b, *Q, *S, *R, *q, *r;
     const double *C, *lg, *ug, *w;
     const double *lbu, *ubu, *lbx, *ubx;
+    /* Optional (NULL: every row): the general rows that may bind, as n_rows strictly ascending
+     * flat indices (node t's row i at ng[0] + .. + ng[t-1] + i). Every other row must be a zero
+     * row of C with lg <= 0, satisfied for any x (as for a collision pair whose Jacobian is gated
+     * off far from the arm): it never enters the iteration, its multiplier is zero and its lg is
+     * not read, so that rows which cannot bind cost next to nothing (its C entries are read only
+     * where a node's block is cheaper to scan whole). Only without CSQP_QP_UG and
+     * CSQP_QP_ELASTIC (an input error otherwise). */
+    const int *rows;
+    int n_rows;
 } csqp_qp_data;
 
 /* Primal-dual solution (also the warm-start guess). Convention: with

@@ -56,6 +56,10 @@ struct csqp_sqp {
     double *lbu, *ubu, *lbx, *ubx;
     double *g;               /* N x ng: g at nodes 1..N */
     double *gt;              /* N x ng: g at the line-search trial point */
+    /* the rows of C that can bind at the current linearisation (all but the Jacobian gate's far
+     * pairs), ascending flat indices, node t's at live[live_off[t]] .. (live_off: N + 2); near:
+     * per pair scratch (model gate_pairs) */
+    int *live, *live_off, *near, n_live;
     double *scratch;         /* node 0's g / C (not constraints), the KKT gradients, or K */
     csqp_qp_dims dims, dims_elastic;
     csqp_qp_ws *qp, *qp_elastic;
@@ -157,6 +161,8 @@ static int model_valid(const csqp_model *m)
     int t, lq, lm;
     if (!m || m->N < 1 || m->nx < 1 || m->nu < 1 || m->ng < 0 || !m->node_rows || m->node_rows[0] != 0)
         return 0;
+    if (m->gate_pairs < 0 || m->gate_rows < 0 || m->gate_rows > m->ng || (m->gate_pairs && m->gate_rows % m->gate_pairs))
+        return 0;
     for (t = 1; t <= m->N; ++t)
         if (m->node_rows[t] != m->ng)
             return 0;
@@ -213,6 +219,9 @@ static size_t layout(const csqp_model *m, csqp_sqp *s, char *mem)
     TAKE(w, ngt, double);
     TAKE(g, ngt, double);
     TAKE(gt, ngt, double);
+    TAKE(live, ngt, int);
+    TAKE(live_off, N + 2, int);
+    TAKE(near, m->gate_pairs, int);
     node_scratch = (size_t)ng + (size_t)ng * nx + nu + nx; /* node 0's g and C, and the KKT's */
     TAKE(scratch, node_scratch > (size_t)nu * nx ? node_scratch : (size_t)nu * nx, double); /* or K */
     TAKE(filter_cost, CSQP_MAX_ITER_CAP + 2, double);
@@ -582,13 +591,48 @@ static double eval_terminal(csqp_sqp *s)
     return node_cost;
 }
 
+/* The rows that can bind (s->live): at the running nodes, the rows of the pairs the Jacobian gate
+ * keeps, i.e. with a row below the gate (or NaN, which the QP then rejects: a row is only left out
+ * when the generated gate has zeroed it for sure); every row of the terminal node. */
+static void select_live_rows(csqp_sqp *s)
+{
+    const csqp_model *m = s->m;
+    const int N = m->N, ng = m->ng, K = m->gate_pairs, gate_rows = m->gate_rows;
+    const double gate = m->jacobian_gate;
+    int *live = s->live, *near = s->near;
+    int t, i, k, v, n = 0;
+    for (t = 1; t <= N; ++t) {
+        const double *g = s->g + (t - 1) * ng;
+        const int base = (t - 1) * ng;
+        s->live_off[t] = n;
+        if (!K || t == N) {
+            for (i = 0; i < ng; ++i)
+                live[n++] = base + i;
+            continue;
+        }
+        for (k = 0; k < K; ++k)
+            near[k] = 0;
+        for (v = 0; v < gate_rows; v += K) /* row v + k is pair k's */
+            for (k = 0; k < K; ++k)
+                near[k] |= !(g[v + k] >= gate);
+        for (v = 0; v < gate_rows; v += K)
+            for (k = 0; k < K; ++k)
+                if (near[k])
+                    live[n++] = base + v + k;
+        for (i = gate_rows; i < ng; ++i)
+            live[n++] = base + i;
+    }
+    s->live_off[0] = 0, s->live_off[N + 1] = s->n_live = n;
+}
+
 /* Every node's QP blocks at the current iterate (nodes 1..N reused when prepared), the
- * constraint bounds, and the cost. */
+ * constraint bounds, the rows that can bind, and the cost. */
 static double eval_qp(csqp_sqp *s)
 {
     const csqp_model *m = s->m;
     const int N = m->N, nx = m->nx, nu = m->nu, ng = m->ng;
-    double cost0 = 0, after;
+    double cost0 = 0, after, *lg;
+    const double *g;
     int t, i;
     /* nodes 1..N do not depend on x0: prepared ahead, or evaluated with node 0 in one sweep */
     if (s->prepared)
@@ -596,8 +640,9 @@ static double eval_qp(csqp_sqp *s)
     else if (isfinite(after = eval_running(s, 0, N, &cost0))) /* a failed node ends the sweep */
         after += eval_terminal(s);
     s->prepared = 0; /* the iterate moves on from here */
-    for (i = 0; i < N * ng; ++i)
-        s->lg[i] = -s->g[i];
+    for (i = 0, lg = s->lg, g = s->g; i < N * ng; ++i)
+        lg[i] = -g[i];
+    select_live_rows(s);
     if (m->u_lb)
         for (t = 0; t < N; ++t)
             for (i = 0; i < nu; ++i) {
@@ -655,14 +700,17 @@ static void add_g(violation *v, double g)
         add_gap(v, g);
 }
 
+/* At the iterate just linearised: the rows left out of s->live are at or above the Jacobian
+ * gate (> 0), satisfied. */
 static violation current_violation(const csqp_sqp *s)
 {
     violation v = {0, 0};
+    const double *g = s->g;
     int i;
     for (i = 0; i < s->m->N * s->m->nx; ++i)
         add_gap(&v, s->b[i]);
-    for (i = 0; i < s->m->N * s->m->ng; ++i)
-        add_g(&v, s->g[i]);
+    for (i = 0; i < s->n_live; ++i)
+        add_g(&v, g[s->live[i]]);
     return v;
 }
 
@@ -715,6 +763,27 @@ static int eval_merit(csqp_sqp *s, double *cost, violation *v)
     return 0;
 }
 
+/* y -= C_t' lam_t (C_t: ng x nx, leading dimension ng), over node t's live rows with a nonzero
+ * multiplier only when the live rows are few (the other rows of C_t are zero; a row on its own
+ * costs ~4x a row of the dense kernel). */
+static void sub_live_rows_t(const csqp_sqp *s, int t, const double *C, const double *lam, double *y)
+{
+    const int ng = s->m->ng, nx = s->m->nx, base = (t - 1) * ng;
+    const int *rows = s->live + s->live_off[t], n = s->live_off[t + 1] - s->live_off[t];
+    int i, j;
+    if (4 * n > ng) {
+        csqp_gemv_t(ng, nx, -1.0, C, ng, lam, y);
+        return;
+    }
+    for (i = 0; i < n; ++i) {
+        const int r = rows[i] - base;
+        const double l = lam[r];
+        if (l != 0.0)
+            for (j = 0; j < nx; ++j)
+                y[j] -= C[r + j * ng] * l;
+    }
+}
+
 /* max(stationarity, violation, complementarity) at the current point with s->duals. */
 static double kkt(csqp_sqp *s, double violation_inf)
 {
@@ -724,6 +793,7 @@ static double kkt(csqp_sqp *s, double violation_inf)
     const double *nu_u = m->u_lb ? s->duals + off_nu_u(m) : NULL;
     const double *nu_x = m->x_lb ? s->duals + off_nu_x(m) : NULL;
     double worst = violation_inf, *gu = s->scratch, *gx = s->scratch + nu;
+    const double *g;
     int t, i;
     for (t = 0; t <= N; ++t) {
         if (t < N) { /* d/du_t: r_t + B_t' pi_{t+1} */
@@ -739,11 +809,13 @@ static double kkt(csqp_sqp *s, double violation_inf)
             gx[i] = s->q[t * nx + i] - pi[(t - 1) * nx + i] + (nu_x ? nu_x[(t - 1) * nx + i] : 0);
         if (t < N)
             csqp_gemv_t(nx, nx, 1.0, s->A + t * nx * nx, nx, pi + t * nx, gx);
-        csqp_gemv_t(ng, nx, -1.0, s->C + (t - 1) * ng * nx, ng, lam + (t - 1) * ng, gx);
+        sub_live_rows_t(s, t, s->C + (t - 1) * ng * nx, lam + (t - 1) * ng, gx);
         worst = fmax(worst, norm_inf(gx, nx));
     }
-    for (i = 0; i < N * ng; ++i)
-        worst = fmax(worst, fabs(lam[i] * s->g[i]));
+    for (i = 0, g = s->g; i < N * ng; ++i) { /* as fmax (a library call) for worst not NaN */
+        const double c = fabs(lam[i] * g[i]);
+        worst = c > worst ? c : worst;
+    }
     return worst;
 }
 
@@ -797,6 +869,8 @@ static void qp_data(const csqp_sqp *s, int elastic, csqp_qp_data *d)
     d->A = s->A, d->B = s->B, d->b = s->b, d->Q = s->Q, d->S = s->S, d->R = s->R, d->q = s->q, d->r = s->r;
     d->C = s->C, d->lg = s->lg, d->w = elastic ? s->w : NULL;
     d->lbu = s->lbu, d->ubu = s->ubu, d->lbx = s->lbx, d->ubx = s->ubx;
+    if (!elastic && s->m->gate_pairs) /* the elastic QP keeps every row (and its slack) */
+        d->rows = s->live, d->n_rows = s->n_live;
 }
 
 /* Solves the QP of the current iterate (elastic: with L1 slacks on the collision rows), at most

@@ -35,8 +35,9 @@ class Dims(ctypes.Structure):
 
 
 class Data(ctypes.Structure):
-    _fields_ = [(n, _dp) for n in ("A", "B", "b", "Q", "S", "R", "q", "r", "C", "lg", "ug", "w",
-                                   "lbu", "ubu", "lbx", "ubx")]
+    _fields_ = [*((n, _dp) for n in ("A", "B", "b", "Q", "S", "R", "q", "r", "C", "lg", "ug", "w",
+                                     "lbu", "ubu", "lbx", "ubx")),
+                ("rows", ctypes.POINTER(ctypes.c_int)), ("n_rows", ctypes.c_int)]
 
 
 SOL_FIELDS = ("u", "x", "pi", "s", "lam_lg", "lam_ug", "lam_s", "lam_lbu", "lam_ubu", "lam_lbx",
@@ -109,6 +110,7 @@ class Problem:
     ubu: np.ndarray | None = None
     lbx: np.ndarray | None = None
     ubx: np.ndarray | None = None
+    rows: np.ndarray | None = None  # data.rows: flat indices of the rows that may bind
 
     @property
     def N(self) -> int:
@@ -177,6 +179,16 @@ def _ptr(a: np.ndarray | None):
     return a.ctypes.data_as(_dp) if a is not None else None
 
 
+def _data(prob: Problem, arrays: dict[str, np.ndarray]) -> tuple[Data, np.ndarray | None]:
+    """The C data struct over `arrays`, and the row list it points into (kept alive by the caller)."""
+    data = Data(**{k: _ptr(v) for k, v in arrays.items()})
+    rows = None
+    if prob.rows is not None:
+        rows = np.ascontiguousarray(prob.rows, dtype=np.int32)
+        data.rows, data.n_rows = rows.ctypes.data_as(ctypes.POINTER(ctypes.c_int)), rows.size
+    return data, rows
+
+
 class Solver:
     """One C workspace for a fixed problem shape (dims + flags)."""
 
@@ -210,7 +222,7 @@ class Solver:
     def feedback_gain(self, prob: Problem) -> tuple[int, np.ndarray]:
         """(status, K) with du_0 = K dx_0 (nu x nx) after a solve of prob."""
         arrays = pack(prob)
-        data = Data(**{k: _ptr(v) for k, v in arrays.items()})
+        data, _rows = _data(prob, arrays)
         K = np.zeros(self.nu * self.nx)
         status = self.lib.csqp_qp_feedback_gain(self.ws, ctypes.byref(data), _ptr(K))
         return status, K.reshape(self.nx, self.nu).T
@@ -224,7 +236,7 @@ class Solver:
     def solve(self, prob: Problem, guess: dict[str, np.ndarray] | None = None,
               hist_cap: int = 0, **settings) -> Result:
         arrays = pack(prob)
-        data = Data(**{k: _ptr(v) for k, v in arrays.items()})
+        data, _rows = _data(prob, arrays)
         out = {k: np.zeros(n) for k, n in self.sizes().items()}
         sol = Sol(**{k: _ptr(v) for k, v in out.items()})
         guess_arrays = ({k: np.ascontiguousarray(v, dtype=float) for k, v in guess.items()}
