@@ -230,26 +230,16 @@ def test_listed_rows_solve_the_qp_with_the_zero_rows_left_out(lib, rng, screen):
     over the listed rows is the whole QP: same solution as with every row, zero multipliers on
     the rest, and their lg is not read (NaN there changes nothing)."""
     prob = H.random_problem(rng, ng=12, active_fraction=0.2, box=True)
-    C = [c.copy() for c in prob.C]
-    lg = [v.copy() for v in prob.lg]
-    dead = rng.random(sum(c.shape[0] for c in C)) < 0.6
-    flat = 0
-    for t in range(len(C)):
-        for i in range(C[t].shape[0]):
-            if dead[flat]:
-                C[t][i] = 0.0
-                lg[t][i] = -0.2 - rng.random()
-            flat += 1
-    prob = replace(prob, C=C, lg=lg)
+    splits = np.cumsum(prob.ng)[:-1]
+    dead = rng.random(sum(prob.ng)) < 0.6
+    C = np.concatenate(prob.C)
+    C[dead] = 0.0
+    lg = np.concatenate(prob.lg)
+    lg[dead] = -0.2 - rng.random(dead.sum())
+    prob = replace(prob, C=np.split(C, splits), lg=np.split(lg, splits))
     full = solve(lib, prob, screen=screen, tol_comp=1e-10)
     listed = replace(prob, rows=np.flatnonzero(~dead))
-    unread = [v.copy() for v in lg]
-    flat = 0
-    for t in range(len(unread)):
-        for i in range(unread[t].shape[0]):
-            unread[t][i] = np.nan if dead[flat] else unread[t][i]
-            flat += 1
-    for variant in (listed, replace(listed, lg=unread)):
+    for variant in (listed, replace(listed, lg=np.split(np.where(dead, np.nan, lg), splits))):
         res = solve(lib, variant, screen=screen, tol_comp=1e-10)
         assert full.status == res.status == H.SOLVED
         assert_kkt(prob, res)
