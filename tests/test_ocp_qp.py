@@ -257,6 +257,12 @@ def test_a_bad_row_list_is_an_input_error(lib, rng):
     elastic = H.random_problem(rng, ng=4, elastic=True)
     assert solve(lib, replace(elastic, rows=np.arange(4 * elastic.N))).status == H.ERR_INPUT
     assert solve(lib, replace(prob, rows=np.arange(ngt))).status == H.SOLVED
+    # a failed list leaves the workspace usable: the next solve without a list uses every row
+    solver, whole = H.Solver.for_problem(lib, prob), solve(lib, prob)
+    assert solver.solve(replace(prob, rows=np.array([0, 2, 1]))).status == H.ERR_INPUT
+    again = solver.solve(prob)
+    assert again.status == H.SOLVED and again.rows == whole.rows
+    assert np.array_equal(again.sol["u"], whole.sol["u"])
 
 
 def test_screening_is_off_with_upper_rows_or_slacks(lib, rng):

@@ -48,10 +48,10 @@ struct csqp_qp_ws {
      * original (flat) index of each position, inuse flags rows by original index. Without
      * screening, ngu = ng, uoff = ngoff, mu = m and rowmap is the identity. The rows screened
      * are the candidates: data.rows (node t's at cand[coff[t]] .. cand[coff[t+1] - 1]), every
-     * row when it is NULL (cand_all: cand is the identity, coff = ngoff); inuse is only read at
-     * candidates. */
+     * row when it is NULL (then cand is the identity and coff = ngoff, as whenever
+     * coff[N+1] = ngt); inuse is only read at candidates. */
     int *ngu, *uoff, *rowmap, *inuse, *cand, *coff;
-    int ngtu, mu, cand_all;
+    int ngtu, mu;
     int owns_memory;
 
     double *L;   /* N+1 blocks np x np: chol of [Rbar Sbar; Sbar' Qbar], P_t at (nup, nup) */
@@ -208,7 +208,6 @@ static size_t layout(const csqp_qp_dims *dims, struct csqp_qp_ws *ws, char *mem)
         }
         ws->ngtu = ngt;
         ws->mu = m;
-        ws->cand_all = 1;
         for (t = 0; t < ngt; ++t) {
             ws->rowmap[t] = ws->cand[t] = t;
             ws->inuse[t] = 1;
@@ -309,24 +308,26 @@ static int set_bound(double bnd, double sign, double *d, double *mask)
     return 1;
 }
 
-/* The candidate rows (ws->cand, ws->coff, ws->cand_all) from data.rows. Returns 0 or
- * CSQP_QP_ERR_INPUT (indices out of range or not ascending, or a list with UG / ELASTIC). */
+/* Every row is a candidate (a list of them all, ascending, is the identity). */
+static int every_row_candidate(const struct csqp_qp_ws *ws) { return ws->coff[ws->N + 1] == ws->ngt; }
+
+/* The candidate rows (ws->cand, ws->coff) from data.rows. Returns 0 or CSQP_QP_ERR_INPUT
+ * (indices out of range or not ascending, or a list with UG / ELASTIC). */
 static int select_rows(struct csqp_qp_ws *ws, const csqp_qp_data *dt)
 {
     const int N = ws->N;
     int t, k = 0, prev = -1;
     if (!dt->rows) {
-        if (!ws->cand_all) {
+        if (!every_row_candidate(ws)) {
             for (k = 0; k < ws->ngt; ++k)
                 ws->cand[k] = k;
             memcpy(ws->coff, ws->ngoff, sizeof(int) * (size_t)(N + 2));
-            ws->cand_all = 1;
         }
         return 0;
     }
     if (dt->n_rows < 0 || dt->n_rows > ws->ngt || (ws->flags & (CSQP_QP_UG | CSQP_QP_ELASTIC)))
         return CSQP_QP_ERR_INPUT;
-    ws->cand_all = 0;
+    ws->coff[N + 1] = -1; /* cand is being overwritten: not the identity, even if this list fails */
     for (t = 0; t <= N; ++t) {
         ws->coff[t] = k;
         for (; k < dt->n_rows && dt->rows[k] < ws->ngoff[t + 1]; ++k) {
@@ -335,10 +336,9 @@ static int select_rows(struct csqp_qp_ws *ws, const csqp_qp_data *dt)
             ws->cand[k] = prev = dt->rows[k];
         }
     }
-    ws->coff[N + 1] = k;
     if (k != dt->n_rows)
         return CSQP_QP_ERR_INPUT;
-    ws->cand_all = k == ws->ngt; /* every row listed: the identity */
+    ws->coff[N + 1] = k;
     return 0;
 }
 
@@ -349,7 +349,7 @@ static int rows_finite(const struct csqp_qp_ws *ws, const double *C, int all)
     const int nx = ws->nx;
     uint64_t bad = 0;
     int t, k, j;
-    if (all || ws->cand_all)
+    if (all || every_row_candidate(ws))
         return all_finite(C, ws->ngt * nx);
     for (t = 1; t <= ws->N; ++t) {
         const int ng = ws->ng[t], o = ws->ngoff[t];
@@ -372,7 +372,7 @@ static int load_data(struct csqp_qp_ws *ws, const csqp_qp_data *dt, int all)
 {
     const int N = ws->N, nx = ws->nx, nu = ws->nu, f = ws->flags, ngt = ws->ngt;
     const int *seg = ws->seg;
-    const int nrows = all ? ngt : ws->coff[N + 1], *cand = all || ws->cand_all ? NULL : ws->cand;
+    const int nrows = all ? ngt : ws->coff[N + 1], *cand = all || every_row_candidate(ws) ? NULL : ws->cand;
     int t, i, k, infeasible = 0;
     uint64_t bad = 0;
     if (!dt->A || !dt->B || !dt->b || !dt->Q || !dt->S || !dt->R || !dt->q || !dt->r)
