@@ -83,7 +83,7 @@ def _simulate(args: argparse.Namespace) -> int:
         animation=not args.no_animation, feedback=args.feedback, prepare_ahead=args.prepare_ahead,
         safety=args.safety, safety_samples=args.safety_samples, predictor=args.predictor, lookahead=args.lookahead,
         latency=args.latency, robust_margin=args.robust_margin, faults=args.faults, self_pairs=args.self_pairs,
-        preview=args.preview,
+        preview=args.preview, observer=args.observer,
     )  # fmt: skip
     _print_summary(simulate(request), out)
     return 0
@@ -262,6 +262,9 @@ def _add_simulate_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-animation", action="store_true")
     parser.add_argument("--feedback", action="store_true",
                         help="between MPC updates, correct the torque at 1 kHz with the solver's gain (native)")
+    parser.add_argument("--observer", action=argparse.BooleanOptionalAction, default=True,
+                        help="estimate the unmodelled joint torque (a push) at 1 kHz from the measured motion and "
+                             "subtract it from every torque sent (csqp.disturbance; default on, --no-observer: torques as planned)")
     _add_safety_arguments(parser)
     parser.add_argument("--predictor", default="velocity", choices=PREDICTORS,
                         help="obstacle poses over the horizon: constant velocity fitted to the measured poses "

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from csqp import report
 from csqp.constraints import DEFAULT_SAFETY
+from csqp.disturbance import OBSERVER_LIMIT_FRACTION, DisturbanceObserver
 from csqp.estimation import DeadReckoning
 from csqp.faults import FaultyPlant, FaultySolver, parse_faults
 from csqp.harness import run_closed_loop, stderr_progress
@@ -51,6 +52,7 @@ class SimulationRequest:
     robust_margin: float = 0.0  # m the OCP adds to eps (pushes it does not model); the summary judges eps
     faults: str = ""  # injected faults, csqp.faults.parse_faults (e.g. "state_nan@4.1:0.05")
     preview: float = 0.0  # s before each goal switch over which the next goal's problem is prepared (csqp.mpc)
+    observer: bool = True  # subtract the estimated unmodelled joint torque (a push) from every torque (csqp.disturbance)
 
 
 def make_solver(ocp: OCP, kind: str, tolerance: float) -> Solver:
@@ -128,7 +130,9 @@ def run(request: SimulationRequest, progress=stderr_progress, solver_factory: So
     controller = MpcController(ocp, solver, scenario.solver.profiles[profile], budget, eps + request.robust_margin, request.feedback,
                                prepare_ahead=request.prepare_ahead, predictor=make_predictor(request.predictor, variant.obstacles, request.lookahead),
                                preview=request.preview, preview_solver=preview_solver,
-                               estimator=DeadReckoning(robot.model, scenario.simulation.sim_dt))  # fmt: skip
+                               estimator=DeadReckoning(robot.model, scenario.simulation.sim_dt),
+                               observer=DisturbanceObserver(robot.model, scenario.simulation.sim_dt, OBSERVER_LIMIT_FRACTION * robot.effort_limit)
+                               if request.observer else None)  # fmt: skip
     plant = Simulator(robot, scenario, request.variant)
     if faults:
         plant = FaultyPlant(plant, faults)
@@ -145,7 +149,8 @@ def run(request: SimulationRequest, progress=stderr_progress, solver_factory: So
         "evaluation_failures": controller.evaluation_failures, "distance_retries": controller.distance_retries,
         "safety": request.safety, "safety_samples": request.safety_samples, "predictor": request.predictor,
         "lookahead": request.lookahead, "robust_margin": request.robust_margin, "self_pairs": len(ocp.self_pairs),
-        "preview": request.preview,
+        "preview": request.preview, "observer": request.observer,
+        "observer_rejected": controller.observer.rejected if controller.observer is not None else 0,
     }  # fmt: skip
     return ClosedLoop(summary, log, variant, robot, pairs, eps, solver)
 

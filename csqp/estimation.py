@@ -6,7 +6,8 @@ forward through the robot's dynamics under the torques the controller actually s
 instead of refusing: the loop stays closed on the model rather than replaying an old plan open
 loop. The estimate is trusted for `limit` seconds; after that (or before any good measurement)
 there is none and the controller falls back as for a failed solve. Its error is the model's:
-unmodelled forces (a push) during the dropout are not seen. In csqp's simulator the model is the
+an unmodelled force (a push) during the dropout is seen only as the disturbance observer last
+estimated it (csqp.disturbance: the controller hands over the torque sent plus that estimate). In csqp's simulator the model is the
 plant's, so without disturbances the estimate is exact.
 """
 

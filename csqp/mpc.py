@@ -9,7 +9,9 @@ gravity torque minus M(q) v / BRAKE_TIME, which compensates gravity and takes th
 down by 1 - MPC period / BRAKE_TIME per update (a bare gravity hold keeps whatever velocity the
 arm has: after a stale plan the Panda coasted at up to 170 rad/s). A state measurement that is
 not finite is replaced, while an estimator is given and its estimate recent, by the last good
-state carried through the dynamics (csqp.estimation), and the MPC solves from that.
+state carried through the dynamics (csqp.estimation), and the MPC solves from that. With a
+disturbance observer (csqp.disturbance), every torque sent has the estimated unmodelled joint
+torque (a push) subtracted, so the plant moves as the plans assume.
 
 Goal preview (`preview` > 0, with a second solver instance): the schedule says when the goal
 changes, so during the `preview` seconds before a switch, after each step's torque is out, a few
@@ -27,6 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from csqp.disturbance import DisturbanceObserver
 from csqp.estimation import DeadReckoning
 from csqp.ocp import OCP
 from csqp.prediction import ObstaclePredictor, StaticPredictor
@@ -113,6 +116,9 @@ class MpcController:
     # dynamics (csqp.estimation) while it is recent enough; without one, the fallbacks
     estimator: DeadReckoning | None = None
     dead_reckoned: int = 0  # MPC steps solved from the estimate
+    # unmodelled joint torques (a push) estimated at the plant's rate and subtracted from every
+    # torque sent (csqp.disturbance); None: torques go out as planned
+    observer: DisturbanceObserver | None = None
     _observed_at: float = field(default=float("nan"), repr=False)
     _last_known: np.ndarray | None = field(default=None, repr=False)  # last finite state used (measured or estimated)
 
@@ -313,8 +319,11 @@ class MpcController:
         """The torque at `elapsed` s after the measurement its plan started from: tau + K (x -
         x_plan(elapsed)) with the plan's law (feedback_law() when it was computed), tau itself
         without one or when the measurement is not finite; clipped to the effort limits either way, as the robot's torque interface
-        would (a plan from inside an obstacle can ask for 1e5 N m; clipped samples are counted)."""
+        would (a plan from inside an obstacle can ask for 1e5 N m; clipped samples are counted).
+        With an observer, minus its estimate of the unmodelled torque is added before the clip."""
         limit = self.ocp.robot.effort_limit
+        if self.observer is not None:
+            self.observer.measured(x)
         if law is not None:
             nq = self.ocp.nq
             acceleration = (law.x1[nq:] - law.x0[nq:]) / self.ocp.dt  # the plan's first interval, as the plant moves
@@ -323,9 +332,13 @@ class MpcController:
             corrected = tau + law.gain @ (x - nominal)
             if np.all(np.isfinite(corrected)):  # a NaN measurement keeps the plan's torque
                 tau = corrected
+        if self.observer is not None:
+            tau = tau + self.observer.compensation()
         clipped = np.clip(tau, -limit, limit)
         if np.any(clipped != tau):
             self.saturated_samples += 1
-        if self.estimator is not None:
-            self.estimator.applied(clipped)
+        if self.observer is not None:
+            self.observer.applied(clipped)
+        if self.estimator is not None:  # the plant gets the torque sent plus the push, as far as it is known
+            self.estimator.applied(clipped if self.observer is None else clipped + self.observer.estimate)
         return clipped

@@ -23,20 +23,21 @@ from csqp.report import load_log, time_to_reach
 from csqp.robot import load_robot
 from csqp.scenario import load
 
-FORMS = {  # label: (safety, samples, predictor, robust margin [m])
-    "nodes, held obstacles (the paper, CSQP)": ("nodes", 1, "static", 0.0),
-    "nodes, predicted": ("nodes", 1, "velocity", 0.0),
-    "sampled x2, predicted": ("sampled", 2, "velocity", 0.0),
-    "swept, predicted (default)": ("swept", 1, "velocity", 0.0),
-    "swept, predicted, robust margin 1 cm": ("swept", 1, "velocity", 0.01),
+FORMS = {  # label: (safety, samples, predictor, robust margin [m], disturbance observer)
+    "nodes, held obstacles (the paper, CSQP)": ("nodes", 1, "static", 0.0, False),
+    "nodes, predicted": ("nodes", 1, "velocity", 0.0, False),
+    "sampled x2, predicted": ("sampled", 2, "velocity", 0.0, False),
+    "swept, predicted": ("swept", 1, "velocity", 0.0, False),
+    "swept, predicted, robust margin 1 cm": ("swept", 1, "velocity", 0.01, False),
+    "swept, predicted, observer (default)": ("swept", 1, "velocity", 0.0, True),
 }
 
 
 def run_one(scenario: str, variant: str, label: str, out: Path, latency: bool) -> dict:
-    safety, samples, predictor, margin = FORMS[label]
-    directory = out / f"{safety}{samples}_{predictor}_{margin:g}_{variant}"
+    safety, samples, predictor, margin, observer = FORMS[label]
+    directory = out / f"{safety}{samples}_{predictor}_{margin:g}{'_observer' if observer else ''}_{variant}"
     request = SimulationRequest(scenario=scenario, variant=variant, safety=safety, safety_samples=samples, predictor=predictor,
-                                out=directory, animation=False, latency=latency, robust_margin=margin)  # fmt: skip
+                                out=directory, animation=False, latency=latency, robust_margin=margin, observer=observer)  # fmt: skip
     summary = simulate(request, progress=None)
     log = load_log(directory / "log.npz")
     sc = load(scenario)

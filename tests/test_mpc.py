@@ -8,6 +8,8 @@ import pinocchio as pin
 import pytest
 
 from csqp.closed_loop import SimulationRequest, simulate
+from csqp.disturbance import DisturbanceObserver
+from csqp.estimation import DeadReckoning
 from csqp.harness import run_closed_loop
 from csqp.sim import Simulator
 from csqp.mpc import FeedbackLaw, MpcController, goal_index, shift
@@ -278,6 +280,23 @@ def test_a_plan_beyond_the_effort_limits_is_applied_saturated_and_counted(scenar
     assert controller.saturated_samples == 1
     law = FeedbackLaw(np.ones((7, 14)), x0, x0)  # a NaN measurement must not reach the torque
     np.testing.assert_array_equal(controller.torque(within, np.full(14, np.nan), 0.002, law), within)
+
+
+def test_the_observer_s_estimate_is_subtracted_before_the_clip_and_reaches_dead_reckoning(scenario, robot, ocp_k2):
+    x0 = np.concatenate([scenario.q0, np.zeros(7)])
+    limit = ocp_k2.robot.effort_limit
+    observer = DisturbanceObserver(robot.model, 0.001, 0.5 * limit)
+    estimator = DeadReckoning(robot.model, 0.001)
+    controller = MpcController(ocp_k2, _GainSolver(Result(np.tile(x0, (21, 1)), np.zeros((20, 7)), Status.CONVERGED, 1, 1, 0.0, 0.0, 0.0),
+                                                   np.zeros((7, 14))), max_iter=1, observer=observer, estimator=estimator)  # fmt: skip
+    estimator.measured(x0)
+    push = np.array([3.0, -2.0, 1.0, 0.5, -0.5, 0.2, 40.0])  # the last one beyond the observer's limit (6 N m)
+    observer.estimate = push.copy()
+    tau = 0.5 * limit
+    applied = controller.torque(tau, x0, 0.0, None)  # the first measurement: no residual yet, the estimate stays
+    np.testing.assert_allclose(applied, np.clip(tau - np.clip(push, -0.5 * limit, 0.5 * limit), -limit, limit))
+    carried = estimator.estimate()  # dead reckoning integrates what was sent plus the push
+    np.testing.assert_allclose(carried[7:], 0.001 * pin.aba(robot.model, robot.model.createData(), scenario.q0, np.zeros(7), applied + push))
 
 
 def test_simulate_with_feedback_logs_torques_that_vary_between_updates(tmp_path):

@@ -23,6 +23,7 @@ class CampaignMethod:
     safety: str = DEFAULT_SAFETY
     predictor: str = "velocity"
     penalty: float | None = None
+    observer: bool = True  # the disturbance observer (csqp.disturbance), as csqp simulate's default
 
     @property
     def needs_anchors(self) -> bool:
@@ -33,26 +34,30 @@ class CampaignMethod:
         flags = [f"--solver {self.solver}", f"--safety {self.safety}", f"--predictor {self.predictor}"]
         if self.penalty is not None:
             flags.append(f"--penalty {self.penalty:g}")
+        if not self.observer:
+            flags.append("--no-observer")
         return " ".join(flags)
 
 
 _FIXED = {
     m.name: m
     for m in (
-        CampaignMethod("csqp", "csqp simulate's default: generated C, swept rows (d >= eps bounded between nodes), constant-velocity prediction"),
-        CampaignMethod("csqp-nodes", "generated C, hard rows at the nodes, obstacles held where measured (the paper's CSQP)",
-                       safety="nodes", predictor="static"),
+        CampaignMethod("csqp", "csqp simulate's default: generated C, swept rows (d >= eps bounded between nodes), constant-velocity "
+                               "prediction, disturbance observer"),
+        CampaignMethod("csqp-no-observer", "csqp simulate's default without the disturbance observer (torques as planned)", observer=False),
+        CampaignMethod("csqp-nodes", "generated C, hard rows at the nodes, obstacles held where measured, no observer (the paper's CSQP)",
+                       safety="nodes", predictor="static", observer=False),
         CampaignMethod("csqp-nodes-predicted", "generated C, hard rows at the nodes, constant-velocity prediction", safety="nodes"),
         CampaignMethod("csqp-python", "the Python reference SQP, csqp simulate's default settings", solver="python"),
         CampaignMethod("mim-csqp", "mim-solvers CSQP on the crocoddyl OCP (anchor environment)", solver="anchors", safety="nodes",
-                       predictor="static"),
+                       predictor="static", observer=False),
     )
 }
 _PARAMETRIC = {
     "csqp-penalty": lambda w: CampaignMethod(f"csqp-penalty-{w:g}", f"generated C, barrier of weight {w:g} on the node rows instead of hard rows",
-                                             safety="nodes", penalty=w),
+                                             safety="nodes", penalty=w, observer=False),
     "mim-fddp": lambda w: CampaignMethod(f"mim-fddp-{w:g}", f"crocoddyl FDDP with a barrier of weight {w:g} (anchor environment)",
-                                         solver="anchors", safety="nodes", predictor="static", penalty=w),
+                                         solver="anchors", safety="nodes", predictor="static", penalty=w, observer=False),
 }  # fmt: skip
 
 

@@ -132,7 +132,7 @@ def _request(task: Task, chosen: CampaignMethod):
     return SimulationRequest(
         scenario=str(_scene_file(task)), variant=task.variant, solver="native" if chosen.needs_anchors else chosen.solver,
         eps=task.eps, penalty=None if chosen.needs_anchors else chosen.penalty, duration=task.duration, animation=False,
-        safety=chosen.safety, predictor=chosen.predictor, latency=task.latency, faults=task.faults,
+        safety=chosen.safety, predictor=chosen.predictor, latency=task.latency, faults=task.faults, observer=chosen.observer,
     )  # fmt: skip
 
 
