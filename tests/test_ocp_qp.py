@@ -224,6 +224,50 @@ def test_screened_rows_solve_the_whole_qp(lib, rng, screen):
     assert abs(res.obj - full.obj) <= 1e-8 * max(1.0, abs(full.obj))
 
 
+def _stalling_warm_qp() -> tuple[H.Problem, dict[str, np.ndarray]]:
+    """A hard QP of the swept-row closed loop (static variant, K = 5, the first QP of MPC step 407,
+    dumped from the SQP with its warm start): two nearly parallel active rows pass their
+    multiplier back and forth, and the complementarity stays at ~2e-6 in a 4-iteration cycle."""
+    d = np.load(Path(__file__).parent / "data" / "stalling_warm_qp.npz")
+    N, nx, nu, ng = int(d["N"]), int(d["nx"]), int(d["nu"]), d["ng"]
+    blocks = lambda flat, n, rows, cols: flat.reshape(n, cols, rows).transpose(0, 2, 1)  # noqa: E731 (column-major)
+    ends = np.concatenate([[0], np.cumsum(ng)])
+    C = [d["C"][a * nx:b * nx].reshape(nx, b - a).T.copy() for a, b in zip(ends[:-1], ends[1:])]
+    lg = [d["lg"][a:b].copy() for a, b in zip(ends[:-1], ends[1:])]
+    live = np.flatnonzero(np.abs(np.vstack(C)).sum(axis=1) > 0)  # the gate's zero rows are not listed
+    prob = H.Problem(blocks(d["A"], N, nx, nx), blocks(d["B"], N, nx, nu), d["b"].reshape(N, nx), blocks(d["Q"], N + 1, nx, nx),
+                     blocks(d["S"], N, nu, nx), blocks(d["R"], N, nu, nu), d["q"].reshape(N + 1, nx), d["r"].reshape(N, nu),
+                     C=C, lg=lg, rows=live)  # fmt: skip
+    return prob, {"pi": d["pi"], "lam_lg": d["lam_lg"]}
+
+
+def test_a_stalled_warm_start_stops_early_and_the_qp_is_still_solved(lib):
+    """settings.stall_iter: the screened warm run above spends all its 50 iterations without it
+    (then every row from the guess solves it); with it the stalled run stops after a few and the
+    result is the same solution."""
+    prob, guess = _stalling_warm_qp()
+    solver = H.Solver.for_problem(lib, prob)
+    sqp_settings = {"warm_thr": 1e-5, "screen": 0.05, "objective": 0}  # what the SQP's warm start uses
+    slow = solver.solve(prob, guess=guess, stall_iter=0, **sqp_settings)
+    fast = solver.solve(prob, guess=guess, stall_iter=6, **sqp_settings)
+    assert slow.status == fast.status == H.SOLVED
+    assert slow.iter >= 50 and fast.iter <= 25
+    assert_kkt(prob, fast, tol=1e-6)
+    assert np.abs(fast.sol["u"] - slow.sol["u"]).max() < 1e-6
+
+
+def test_the_stall_exit_leaves_converging_runs_alone(lib, rng):
+    for _ in range(6):
+        prob = H.random_problem(rng, ng=8, active_fraction=0.4, box=True)
+        solver = H.Solver.for_problem(lib, prob)
+        plain, guarded = solver.solve(prob), solver.solve(prob, stall_iter=6)
+        assert plain.status == guarded.status == H.SOLVED and plain.iter == guarded.iter
+        nxt = replace(prob, q=prob.q + 1e-2 * rng.standard_normal(prob.q.shape))
+        warm = [solver.solve(nxt, guess=plain.sol, warm_thr=1e-5, stall_iter=k) for k in (0, 6)]
+        assert warm[0].status == warm[1].status == H.SOLVED and warm[0].iter == warm[1].iter
+        np.testing.assert_array_equal(warm[0].sol["u"], warm[1].sol["u"])
+
+
 @pytest.mark.parametrize("screen", [np.inf, 0.7])
 def test_listed_rows_solve_the_qp_with_the_zero_rows_left_out(lib, rng, screen):
     """data.rows: the rows not listed are zero rows of C with lg <= 0 (a gated far pair). The QP

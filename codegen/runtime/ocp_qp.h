@@ -115,6 +115,14 @@ typedef struct {
      * QP (zero multipliers on the rows left out), at the price of the rows in use. Only without
      * CSQP_QP_UG and CSQP_QP_ELASTIC; default INFINITY: every row. */
     double screen;
+    /* stall exit: a run whose stationarity and equality residuals are within 1e3 x their
+     * tolerances while its complementarity is above tol_comp and has not halved for `stall_iter`
+     * iterations stops with
+     * CSQP_QP_NUMERICAL (or its last acceptable iterate, as a numerical breakdown does), for a
+     * caller that has a better restart than more iterations (a warm start that can go cold).
+     * Seen with nearly parallel active rows whose multiplier moves from one to the other and back
+     * every iteration. Default 0: off. */
+    int stall_iter;
 } csqp_qp_settings;
 
 typedef struct {

@@ -27,6 +27,9 @@ double CSQP_CLOCK_HOOK(void);
 #define LANE_IN 3        /* run_qp and run_merit: (x, u, p) */
 #define LANE_OUT 11       /* run_qp: f, A, B, Q, S, R, q, r, g, C, cost */
 #define LANE_OUT_MERIT 3  /* run_merit: f, cost, g */
+#ifndef CSQP_WARM_STALL
+#define CSQP_WARM_STALL 6 /* a warm-started QP's stall exit (csqp_qp_settings.stall_iter): then cold */
+#endif
 #ifndef CSQP_SCREEN
 #define CSQP_SCREEN 0.05 /* QP row screening (csqp_qp_settings.screen): rows with g > this, in m */
 #endif
@@ -903,6 +906,7 @@ static int qp_solve(csqp_sqp *s, int elastic, double deadline, int *iterations)
         csqp_qp_sol guess = s->sol;
         csqp_qp_settings warm = settings;
         warm.warm_thr = 1e-5;
+        warm.stall_iter = CSQP_WARM_STALL;
         guess.u = guess.x = guess.s = NULL;
         ret = csqp_qp_solve(s->qp, &d, &warm, &guess, &s->sol, &st);
         *iterations += ret >= 0 ? st.iter : 0;

@@ -19,6 +19,7 @@ enum { SEG_LBU, SEG_UBU, SEG_LBX, SEG_UBX, SEG_UG, SEG_S, SEG_LG, SEG_COUNT };
 /* LG comes last: with row screening, the iteration's loops over inequalities stop at the rows in
  * use (mu = seg[SEG_LG] + ngtu), the LG positions past them are never touched. */
 
+#define STALL_NEAR 1e3 /* stall exit: stationarity and equality this close to their tolerances */
 #define STEP_FRACTION 0.995 /* fraction to the boundary */
 #define ALPHA_STALL 1e-10   /* steps shorter than this mean the method is stuck */
 #define EPS_INFEAS 1e-7     /* relative accuracy of a Farkas certificate */
@@ -263,6 +264,7 @@ void csqp_qp_default_settings(csqp_qp_settings *set)
     set->deadline = INFINITY;
     set->clock = NULL;
     set->screen = INFINITY;
+    set->stall_iter = 0;
 }
 
 /* ------------------------------------------------------------ validation */
@@ -1233,8 +1235,9 @@ static int ipm(struct csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_se
 {
     const int N = ws->N, nx = ws->nx, nu = ws->nu, m = ws->mu;
     qp_point *z = &ws->it, *st = &ws->st;
-    int m_act = 0, iter, i, have_keep = 0;
+    int m_act = 0, iter, i, have_keep = 0, stalled = 0;
     double res_stat = 0.0, res_eq = 0.0, res_comp = 0.0, price_scale = 1.0, kept[3] = {0.0, 0.0, 0.0};
+    double best_comp = INFINITY;
 
     load_rows(ws, data);
     initialize(ws, data, set, guess, internal_lam);
@@ -1288,6 +1291,15 @@ static int ipm(struct csqp_qp_ws *ws, const csqp_qp_data *data, const csqp_qp_se
         }
         if (iter >= set->max_iter)
             break;
+        if (set->stall_iter > 0 && res_comp > set->tol_comp && res_stat <= STALL_NEAR * set->tol_stat * price_scale &&
+            res_eq <= STALL_NEAR * set->tol_eq) {
+            if (res_comp <= 0.5 * best_comp)
+                best_comp = res_comp, stalled = 0;
+            else if (++stalled >= set->stall_iter) {
+                status = CSQP_QP_NUMERICAL;
+                break;
+            }
+        }
         if (past_deadline(set)) {
             status = CSQP_QP_DEADLINE;
             break;

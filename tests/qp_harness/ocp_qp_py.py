@@ -55,7 +55,8 @@ class Settings(ctypes.Structure):
     _fields_ = [("max_iter", ctypes.c_int), ("tol_stat", ctypes.c_double),
                 ("tol_eq", ctypes.c_double), ("tol_comp", ctypes.c_double),
                 ("mu0", ctypes.c_double), ("warm_thr", ctypes.c_double), ("objective", ctypes.c_int),
-                ("deadline", ctypes.c_double), ("clock", CLOCK), ("screen", ctypes.c_double)]
+                ("deadline", ctypes.c_double), ("clock", CLOCK), ("screen", ctypes.c_double),
+                ("stall_iter", ctypes.c_int)]
 
 
 class Stats(ctypes.Structure):
