@@ -89,3 +89,15 @@ def test_robot_show_prints_and_draws_the_fitted_capsules(tmp_path):
     assert (tmp_path / "capsules.html").stat().st_size > viewer + 100_000  # the meshes and capsules
     unknown = _csqp("robot", "show", "ur42")
     assert unknown.returncode == 2 and "Traceback" not in unknown.stderr and "neither an arm" in unknown.stderr
+
+
+def test_the_disturbance_observer_is_on_by_default_and_campaign_flags_reproduce_it():
+    from csqp.campaign.methods import method
+    from csqp.cli import build_parser
+
+    parser = build_parser()
+    assert parser.parse_args(["simulate"]).observer and parser.parse_args(["demo"]).observer
+    assert not parser.parse_args(["simulate", "--no-observer"]).observer
+    assert method("csqp").observer and "--no-observer" not in method("csqp").simulate_flags()
+    for name in ("csqp-no-observer", "csqp-nodes"):  # the paper's CSQP sends its plans' torques
+        assert "--no-observer" in method(name).simulate_flags()
