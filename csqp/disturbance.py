@@ -8,9 +8,11 @@ between two state measurements dt apart under a known torque, the rigid-body res
     tau_ext = M(q) (v_k - v_(k-1)) / dt + h(q, v) - tau    (pinocchio's RNEA, armature included)
 
 is the joint torque nothing in the model explains (what a Franka reports as tau_ext_hat). It is
-low-pass filtered (time constant `time_constant`) and the controller sends tau - tau_ext, so the
-plant moves as the plans assume and the plans stay valid. In csqp's simulator the model is the
-plant's: without a push the residual is zero to rounding, and the loop is unchanged.
+low-pass filtered (time constant `time_constant`) and the controller sends tau - gain tau_ext:
+with gain 1 the plant would move as the plans assume, but a late state measurement would then
+feed the compensation back on itself (OBSERVER_GAIN); half the push is cancelled, the plans'
+swept margin absorbs the rest. In csqp's simulator the model is the plant's: without a push the
+residual is zero to rounding, and the loop is unchanged.
 
 A measurement the residual cannot come from is not a push: a non-finite state, a state identical
 to the previous one (a frozen sensor), or a residual beyond `limit` (a delayed or jumping state)
@@ -27,6 +29,11 @@ import pinocchio as pin
 
 OBSERVER_TIME_CONSTANT = 0.005  # s: the estimate's first-order filter (5 plant steps at 1 kHz)
 OBSERVER_LIMIT_FRACTION = 0.5  # of the effort limits: a larger residual is a bad measurement
+# the share of the estimate subtracted: a state measured late by d steps makes the observer see
+# its own compensation of d steps ago as a push, a loop of gain G / (1 - G) that grows without
+# bound for G = 1 (measured: a 50 ms state delay drove the torques to the effort limits) and stays
+# bounded for G <= 1/2, at any delay
+OBSERVER_GAIN = 0.5
 
 
 @dataclass
@@ -35,6 +42,7 @@ class DisturbanceObserver:
     dt: float  # s between two measurements handed to `measured` (the plant's step)
     limit: np.ndarray  # N m per joint: the largest residual taken for a push, and the largest compensation
     time_constant: float = OBSERVER_TIME_CONSTANT
+    gain: float = OBSERVER_GAIN
     estimate: np.ndarray = field(init=False)  # N m: the filtered external joint torque
     rejected: int = 0  # measurements left out (frozen, not finite, or a residual beyond the limit)
     _state: np.ndarray | None = field(default=None, repr=False)  # the last measurement
@@ -72,5 +80,5 @@ class DisturbanceObserver:
         self._torque = np.array(tau, dtype=float)
 
     def compensation(self) -> np.ndarray:
-        """The torque to add: minus the estimate, within the limit."""
-        return -np.clip(self.estimate, -self.limit, self.limit)
+        """The torque to add: minus `gain` times the estimate, within the limit."""
+        return -self.gain * np.clip(self.estimate, -self.limit, self.limit)

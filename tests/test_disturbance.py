@@ -4,7 +4,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from csqp.disturbance import DisturbanceObserver
+from csqp.disturbance import OBSERVER_GAIN, DisturbanceObserver
 from csqp.sim import Simulator
 
 
@@ -48,23 +48,51 @@ def test_the_estimate_is_the_push_and_zero_without_one(scenario, robot):
     assert observer.rejected == 0
 
 
-def test_compensation_keeps_the_pushed_arm_on_its_path(scenario, robot):
-    """Gravity torque held under the push: the arm falls away; with the observer's compensation
-    it stays within a tenth of that (what is left is the filter's lag)."""
+def test_compensation_cancels_its_share_of_the_push(scenario, robot):
+    """Gravity torque held under the push: the arm falls away; with the full compensation (gain 1)
+    it stays within a tenth of that (what is left is the filter's lag), with the default half
+    gain it falls about half as far."""
     force, first, steps = _push(scenario)
     tau = _gravity(robot, scenario.q0)
     drift = {}
-    for compensated in (False, True):
-        sim, observer = Simulator(robot, scenario, "ee_push"), _observer(robot, scenario)
+    for gain in (0.0, 1.0, OBSERVER_GAIN):
+        sim = Simulator(robot, scenario, "ee_push")
+        observer = DisturbanceObserver(robot.model, sim.dt, 0.5 * robot.effort_limit, gain=gain)
         sim.reset(scenario.q0, np.zeros(robot.nv))
         for _ in range(first + steps + 50):
             observer.measured(np.concatenate([sim.q, sim.v]))
-            applied = tau + observer.compensation() if compensated else tau
+            applied = tau + observer.compensation()
             observer.applied(applied)
             sim.step(applied)
-        drift[compensated] = np.linalg.norm(sim.q - scenario.q0)
-    assert drift[False] > 1e-2
-    assert drift[True] < 0.1 * drift[False]
+        drift[gain] = np.linalg.norm(sim.q - scenario.q0)
+    assert drift[0.0] > 1e-2
+    assert drift[1.0] < 0.1 * drift[0.0]
+    assert 0.35 * drift[0.0] < drift[OBSERVER_GAIN] < 0.65 * drift[0.0]
+
+
+def test_a_late_state_does_not_drive_the_compensation_up(scenario, robot):
+    """A state measured 20 ms late (an undetected sensor delay) under torques that change: the
+    observer sees its own earlier compensation as a push. With the full gain the loop grows to
+    its bound; with the default gain it stays at the size of the torque changes themselves."""
+    delay, dt = 20, scenario.simulation.sim_dt
+    tau0 = _gravity(robot, scenario.q0)
+    peak = {}
+    for gain in (1.0, OBSERVER_GAIN):
+        sim = Simulator(robot, scenario, "static")
+        sim.reset(scenario.q0, np.zeros(robot.nv))
+        observer = DisturbanceObserver(robot.model, dt, 0.5 * robot.effort_limit, gain=gain)
+        history, biggest = [], 0.0
+        for k in range(600):
+            history.append(np.concatenate([sim.q, sim.v]))
+            observer.measured(history[max(0, k - delay)])
+            planned = tau0 + 2.0 * np.sin(2 * np.pi * 2.0 * k * dt)  # a plan's torques, 2 N m at 2 Hz
+            applied = np.clip(planned + observer.compensation(), -robot.effort_limit, robot.effort_limit)
+            observer.applied(applied)
+            sim.step(applied)
+            biggest = max(biggest, float(np.max(np.abs(observer.compensation()) / robot.effort_limit)))
+        peak[gain] = biggest
+    assert peak[1.0] > 0.3  # near its bound (half the effort limit)
+    assert peak[OBSERVER_GAIN] < 0.1
 
 
 @pytest.mark.parametrize("bad", ["nan", "frozen", "jump"])
@@ -83,7 +111,7 @@ def test_a_measurement_no_push_explains_leaves_the_estimate(scenario, robot, bad
 def test_the_compensation_is_bounded_by_the_limit(scenario, robot):
     observer = _observer(robot, scenario)
     observer.estimate = 10 * robot.effort_limit
-    np.testing.assert_array_equal(observer.compensation(), -0.5 * robot.effort_limit)
+    np.testing.assert_allclose(observer.compensation(), -OBSERVER_GAIN * 0.5 * robot.effort_limit)
 
 
 def test_bad_settings_are_refused(scenario, robot):

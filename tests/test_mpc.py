@@ -294,7 +294,7 @@ def test_the_observer_s_estimate_is_subtracted_before_the_clip_and_reaches_dead_
     observer.estimate = push.copy()
     tau = 0.5 * limit
     applied = controller.torque(tau, x0, 0.0, None)  # the first measurement: no residual yet, the estimate stays
-    np.testing.assert_allclose(applied, np.clip(tau - np.clip(push, -0.5 * limit, 0.5 * limit), -limit, limit))
+    np.testing.assert_allclose(applied, np.clip(tau - observer.gain * np.clip(push, -0.5 * limit, 0.5 * limit), -limit, limit))
     carried = estimator.estimate()  # dead reckoning integrates what was sent plus the push
     np.testing.assert_allclose(carried[7:], 0.001 * pin.aba(robot.model, robot.model.createData(), scenario.q0, np.zeros(7), applied + push))
 
