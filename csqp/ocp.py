@@ -131,8 +131,12 @@ class OcpOptions:
     safety_samples: int = 1  # pieces per interval of the swept / sampled forms
     self_pairs: int | None = None  # self-collision pairs; None: the scenario's self_collision.pairs
     # obstacle pairs whose rows all exceed this [m] at the linearisation point enter the QP with a
-    # zero Jacobian (`OCP._gated`); math.inf: every pair always linearised
-    jacobian_gate: float = 0.10
+    # zero Jacobian (`OCP._gated`); math.inf: every pair always linearised. Larger than an SQP
+    # step can move the arm: at 0.10 m the steps after a goal switch (10-20 cm per node) brought
+    # gated pairs into contact unseen by the QP, whose warm starts then failed (campaign
+    # scene_0013: 865-939 QP iterations per step against 25-142 ungated, a collision in latency
+    # mode); at 0.30 m that scene solves as ungated
+    jacobian_gate: float = 0.30
 
 
 def _residual_weights(terms: CostTerms, scale: float, nq: int) -> tuple[float, np.ndarray, np.ndarray]:
