@@ -51,6 +51,8 @@ class DisturbanceObserver:
     def __post_init__(self) -> None:
         if not (np.isfinite(self.dt) and self.dt > 0 and np.isfinite(self.time_constant) and self.time_constant >= 0):
             raise ValueError(f"observer dt must be > 0 and time constant >= 0, got {self.dt}, {self.time_constant}")
+        if not 0.0 <= self.gain <= 1.0:
+            raise ValueError(f"observer gain must be in [0, 1], got {self.gain}")
         self.limit = np.broadcast_to(np.asarray(self.limit, dtype=float), (self.model.nv,)).copy()
         self.estimate = np.zeros(self.model.nv)
         self._data = self.model.createData()

@@ -7,8 +7,8 @@ instead of refusing: the loop stays closed on the model rather than replaying an
 loop. The estimate is trusted for `limit` seconds; after that (or before any good measurement)
 there is none and the controller falls back as for a failed solve. Its error is the model's:
 an unmodelled force (a push) during the dropout is seen only as the disturbance observer last
-estimated it (csqp.disturbance: the controller hands over the torque sent plus that estimate). In csqp's simulator the model is the
-plant's, so without disturbances the estimate is exact.
+estimated it (csqp.disturbance: the controller hands over the torque sent plus that estimate).
+In csqp's simulator the model is the plant's, so without disturbances the estimate is exact.
 """
 
 from __future__ import annotations

@@ -119,3 +119,6 @@ def test_bad_settings_are_refused(scenario, robot):
         DisturbanceObserver(robot.model, 0.0, robot.effort_limit)
     with pytest.raises(ValueError, match="time constant"):
         DisturbanceObserver(robot.model, 0.001, robot.effort_limit, time_constant=float("nan"))
+    for gain in (-0.1, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="gain"):
+            DisturbanceObserver(robot.model, 0.001, robot.effort_limit, gain=gain)

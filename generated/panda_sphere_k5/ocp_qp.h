@@ -117,11 +117,10 @@ typedef struct {
     double screen;
     /* stall exit: a run whose stationarity and equality residuals are within 1e3 x their
      * tolerances while its complementarity is above tol_comp and has not halved for `stall_iter`
-     * iterations stops with
-     * CSQP_QP_NUMERICAL (or its last acceptable iterate, as a numerical breakdown does), for a
-     * caller that has a better restart than more iterations (a warm start that can go cold).
-     * Seen with nearly parallel active rows whose multiplier moves from one to the other and back
-     * every iteration. Default 0: off. */
+     * iterations stops with CSQP_QP_NUMERICAL (or its last acceptable iterate, as a numerical
+     * breakdown does), for a caller that has a better restart than more iterations (a warm start
+     * that can go cold). Seen with nearly parallel active rows whose multiplier moves from one to
+     * the other and back every iteration. Default 0: off. */
     int stall_iter;
 } csqp_qp_settings;
 
