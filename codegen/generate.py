@@ -38,7 +38,7 @@ RUNTIME_DIR = Path(__file__).parent / "runtime"
 TEMPLATE_DIR = Path(__file__).parent / "templates"
 # the generated C API's ABI: bump when a public function's signature or a struct's layout changes
 # (csqp.native.ABI_VERSION must follow; a test ties them)
-ABI_VERSION = 2
+ABI_VERSION = 3
 RUNTIME_FILES = ("sqp.c", "sqp.h", "ocp_qp.c", "ocp_qp.h", "dense.c", "dense.h")
 PREFIX_HEADER = "csqp_prefix.h"  # the runtime's symbol renames: codegen/runtime's renames nothing
 Progress = Callable[[str], None]

@@ -34,7 +34,7 @@ from csqp.mpc import MpcController
 from csqp.ocp import OCP, OcpOptions, Params
 from csqp.robot import Robot, load_robot
 from csqp.scenario import BENCHMARK_SCENARIO, Scenario, load
-from csqp.solver import Result, Solver, WarmStart
+from csqp.solver import QUASI_NEWTON, Result, Solver, WarmStart
 
 REFERENCE = "mim-csqp"  # the ratio column divides by this method's time
 BREAKDOWN = ("derivatives", "qp", "line_search")  # parts of a solve that csqp and acados both time
@@ -60,6 +60,12 @@ def _native(ocp: OCP, scenario: Scenario, robot: Robot, K: int) -> Solver:
     from csqp.closed_loop import make_solver  # the generated C through the project's one entry point
 
     return make_solver(ocp, "native", scenario.solver.sqp_termination_tolerance)
+
+
+def _native_quasi_newton(ocp: OCP, scenario: Scenario, robot: Robot, K: int) -> Solver:
+    from csqp.closed_loop import make_solver
+
+    return make_solver(ocp, "native", scenario.solver.sqp_termination_tolerance, QUASI_NEWTON)
 
 
 def _crocoddyl(penalty: float | None) -> Callable[[OCP, Scenario, Robot, int], Solver]:
@@ -105,6 +111,8 @@ METHODS = {
         Method("csqp-python", "converge", _python, "", reference_duration=True),
         Method("csqp-native-converge", "converge", _native, "native"),
         Method("csqp-native-rti", "rti", _native, "native"),
+        Method("csqp-native-qn-converge", "converge", _native_quasi_newton, "native"),
+        Method("csqp-native-nodes-qn-converge", "converge", _native_quasi_newton, "native", safety="nodes"),
         Method("csqp-native-nodes-converge", "converge", _native, "native", safety="nodes"),
         Method("csqp-native-nodes-rti", "rti", _native, "native", safety="nodes"),
         Method("mim-csqp", "converge", _crocoddyl(None), "anchors", safety="nodes"),

@@ -12,6 +12,7 @@ from csqp.cbuild import CompileError, CompilerNotFoundError
 from csqp.constraints import DEFAULT_SAFETY, SAFETY_FORMS
 from csqp.prediction import DEFAULT_LOOKAHEAD, PREDICTORS
 from csqp.scenario import BENCHMARK_SCENARIO, DEFAULT_SCENARIO, ScenarioError
+from csqp.solver import GAUSS_NEWTON, HESSIANS
 
 
 def _validate(args: argparse.Namespace) -> int:
@@ -83,7 +84,7 @@ def _simulate(args: argparse.Namespace) -> int:
         animation=not args.no_animation, feedback=args.feedback, prepare_ahead=args.prepare_ahead,
         safety=args.safety, safety_samples=args.safety_samples, predictor=args.predictor, lookahead=args.lookahead,
         latency=args.latency, robust_margin=args.robust_margin, faults=args.faults, self_pairs=args.self_pairs,
-        preview=args.preview, observer=args.observer,
+        preview=args.preview, observer=args.observer, hessian=args.hessian,
     )  # fmt: skip
     _print_summary(simulate(request), out)
     return 0
@@ -266,6 +267,9 @@ def _add_simulate_arguments(parser: argparse.ArgumentParser) -> None:
                         help="estimate the unmodelled joint torque (a push) at 1 kHz from the measured motion and "
                              "subtract it from every torque sent (csqp.disturbance; default on, --no-observer: torques as planned)")
     _add_safety_arguments(parser)
+    parser.add_argument("--hessian", default=GAUSS_NEWTON, choices=HESSIANS,
+                        help="the SQP's QP Hessian: gauss-newton (default) or quasi-newton (plus a per-stage BFGS estimate "
+                             "of the curvature Gauss-Newton leaves out: fewer iterations where the SQP converges slowly)")
     parser.add_argument("--predictor", default="velocity", choices=PREDICTORS,
                         help="obstacle poses over the horizon: constant velocity fitted to the measured poses "
                              "(default), held as measured (static), or the scenario's own law (oracle, comparison only)")

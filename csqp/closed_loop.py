@@ -20,7 +20,7 @@ from csqp.prediction import DEFAULT_LOOKAHEAD, make_predictor
 from csqp.robot import Robot, load_robot
 from csqp.scenario import Scenario, load
 from csqp.sim import Simulator
-from csqp.solver import Solver
+from csqp.solver import GAUSS_NEWTON, Solver
 from csqp.solver.sqp import SQPSolver, SqpOptions
 
 SOLVERS = ("native", "python")
@@ -53,16 +53,17 @@ class SimulationRequest:
     faults: str = ""  # injected faults, csqp.faults.parse_faults (e.g. "state_nan@4.1:0.05")
     preview: float = 0.0  # s before each goal switch over which the next goal's problem is prepared (csqp.mpc)
     observer: bool = True  # subtract the estimated unmodelled joint torque (a push) from every torque (csqp.disturbance)
+    hessian: str = GAUSS_NEWTON  # the SQP's QP Hessian: csqp.solver.HESSIANS (csqp.solver.quasi_newton)
 
 
-def make_solver(ocp: OCP, kind: str, tolerance: float) -> Solver:
+def make_solver(ocp: OCP, kind: str, tolerance: float, hessian: str = GAUSS_NEWTON) -> Solver:
     """The requested back-end; 'native' is the generated C solver, built (and cached) on demand."""
     if kind == "python":
-        return SQPSolver(ocp, SqpOptions(tolerance=tolerance, compiled=ocp.symbolic_distances))
+        return SQPSolver(ocp, SqpOptions(tolerance=tolerance, compiled=ocp.symbolic_distances, hessian=hessian))
     if kind == "native":
         from csqp.native import native_solver
 
-        return native_solver(ocp, tolerance=tolerance)
+        return native_solver(ocp, tolerance=tolerance, hessian=hessian)
     raise ValueError(f"solver {kind!r} is not one of {SOLVERS}")
 
 
@@ -103,7 +104,7 @@ def prepare(request: SimulationRequest, solver_factory: SolverFactory | None = N
                          self_pairs=request.self_pairs)
     ocp = OCP(scenario, robot, options)
     if solver_factory is None:
-        solver = make_solver(ocp, request.solver, scenario.solver.sqp_termination_tolerance)
+        solver = make_solver(ocp, request.solver, scenario.solver.sqp_termination_tolerance, request.hessian)
     else:
         solver = solver_factory(ocp, scenario, robot)
     return Setup(scenario, robot, ocp, profile, solver)
@@ -126,7 +127,7 @@ def run(request: SimulationRequest, progress=stderr_progress, solver_factory: So
     if request.preview > 0:
         if solver_factory is not None:
             raise ValueError("the goal preview runs csqp's own solvers only")
-        preview_solver = make_solver(ocp, request.solver, scenario.solver.sqp_termination_tolerance)
+        preview_solver = make_solver(ocp, request.solver, scenario.solver.sqp_termination_tolerance, request.hessian)
     controller = MpcController(ocp, solver, scenario.solver.profiles[profile], budget, eps + request.robust_margin, request.feedback,
                                prepare_ahead=request.prepare_ahead, predictor=make_predictor(request.predictor, variant.obstacles, request.lookahead),
                                preview=request.preview, preview_solver=preview_solver,
@@ -149,7 +150,7 @@ def run(request: SimulationRequest, progress=stderr_progress, solver_factory: So
         "evaluation_failures": controller.evaluation_failures, "distance_retries": controller.distance_retries,
         "safety": request.safety, "safety_samples": request.safety_samples, "predictor": request.predictor,
         "lookahead": request.lookahead, "robust_margin": request.robust_margin, "self_pairs": len(ocp.self_pairs),
-        "preview": request.preview, "observer": request.observer,
+        "preview": request.preview, "observer": request.observer, "hessian": request.hessian,
         "observer_rejected": controller.observer.rejected if controller.observer is not None else 0,
     }  # fmt: skip
     return ClosedLoop(summary, log, variant, robot, pairs, eps, solver)

@@ -18,13 +18,13 @@ import numpy as np
 
 from csqp.cbuild import print_progress
 from csqp.ocp import OCP, Params
-from csqp.solver import Result, Status, WarmStart
+from csqp.solver import GAUSS_NEWTON, HESSIANS, Result, Status, WarmStart
 
 _STATUS = {0: Status.CONVERGED, 1: Status.MAX_ITER, 2: Status.TIME_BUDGET, 3: Status.QP_FAILED, 4: Status.INFEASIBLE,
            5: Status.EVAL_FAILED}  # fmt: skip
 ERR_NULL, ERR_NONFINITE, ERR_ARGUMENT, ERR_NO_X0, ERR_EVAL, ERR_NO_SOLVE, ERR_NUMERICAL = -1, -2, -3, -4, -5, -6, -7  # sqp.h
 MAX_ITER_CAP = 1000
-ABI_VERSION = 2  # the generated C API this binding speaks (codegen.generate.ABI_VERSION)
+ABI_VERSION = 3  # the generated C API this binding speaks (codegen.generate.ABI_VERSION)
 
 
 class NativeError(RuntimeError):
@@ -60,6 +60,8 @@ _SIGNATURES = {  # name: (restype, argtypes); handle arguments are c_void_p
     "reset_warm_start": (ctypes.c_int, [ctypes.c_void_p]),
     "shift_warm_start": (ctypes.c_int, [ctypes.c_void_p]),
     "solve": (ctypes.c_int, [ctypes.c_void_p, ctypes.c_int, ctypes.c_double]),
+    "set_hessian": (ctypes.c_int, [ctypes.c_void_p, ctypes.c_int]),
+    "get_hessian": (ctypes.c_int, [ctypes.c_void_p]),
     "prepare": (ctypes.c_int, [ctypes.c_void_p]),
     "get_xs": (ctypes.c_int, [ctypes.c_void_p, _P]),
     "get_us": (ctypes.c_int, [ctypes.c_void_p, _P]),
@@ -123,8 +125,11 @@ class NativeLibrary:
 class NativeSolver:
     """A generated C solver behind the Solver interface: solve(x0, params, warm_start) -> Result."""
 
-    def __init__(self, library: NativeLibrary, ocp: OCP, max_iter: int = 100, time_budget: float = math.inf, tolerance: float = 1e-6):
-        self.lib, self.ocp = library, ocp
+    def __init__(self, library: NativeLibrary, ocp: OCP, max_iter: int = 100, time_budget: float = math.inf, tolerance: float = 1e-6,
+                 hessian: str = GAUSS_NEWTON):  # fmt: skip
+        if hessian not in HESSIANS:
+            raise ValueError(f"hessian must be one of {HESSIANS}, got {hessian!r}")
+        self.lib, self.ocp, self.hessian = library, ocp, hessian
         self.max_iter, self.time_budget = max_iter, time_budget
         dims = (ctypes.c_int * 6)()
         library.dimensions(dims)
@@ -141,6 +146,7 @@ class NativeSolver:
         self._check(library.get_options(self._handle, ctypes.byref(options)))
         options.tolerance = tolerance
         self._check(library.set_options(self._handle, ctypes.byref(options)))
+        self._check(library.set_hessian(self._handle, HESSIANS.index(hessian)))
         self._prepared: tuple[np.ndarray, WarmStart] | None = None  # what prepare() evaluated at
 
     def _check(self, code: int) -> int:
@@ -301,6 +307,7 @@ def native_solver(
     time_budget: float = math.inf,
     cache_dir: Path | None = None,
     progress: Callable[[str], None] | None = print_progress,
+    hessian: str = GAUSS_NEWTON,
 ) -> NativeSolver:
     """The generated C solver of `ocp`, generated and compiled on first use (cached by content)."""
     key = (ocp.scenario.source, ocp.K, ocp.options, None if cache_dir is None else str(cache_dir))
@@ -310,4 +317,4 @@ def native_solver(
         built = build(ocp, cache_dir=cache_dir, progress=progress)
         _built[key] = (built.library, built.name)
     library, name = _built[key]
-    return NativeSolver(NativeLibrary(library, name), ocp, max_iter, time_budget, tolerance)
+    return NativeSolver(NativeLibrary(library, name), ocp, max_iter, time_budget, tolerance, hessian)

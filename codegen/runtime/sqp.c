@@ -30,6 +30,18 @@ double CSQP_CLOCK_HOOK(void);
 #ifndef CSQP_WARM_STALL
 #define CSQP_WARM_STALL 6 /* a warm-started QP's stall exit (csqp_qp_settings.stall_iter): then cold */
 #endif
+#ifndef CSQP_QN_FROM
+/* the first QP of a solve with the quasi-Newton estimate: the first steps of a solve are often
+ * long (a new goal), where the curvature a secant sees misleads (measured: from the 3rd QP as
+ * good as Gauss-Newton where it converges in a few iterations, 2-3x fewer where it is slow) */
+#define CSQP_QN_FROM 3
+#endif
+#ifndef CSQP_QN_ANGLE
+/* a quasi-Newton pair is used when s'y > this |s| |y|: negative curvature (a convex obstacle's
+ * side) and pairs nearly orthogonal to their step are skipped, which keeps the estimate positive
+ * semidefinite and bounded (Powell's damping instead grew it 5x per iteration on long solves) */
+#define CSQP_QN_ANGLE 1e-8
+#endif
 #ifndef CSQP_SCREEN
 #define CSQP_SCREEN 0.05 /* QP row screening (csqp_qp_settings.screen): rows with g > this, in m */
 #endif
@@ -86,6 +98,13 @@ struct csqp_sqp {
 
     double *filter_cost, *filter_h;
     int n_filter;
+
+    /* CSQP_HESSIAN_QUASI_NEWTON: per stage t = 0..N a dense (nx+nu)^2 estimate qn_B of the
+     * curvature the Gauss-Newton blocks leave out, in the order (x_t, u_t); the previous
+     * linearisation's point and first derivatives (qn_have: stored in this solve); the QP's
+     * blocks with the estimate added (qn_applied: qp_data passes these) */
+    int hessian, qn_have, qn_applied;
+    double *qn_B, *qn_X, *qn_U, *qn_q, *qn_r, *qn_A, *qn_Bu, *qn_C, *Qc, *Sc, *Rc;
 };
 
 /* ------------------------------------------------------------------ helpers */
@@ -226,7 +245,22 @@ static size_t layout(const csqp_model *m, csqp_sqp *s, char *mem)
     TAKE(live_off, N + 2, int);
     TAKE(near, m->gate_pairs, int);
     node_scratch = (size_t)ng + (size_t)ng * nx + nu + nx; /* node 0's g and C, and the KKT's */
-    TAKE(scratch, node_scratch > (size_t)nu * nx ? node_scratch : (size_t)nu * nx, double); /* or K */
+    if (node_scratch < (size_t)nu * nx) /* or K */
+        node_scratch = (size_t)nu * nx;
+    if (node_scratch < 4 * (size_t)(nx + nu)) /* or the quasi-Newton update's vectors */
+        node_scratch = 4 * (size_t)(nx + nu);
+    TAKE(scratch, node_scratch, double);
+    TAKE(qn_B, (N + 1) * (nx + nu) * (nx + nu), double);
+    TAKE(qn_X, (N + 1) * nx, double);
+    TAKE(qn_U, N * nu, double);
+    TAKE(qn_q, (N + 1) * nx, double);
+    TAKE(qn_r, N * nu, double);
+    TAKE(qn_A, N * nx * nx, double);
+    TAKE(qn_Bu, N * nx * nu, double);
+    TAKE(qn_C, ngt * nx, double);
+    TAKE(Qc, (N + 1) * nx * nx, double);
+    TAKE(Sc, N * nu * nx, double);
+    TAKE(Rc, N * nu * nu, double);
     TAKE(filter_cost, CSQP_MAX_ITER_CAP + 2, double);
     TAKE(filter_h, CSQP_MAX_ITER_CAP + 2, double);
     TAKE(sol.u, N * nu, double);
@@ -347,6 +381,18 @@ int csqp_sqp_set_options(csqp_sqp *s, const csqp_sqp_options *o)
 }
 
 /* ------------------------------------------------------------------ inputs */
+
+int csqp_sqp_set_hessian(csqp_sqp *s, int hessian)
+{
+    if (!s)
+        return CSQP_ERR_NULL;
+    if (hessian != CSQP_HESSIAN_GAUSS_NEWTON && hessian != CSQP_HESSIAN_QUASI_NEWTON)
+        return CSQP_ERR_ARGUMENT;
+    s->hessian = hessian;
+    return 0;
+}
+
+int csqp_sqp_get_hessian(const csqp_sqp *s) { return s ? s->hessian : CSQP_ERR_NULL; }
 
 int csqp_sqp_set_x0(csqp_sqp *s, const double *x0)
 {
@@ -822,6 +868,137 @@ static double kkt(csqp_sqp *s, double violation_inf)
     return worst;
 }
 
+/* ------------------------------------------------------------------ quasi-Newton Hessian */
+
+/* Stage t's gradient of the Lagrangian in (x_t, u_t) with the current multipliers, from first
+ * derivatives (q, r, A, B, C) taken at some point: q_t + A_t' pi_t - C_t' lam_t | r_t + B_t' pi_t.
+ * The terms constant in the point (-pi_{t-1}, the bounds' multipliers) are left out: they cancel
+ * in the difference of two points. x_0 is fixed and node N has no control: those parts are 0. */
+static void lagrangian_gradient(const csqp_sqp *s, int t, const double *q, const double *r, const double *A,
+                                const double *B, const double *C, double *out)
+{
+    const csqp_model *m = s->m;
+    const int N = m->N, nx = m->nx, nu = m->nu, ng = m->ng;
+    const double *pi = s->duals + t * nx; /* t = N: not read */
+    int i, j;
+    memset(out, 0, sizeof(double) * (size_t)(nx + nu));
+    if (t > 0) {
+        const double *lam = s->duals + off_lam(m) + (t - 1) * ng;
+        memcpy(out, q + t * nx, sizeof(double) * (size_t)nx);
+        if (t < N)
+            csqp_gemv_t(nx, nx, 1.0, A + t * nx * nx, nx, pi, out);
+        for (i = 0; i < ng; ++i) /* the rows with a multiplier: few */
+            if (lam[i] != 0)
+                for (j = 0; j < nx; ++j)
+                    out[j] -= C[(t - 1) * ng * nx + i + j * ng] * lam[i];
+    }
+    if (t < N) {
+        memcpy(out + nx, r + t * nu, sizeof(double) * (size_t)nu);
+        csqp_gemv_t(nx, nu, 1.0, B + t * nx * nu, nx, pi, out + nx);
+    }
+}
+
+/* One damped BFGS update of every stage's estimate from the step since the last linearisation
+ * (sv) and the change of the Lagrangian's gradient less the Gauss-Newton part (y = grad L(z+) -
+ * grad L(z) - H_GN(z+) sv, both gradients with the new multipliers): the curvature along the step
+ * that J'J does not have. Powell's damping keeps each estimate positive semidefinite where that
+ * curvature is negative (avoiding a convex obstacle is a non-convex constraint), so that every
+ * stage's Hessian stays as convex as Gauss-Newton's and the Riccati QP needs no safeguard. */
+static void quasi_newton_update(csqp_sqp *s)
+{
+    const csqp_model *m = s->m;
+    const int N = m->N, nx = m->nx, nu = m->nu, n = nx + nu;
+    double *sv = s->scratch, *y = sv + n, *g0 = y + n, *Bs = g0 + n; /* 4 n <= the scratch */
+    int t, i, j;
+    for (t = 0; t <= N; ++t) {
+        double *H = s->qn_B + (size_t)t * n * n, sBs = 0, sy = 0, ss = 0, yy = 0;
+        for (i = 0; i < nx; ++i)
+            sv[i] = t ? s->X[t * nx + i] - s->qn_X[t * nx + i] : 0;
+        for (i = 0; i < nu; ++i)
+            sv[nx + i] = t < N ? s->U[t * nu + i] - s->qn_U[t * nu + i] : 0;
+        for (i = 0; i < n; ++i)
+            ss += sv[i] * sv[i];
+        if (!(ss > 0))
+            continue;
+        lagrangian_gradient(s, t, s->q, s->r, s->A, s->B, s->C, y);
+        lagrangian_gradient(s, t, s->qn_q, s->qn_r, s->qn_A, s->qn_Bu, s->qn_C, g0);
+        for (i = 0; i < n; ++i)
+            y[i] -= g0[i];
+        /* less H_GN sv: [Q sx + S' su; S sx + R su] at the new point */
+        if (t > 0)
+            csqp_gemv_n(nx, nx, -1.0, s->Q + t * nx * nx, nx, sv, y);
+        if (t < N) {
+            const double *S = s->S + t * nu * nx;
+            if (t > 0) {
+                csqp_gemv_t(nu, nx, -1.0, S, nu, sv + nx, y);
+                csqp_gemv_n(nu, nx, -1.0, S, nu, sv, y + nx);
+            }
+            csqp_gemv_n(nu, nu, -1.0, s->R + t * nu * nu, nu, sv + nx, y + nx);
+        }
+        memset(Bs, 0, sizeof(double) * (size_t)n);
+        csqp_gemv_n(n, n, 1.0, H, n, sv, Bs);
+        for (i = 0; i < n; ++i)
+            sBs += sv[i] * Bs[i], sy += sv[i] * y[i], yy += y[i] * y[i];
+        if (!(sy > CSQP_QN_ANGLE * sqrt(ss * yy)))
+            continue; /* no positive curvature along this step (or none that is finite): skipped */
+        for (j = 0; j < n; ++j)
+            for (i = 0; i < n; ++i)
+                H[i + j * n] += y[i] * y[j] / sy - (sBs > 0 ? Bs[i] * Bs[j] / sBs : 0);
+    }
+}
+
+/* The QP's blocks with the estimate added (s->Qc, Sc, Rc); x_0 fixed: stage 0 adds to R only. */
+static void quasi_newton_apply(csqp_sqp *s)
+{
+    const csqp_model *m = s->m;
+    const int N = m->N, nx = m->nx, nu = m->nu, n = nx + nu;
+    int t, i, j;
+    memcpy(s->Qc, s->Q, sizeof(double) * (size_t)((N + 1) * nx * nx));
+    memcpy(s->Sc, s->S, sizeof(double) * (size_t)(N * nu * nx));
+    memcpy(s->Rc, s->R, sizeof(double) * (size_t)(N * nu * nu));
+    for (t = 0; t <= N; ++t) {
+        const double *H = s->qn_B + (size_t)t * n * n;
+        for (j = 0; t && j < nx; ++j)
+            for (i = 0; i < nx; ++i)
+                s->Qc[t * nx * nx + i + j * nx] += H[i + j * n];
+        if (t == N)
+            continue;
+        for (j = 0; t && j < nx; ++j)
+            for (i = 0; i < nu; ++i)
+                s->Sc[t * nu * nx + i + j * nu] += H[nx + i + j * n];
+        for (j = 0; j < nu; ++j)
+            for (i = 0; i < nu; ++i)
+                s->Rc[t * nu * nu + i + j * nu] += H[nx + i + (nx + j) * n];
+    }
+    s->qn_applied = 1;
+}
+
+/* Before the QP of the solve's iteration-th linearisation (1-based): update the estimate from the
+ * last step (from the second on), add it to the QP's blocks (from CSQP_QN_FROM on), and keep this
+ * point's derivatives for the next update when another linearisation will follow. */
+static void quasi_newton_step(csqp_sqp *s, int iteration, int another_follows)
+{
+    const csqp_model *m = s->m;
+    const int N = m->N, nx = m->nx, nu = m->nu, ng = m->ng;
+    s->qn_applied = 0;
+    if (s->hessian != CSQP_HESSIAN_QUASI_NEWTON)
+        return;
+    if (s->qn_have)
+        quasi_newton_update(s);
+    if (s->qn_have && iteration >= CSQP_QN_FROM)
+        quasi_newton_apply(s);
+    s->qn_have = another_follows;
+    if (!another_follows)
+        return;
+    memcpy(s->qn_X, s->X, sizeof(double) * (size_t)((N + 1) * nx));
+    memcpy(s->qn_U, s->U, sizeof(double) * (size_t)(N * nu));
+    memcpy(s->qn_q, s->q, sizeof(double) * (size_t)((N + 1) * nx));
+    memcpy(s->qn_r, s->r, sizeof(double) * (size_t)(N * nu));
+    memcpy(s->qn_A, s->A, sizeof(double) * (size_t)(N * nx * nx));
+    memcpy(s->qn_Bu, s->B, sizeof(double) * (size_t)(N * nx * nu));
+    memcpy(s->qn_C, s->C, sizeof(double) * (size_t)(N * ng * nx));
+}
+
 /* ------------------------------------------------------------------ filter */
 
 static int filter_acceptable(const csqp_sqp *s, double cost, double h)
@@ -869,7 +1046,8 @@ static void collect_qp_duals(csqp_sqp *s)
 static void qp_data(const csqp_sqp *s, int elastic, csqp_qp_data *d)
 {
     memset(d, 0, sizeof *d);
-    d->A = s->A, d->B = s->B, d->b = s->b, d->Q = s->Q, d->S = s->S, d->R = s->R, d->q = s->q, d->r = s->r;
+    d->A = s->A, d->B = s->B, d->b = s->b, d->q = s->q, d->r = s->r;
+    d->Q = s->qn_applied ? s->Qc : s->Q, d->S = s->qn_applied ? s->Sc : s->S, d->R = s->qn_applied ? s->Rc : s->R;
     d->C = s->C, d->lg = s->lg, d->w = elastic ? s->w : NULL;
     d->lbu = s->lbu, d->ubu = s->ubu, d->lbx = s->lbx, d->ubx = s->ubx;
     if (!elastic && s->m->gate_pairs) /* the elastic QP keeps every row (and its slack) */
@@ -991,6 +1169,9 @@ int csqp_sqp_solve(csqp_sqp *s, int max_iter, double budget)
     memcpy(s->X, s->x0, sizeof(double) * (size_t)m->nx);
     s->have_guess = 1;
     s->n_filter = 0;
+    s->qn_have = s->qn_applied = 0;
+    if (s->hessian == CSQP_HESSIAN_QUASI_NEWTON) /* each solve starts from Gauss-Newton */
+        memset(s->qn_B, 0, sizeof(double) * (size_t)((m->N + 1) * (m->nx + m->nu) * (m->nx + m->nu)));
     memset(st, 0, sizeof *st);
     st->t_prepare = s->prepared ? s->t_prepare : 0;
     st->failed_node = st->failed_pair = -1;
@@ -1042,7 +1223,15 @@ int csqp_sqp_solve(csqp_sqp *s, int max_iter, double budget)
         }
         ++iterations;
         tic = now();
+        quasi_newton_step(s, iterations, iterations < max_iter);
         ret = qp_solve(s, 0, start + budget, &qp_iterations);
+        if (s->qn_applied && ret != CSQP_QP_SOLVED && ret != CSQP_QP_DEADLINE) {
+            /* the estimate is convex, but a QP that fails with it gets the Gauss-Newton one
+             * before the elastic retry, and the estimate restarts from zero */
+            memset(s->qn_B, 0, sizeof(double) * (size_t)((m->N + 1) * (m->nx + m->nu) * (m->nx + m->nu)));
+            s->qn_applied = 0;
+            ret = qp_solve(s, 0, start + budget, &qp_iterations);
+        }
         elastic = 0;
         if (ret != CSQP_QP_SOLVED && ret != CSQP_QP_DEADLINE && m->ng) {
             /* OSQP certifies infeasibility reliably, an interior point less so:

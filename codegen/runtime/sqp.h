@@ -98,6 +98,15 @@ void csqp_sqp_free(csqp_sqp *s);
 int csqp_sqp_get_options(const csqp_sqp *s, csqp_sqp_options *options);
 int csqp_sqp_set_options(csqp_sqp *s, const csqp_sqp_options *options);
 
+/* The QP's Hessian: Gauss-Newton (the cost residuals' J'J, the default), or Gauss-Newton plus a
+ * per-stage damped BFGS estimate of the curvature it leaves out (the residuals', the dynamics'
+ * and the collision rows' second derivatives, from the change of the Lagrangian's gradient
+ * between iterates; positive semidefinite; restarted at zero by every solve). */
+#define CSQP_HESSIAN_GAUSS_NEWTON 0
+#define CSQP_HESSIAN_QUASI_NEWTON 1
+int csqp_sqp_set_hessian(csqp_sqp *s, int hessian);
+int csqp_sqp_get_hessian(const csqp_sqp *s);
+
 /* Parameters are per node (N+1 vectors of np); `node` selects one, CSQP_ALL_NODES every one. */
 #define CSQP_ALL_NODES -1
 int csqp_sqp_set_x0(csqp_sqp *s, const double *x0);

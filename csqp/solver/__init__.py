@@ -15,6 +15,12 @@ import numpy as np
 from csqp.ocp import Params
 
 
+# The SQP's QP Hessian (csqp.solver.quasi_newton): Gauss-Newton, or Gauss-Newton plus a per-stage
+# damped BFGS estimate of the curvature it leaves out; the C API's HESSIAN_* codes in this order.
+GAUSS_NEWTON, QUASI_NEWTON = "gauss-newton", "quasi-newton"
+HESSIANS = (GAUSS_NEWTON, QUASI_NEWTON)
+
+
 class Status(str, Enum):
     CONVERGED = "converged"
     MAX_ITER = "max_iter"

@@ -18,7 +18,8 @@ import osqp
 import scipy.sparse as sp
 
 from csqp.ocp import OCP, Params
-from csqp.solver import Result, Status, WarmStart
+from csqp.solver import GAUSS_NEWTON, HESSIANS, QUASI_NEWTON, Result, Status, WarmStart
+from csqp.solver.quasi_newton import FIRST_QP, StageCurvature
 from csqp.solver.transcription import Transcription
 
 
@@ -34,10 +35,13 @@ class SqpOptions:
     qp_max_iter: int = 20000
     qp_adaptive_rho_interval: int = 25  # fixed, not time-based, so runs are reproducible
     compiled: bool = False  # compile the subproblem Function to C (closed-form distances only)
+    hessian: str = GAUSS_NEWTON  # or QUASI_NEWTON: plus csqp.solver.quasi_newton's estimate
 
     def __post_init__(self):
         if self.max_iter < 1 or self.tolerance <= 0 or self.time_budget <= 0 or self.elastic_weight <= 0:
             raise ValueError(f"invalid SqpOptions: {self}")
+        if self.hessian not in HESSIANS:
+            raise ValueError(f"hessian must be one of {HESSIANS}, got {self.hessian!r}")
 
 
 NO_TIME_LIMIT = 1e10  # s: OSQP's own "no limit" (it refuses 0 once set up)
@@ -66,9 +70,16 @@ class _Filter:
 class OsqpBackend:
     """OSQP on the fixed-sparsity CSC QP; only values change between solves."""
 
-    def __init__(self, transcription: Transcription, options: SqpOptions):
-        self.t, self.options = transcription, options
+    def __init__(self, transcription: Transcription, options: SqpOptions, P_pattern=None):
+        """P_pattern: (indices, indptr, shape) of P's values if not the transcription's."""
+        self.t, self.options, self.P_pattern = transcription, options, P_pattern
         self.solver: osqp.OSQP | None = None
+
+    def _P(self, values: np.ndarray) -> sp.csc_matrix:
+        if self.P_pattern is None:
+            return self.t.csc("P", values)
+        indices, indptr, shape = self.P_pattern
+        return sp.csc_matrix((values, indices, indptr), shape=shape)
 
     def solve(self, P: np.ndarray, q: np.ndarray, A: np.ndarray, l: np.ndarray, u: np.ndarray, y0: np.ndarray | None,
               time_limit: float = math.inf):
@@ -77,7 +88,7 @@ class OsqpBackend:
         if self.solver is None:
             self.solver = osqp.OSQP()
             self.solver.setup(
-                P=self.t.csc("P", P), q=q, A=self.t.csc("A", A), l=l, u=u, verbose=False,
+                P=self._P(P), q=q, A=self.t.csc("A", A), l=l, u=u, verbose=False,
                 eps_abs=self.options.qp_eps, eps_rel=self.options.qp_eps, polishing=True, warm_starting=True,
                 max_iter=self.options.qp_max_iter, adaptive_rho_interval=self.options.qp_adaptive_rho_interval,
             )  # fmt: skip
@@ -106,7 +117,8 @@ class SQPSolver:
         self.ocp, self.options = ocp, options
         self.transcription = transcription or Transcription(ocp, compiled=options.compiled)
         self.layout = self.transcription.layout
-        self.qp = OsqpBackend(self.transcription, options)
+        self.curvature = StageCurvature(self.layout, self.transcription.sparsity["P"]) if options.hessian == QUASI_NEWTON else None
+        self.qp = OsqpBackend(self.transcription, options, None if self.curvature is None else self.curvature.pattern)
         self._collision_rows = slice(ocp.N * ocp.nx, ocp.N * ocp.nx + self.layout.n_slack)
         self._slack_rows = slice(self._collision_rows.stop, self._collision_rows.stop + self.layout.n_slack)  # bound rows follow
 
@@ -183,6 +195,8 @@ class SQPSolver:
         kkt = math.inf
         cost, gaps, g = math.nan, np.zeros(0), np.zeros(0)
         failures: list[str] = []  # why each failed evaluation of this solve failed (it names the pair)
+        if self.curvature is not None:
+            self.curvature.reset()  # each solve starts from Gauss-Newton
         while True:
             tic = time.perf_counter()
             try:
@@ -216,8 +230,20 @@ class SQPSolver:
                 break
             iterations += 1
             tic = time.perf_counter()
-            ok, infeasible, timed_out, w, y_qp, n_qp = self.qp.solve(P_values, q, A_values, l, u, y, _remaining(start, budget))
+            P_hard, applied = P_values, False
+            if self.curvature is not None:
+                applied = self.curvature.learning and iterations >= FIRST_QP
+                self.curvature.observe(L.stack(X, U), q, A_matrix, y, self.transcription.csc("P", P_values), iterations < max_iter)
+                gauss_newton = P_values
+                P_values = self.curvature.values(gauss_newton, False)  # in the QP's pattern, for the retries
+                P_hard = self.curvature.values(gauss_newton, True) if applied else P_values
+            ok, infeasible, timed_out, w, y_qp, n_qp = self.qp.solve(P_hard, q, A_values, l, u, y, _remaining(start, budget))
             qp_iterations += n_qp
+            if not ok and not timed_out and applied:
+                # as the C runtime: a QP that fails with the estimate gets Gauss-Newton's, and the estimate restarts
+                self.curvature.restart_estimate()
+                ok, infeasible, timed_out, w, y_qp, n_qp = self.qp.solve(P_values, q, A_values, l, u, y, _remaining(start, budget))
+                qp_iterations += n_qp
             elastic = False
             if not ok and not timed_out and L.n_slack:  # ADMM often hits max_iter instead of certifying infeasibility
                 u_elastic, q_elastic = u.copy(), q.copy()

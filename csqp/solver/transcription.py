@@ -43,6 +43,10 @@ class QPLayout:
         start = (t - 1) * (self.nx + self.nu) + self.nu
         return slice(start, start + self.nx)
 
+    def stack(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """The primal vector u_0 | x_1 u_1 | ... | x_N of the trajectory X (nx, N+1), U (nu, N)."""
+        return np.hstack([U.T, X[:, 1:].T]).ravel()
+
     def split(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(dxs (N, nx) for t = 1..N, dus (N, nu)) from the primal part of w."""
         primal = w[: self.n_primal].reshape(self.N, self.nx + self.nu)

@@ -132,6 +132,8 @@ int panda_sphere_k5_set_obstacle_velocity(panda_sphere_k5_solver *solver, int in
 }
 
 int panda_sphere_k5_set_eps(panda_sphere_k5_solver *solver, double eps) { return csqp_sqp_set_eps(S(solver), eps); }
+int panda_sphere_k5_set_hessian(panda_sphere_k5_solver *solver, int hessian) { return csqp_sqp_set_hessian(S(solver), hessian); }
+int panda_sphere_k5_get_hessian(const panda_sphere_k5_solver *solver) { return csqp_sqp_get_hessian(CS(solver)); }
 int panda_sphere_k5_set_x_ref(panda_sphere_k5_solver *solver, const double *x_ref) { return csqp_sqp_set_x_ref(S(solver), x_ref); }
 
 int panda_sphere_k5_set_warm_start(panda_sphere_k5_solver *solver, const double *xs, const double *us, const double *duals)
@@ -186,7 +188,7 @@ int panda_sphere_k5_dimensions(int *dims)
 }
 
 int panda_sphere_k5_abi_version(void) { return PANDA_SPHERE_K5_ABI_VERSION; }
-const char *panda_sphere_k5_version(void) { return "csqp 0.1.0, ABI 2, scenario panda_sphere_avoidance_v1 (sha256 cafbdeb984457361), K 5, safety swept"; }
+const char *panda_sphere_k5_version(void) { return "csqp 0.1.0, ABI 3, scenario panda_sphere_avoidance_v1 (sha256 cafbdeb984457361), K 5, safety swept"; }
 
 int panda_sphere_k5_ee_position(const double *q, double *position)
 {

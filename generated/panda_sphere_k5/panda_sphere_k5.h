@@ -106,6 +106,14 @@ PANDA_SPHERE_K5_API panda_sphere_k5_solver *panda_sphere_k5_create_in(void *memo
 PANDA_SPHERE_K5_API void panda_sphere_k5_free(panda_sphere_k5_solver *solver);
 PANDA_SPHERE_K5_API int panda_sphere_k5_get_options(const panda_sphere_k5_solver *solver, panda_sphere_k5_options *options);
 PANDA_SPHERE_K5_API int panda_sphere_k5_set_options(panda_sphere_k5_solver *solver, const panda_sphere_k5_options *options);
+/* The QP's Hessian: HESSIAN_GAUSS_NEWTON (the default) or HESSIAN_QUASI_NEWTON, Gauss-Newton plus
+ * a per-stage damped BFGS estimate of the curvature it leaves out (learnt from the iterates of a
+ * solve, restarted by each; fewer SQP iterations where Gauss-Newton converges slowly, the same
+ * solutions). get_hessian returns the mode or ERR_NULL. */
+#define PANDA_SPHERE_K5_HESSIAN_GAUSS_NEWTON 0
+#define PANDA_SPHERE_K5_HESSIAN_QUASI_NEWTON 1
+PANDA_SPHERE_K5_API int panda_sphere_k5_set_hessian(panda_sphere_k5_solver *solver, int hessian);
+PANDA_SPHERE_K5_API int panda_sphere_k5_get_hessian(const panda_sphere_k5_solver *solver);
 
 PANDA_SPHERE_K5_API int panda_sphere_k5_set_x0(panda_sphere_k5_solver *solver, const double *x0);
 /* Parameters are per node: N+1 vectors of NP numbers (layout: goal pose 12 | x_ref NX | eps |
@@ -165,7 +173,7 @@ PANDA_SPHERE_K5_API int panda_sphere_k5_dimensions(int *dims);
 /* PANDA_SPHERE_K5_ABI_VERSION: changes whenever a function's signature or a struct's layout changes;
  * bindings compare it before calling anything else. panda_sphere_k5_version: generator version, ABI,
  * scenario (name and file hash), pairs and safety form, as one line for logs. */
-#define PANDA_SPHERE_K5_ABI_VERSION 2
+#define PANDA_SPHERE_K5_ABI_VERSION 3
 PANDA_SPHERE_K5_API int panda_sphere_k5_abi_version(void);
 PANDA_SPHERE_K5_API const char *panda_sphere_k5_version(void);
 /* End-effector position of configuration q (NQ), for diagnostics; ERR_NONFINITE for a NaN / inf joint. */

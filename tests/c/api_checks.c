@@ -106,6 +106,24 @@ int main(void)
     check(panda_sphere_k5_set_warm_start(s, xs, us, NULL) == 0, "set_warm_start");
     check(panda_sphere_k5_solve(s, 50, INFINITY) == PANDA_SPHERE_K5_CONVERGED, "warm solve converges");
 
+    /* the quasi-Newton Hessian: its codes, and no allocation in its solves either */
+    check(panda_sphere_k5_get_hessian(s) == PANDA_SPHERE_K5_HESSIAN_GAUSS_NEWTON, "Gauss-Newton by default");
+    check(panda_sphere_k5_set_hessian(NULL, PANDA_SPHERE_K5_HESSIAN_QUASI_NEWTON) == PANDA_SPHERE_K5_ERR_NULL, "set_hessian NULL");
+    check(panda_sphere_k5_get_hessian(NULL) == PANDA_SPHERE_K5_ERR_NULL, "get_hessian NULL");
+    check(panda_sphere_k5_set_hessian(s, 2) == PANDA_SPHERE_K5_ERR_ARGUMENT, "unknown Hessian");
+    check(panda_sphere_k5_set_hessian(s, -1) == PANDA_SPHERE_K5_ERR_ARGUMENT, "negative Hessian");
+    check(panda_sphere_k5_get_hessian(s) == PANDA_SPHERE_K5_HESSIAN_GAUSS_NEWTON, "a refused mode changes nothing");
+    check(panda_sphere_k5_set_hessian(s, PANDA_SPHERE_K5_HESSIAN_QUASI_NEWTON) == 0, "set_hessian");
+    before = allocations;
+    x0[0] -= 0.05;
+    panda_sphere_k5_set_x0(s, x0);
+    panda_sphere_k5_reset_warm_start(s);
+    status = panda_sphere_k5_solve(s, 50, INFINITY);
+    panda_sphere_k5_get_stats(s, &stats);
+    check(allocations == before, "no heap allocation in a quasi-Newton solve");
+    check(status == PANDA_SPHERE_K5_CONVERGED && stats.iterations >= 3, "a quasi-Newton solve converges (using its estimate)");
+    panda_sphere_k5_set_hessian(s, PANDA_SPHERE_K5_HESSIAN_GAUSS_NEWTON);
+
     /* preparation phase: used by the next solve only while warm start and parameters hold */
     before = allocations;
     panda_sphere_k5_shift_warm_start(s);

@@ -161,6 +161,9 @@ int main(int argc, char **argv)
                 options.min_step = draw(1e-6, 0.5);
             }
             check_code(P(set_options)(s, &options), "set_options");
+            code = below(4) ? below(2) : below(7) - 3; /* the QP Hessian: a mode, or a code that is neither */
+            if ((P(set_hessian)(s, code) == 0) != (code == 0 || code == 1))
+                fail("set_hessian accepted an unknown mode or refused a known one", code);
             break;
         case 22:
             if (!P(status_string)(below(40) - 20))

@@ -194,7 +194,7 @@ static void null_solver_calls(void)
         P(solve)(NULL, 1, 1.0), P(solve_rti)(NULL, 1.0), P(prepare)(NULL), P(get_u0)(NULL, out), P(get_xs)(NULL, out),
         P(get_us)(NULL, out), P(get_duals)(NULL, out), P(get_constraints)(NULL, out), P(get_feedback_gain)(NULL, out),
         P(get_stats)(NULL, &stats), P(get_options)(NULL, &options), P(set_options)(NULL, &options),
-        P(ee_position)(NULL, out), P(dimensions)(NULL)};
+        P(set_hessian)(NULL, 0), P(get_hessian)(NULL), P(ee_position)(NULL, out), P(dimensions)(NULL)};
     size_t i;
     for (i = 0; i < sizeof codes / sizeof codes[0]; ++i)
         if (codes[i] != PANDA_SPHERE_K5_ERR_NULL)
@@ -232,11 +232,21 @@ static void options_call(bytes *b, P(solver) * s)
 {
     P(options) options;
     check_code(P(get_options)(s, &options), "get_options");
-    switch (take(b) % 5) {
+    switch (take(b) % 6) {
     case 0: options.tolerance = number(b, 1e-9, 1e-3); break;
     case 1: options.elastic_weight = number(b, 1.0, 1e6); break;
     case 2: options.filter_margin = number(b, 1e-8, 1e-3); break;
     case 3: options.min_step = number(b, 1e-6, 0.5); break;
+    case 4: { /* the QP Hessian: either mode, or a code that is neither */
+        const int mode = take(b) % 4 ? (int)(take(b) % 2) : (int)(take(b) % 7) - 3;
+        const int code = P(set_hessian)(s, mode);
+        check_code(code, "set_hessian");
+        if ((mode == 0 || mode == 1) != (code == 0))
+            fail("set_hessian accepted an unknown mode or refused a known one", mode);
+        if (P(get_hessian)(s) != 0 && P(get_hessian)(s) != 1)
+            fail("get_hessian is not a mode", P(get_hessian)(s));
+        break;
+    }
     default: break; /* the options as they are */
     }
     check_code(P(set_options)(s, &options), "set_options");
