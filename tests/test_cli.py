@@ -6,6 +6,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 
 def test_a_missing_compiler_is_one_line(tmp_path):
     env = {**os.environ, "PATH": str(tmp_path), "CC": "", "CSQP_CACHE_DIR": str(tmp_path / "cache")}
@@ -101,3 +103,19 @@ def test_the_disturbance_observer_is_on_by_default_and_campaign_flags_reproduce_
     assert method("csqp").observer and "--no-observer" not in method("csqp").simulate_flags()
     for name in ("csqp-no-observer", "csqp-nodes"):  # the paper's CSQP sends its plans' torques
         assert "--no-observer" in method(name).simulate_flags()
+
+
+def test_the_hessian_flag_reaches_the_solver(monkeypatch, tmp_path):
+    """--hessian picks the QP Hessian of the closed loop's solver (Gauss-Newton by default)."""
+    from csqp import closed_loop
+    from csqp.cli import build_parser
+
+    parser = build_parser()
+    assert parser.parse_args(["simulate"]).hessian == "gauss-newton"
+    assert parser.parse_args(["demo", "--hessian", "quasi-newton"]).hessian == "quasi-newton"
+    with pytest.raises(SystemExit):
+        parser.parse_args(["simulate", "--hessian", "newton"])
+    made = []
+    monkeypatch.setattr(closed_loop, "make_solver", lambda ocp, kind, tolerance, hessian: made.append(hessian) or object())
+    closed_loop.prepare(closed_loop.SimulationRequest("panda_sphere", hessian="quasi-newton", out=tmp_path))
+    assert made == ["quasi-newton"]
