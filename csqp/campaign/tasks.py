@@ -102,7 +102,9 @@ def _row(task: Task, result, solver_id: str, seconds: float) -> dict:
         "min_distance_by_capsule": by_capsule,
         "time_below_eps_ms": summary["time_below_eps_ms"],
         "max_eps_violation": summary["max_eps_violation"],
-        "collided": summary["collided"],
+        "collided": summary["collided"],  # any of: capsules, collision meshes or the arm itself below 0
+        "min_mesh_distance": summary["min_mesh_distance"],  # the URDF collision meshes' convex hulls
+        "min_self_distance": summary["min_self_distance"],
         "success": summary["success"],
         "goals_reached": reached,
         "time_to_goals": _time_to_goals(result),
