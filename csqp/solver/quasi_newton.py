@@ -1,4 +1,4 @@
-"""A per-stage damped BFGS estimate of the curvature the Gauss-Newton Hessian leaves out.
+"""A per-stage BFGS estimate of the curvature the Gauss-Newton Hessian leaves out.
 
 Gauss-Newton keeps only J'J of the cost residuals; the second derivatives of the residuals, of
 the dynamics and of the collision rows (weighted by their multipliers) are missing, and where they

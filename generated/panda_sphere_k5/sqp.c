@@ -898,12 +898,12 @@ static void lagrangian_gradient(const csqp_sqp *s, int t, const double *q, const
     }
 }
 
-/* One damped BFGS update of every stage's estimate from the step since the last linearisation
- * (sv) and the change of the Lagrangian's gradient less the Gauss-Newton part (y = grad L(z+) -
- * grad L(z) - H_GN(z+) sv, both gradients with the new multipliers): the curvature along the step
- * that J'J does not have. Powell's damping keeps each estimate positive semidefinite where that
- * curvature is negative (avoiding a convex obstacle is a non-convex constraint), so that every
- * stage's Hessian stays as convex as Gauss-Newton's and the Riccati QP needs no safeguard. */
+/* One BFGS update of every stage's estimate from the step since the last linearisation (sv) and
+ * the change of the Lagrangian's gradient less the Gauss-Newton part (y = grad L(z+) - grad L(z) -
+ * H_GN(z+) sv, both gradients with the new multipliers): the curvature along the step that J'J
+ * does not have. A pair whose curvature is not positive (avoiding a convex obstacle is a non-convex
+ * constraint) is skipped (CSQP_QN_ANGLE), so that every stage's Hessian stays as convex as
+ * Gauss-Newton's and the Riccati QP needs no safeguard. */
 static void quasi_newton_update(csqp_sqp *s)
 {
     const csqp_model *m = s->m;
