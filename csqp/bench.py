@@ -21,6 +21,7 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
+from functools import partial
 from importlib import metadata
 from pathlib import Path
 
@@ -34,7 +35,7 @@ from csqp.mpc import MpcController
 from csqp.ocp import OCP, OcpOptions, Params
 from csqp.robot import Robot, load_robot
 from csqp.scenario import BENCHMARK_SCENARIO, Scenario, load
-from csqp.solver import QUASI_NEWTON, Result, Solver, WarmStart
+from csqp.solver import GAUSS_NEWTON, QUASI_NEWTON, Result, Solver, WarmStart
 
 REFERENCE = "mim-csqp"  # the ratio column divides by this method's time
 BREAKDOWN = ("derivatives", "qp", "line_search")  # parts of a solve that csqp and acados both time
@@ -56,16 +57,13 @@ def _python(ocp: OCP, scenario: Scenario, robot: Robot, K: int) -> Solver:
     return make_solver(ocp, "python", scenario.solver.sqp_termination_tolerance)
 
 
-def _native(ocp: OCP, scenario: Scenario, robot: Robot, K: int) -> Solver:
+def _native(ocp: OCP, scenario: Scenario, robot: Robot, K: int, hessian: str = GAUSS_NEWTON) -> Solver:
     from csqp.closed_loop import make_solver  # the generated C through the project's one entry point
 
-    return make_solver(ocp, "native", scenario.solver.sqp_termination_tolerance)
+    return make_solver(ocp, "native", scenario.solver.sqp_termination_tolerance, hessian)
 
 
-def _native_quasi_newton(ocp: OCP, scenario: Scenario, robot: Robot, K: int) -> Solver:
-    from csqp.closed_loop import make_solver
-
-    return make_solver(ocp, "native", scenario.solver.sqp_termination_tolerance, QUASI_NEWTON)
+_native_quasi_newton = partial(_native, hessian=QUASI_NEWTON)
 
 
 def _crocoddyl(penalty: float | None) -> Callable[[OCP, Scenario, Robot, int], Solver]:

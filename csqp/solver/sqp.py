@@ -230,26 +230,25 @@ class SQPSolver:
                 break
             iterations += 1
             tic = time.perf_counter()
-            P_hard, applied = P_values, False
+            P_gauss_newton, P_hard, applied = P_values, P_values, False  # in the QP's pattern
             if self.curvature is not None:
                 applied = self.curvature.learning and iterations >= FIRST_QP
                 self.curvature.observe(L.stack(X, U), q, A_matrix, y, self.transcription.csc("P", P_values), iterations < max_iter)
-                gauss_newton = P_values
-                P_values = self.curvature.values(gauss_newton, False)  # in the QP's pattern, for the retries
-                P_hard = self.curvature.values(gauss_newton, True) if applied else P_values
+                P_gauss_newton = self.curvature.values(P_values, False)
+                P_hard = self.curvature.values(P_values, True) if applied else P_gauss_newton
             ok, infeasible, timed_out, w, y_qp, n_qp = self.qp.solve(P_hard, q, A_values, l, u, y, _remaining(start, budget))
             qp_iterations += n_qp
             if not ok and not timed_out and applied:
                 # as the C runtime: a QP that fails with the estimate gets Gauss-Newton's, and the estimate restarts
                 self.curvature.restart_estimate()
-                ok, infeasible, timed_out, w, y_qp, n_qp = self.qp.solve(P_values, q, A_values, l, u, y, _remaining(start, budget))
+                ok, infeasible, timed_out, w, y_qp, n_qp = self.qp.solve(P_gauss_newton, q, A_values, l, u, y, _remaining(start, budget))
                 qp_iterations += n_qp
             elastic = False
             if not ok and not timed_out and L.n_slack:  # ADMM often hits max_iter instead of certifying infeasibility
                 u_elastic, q_elastic = u.copy(), q.copy()
                 u_elastic[self._slack_rows] = np.inf
                 q_elastic[L.n_primal :] = opts.elastic_weight
-                ok, _, timed_out, w, y_qp, n_qp = self.qp.solve(P_values, q_elastic, A_values, l, u_elastic, None, _remaining(start, budget))
+                ok, _, timed_out, w, y_qp, n_qp = self.qp.solve(P_gauss_newton, q_elastic, A_values, l, u_elastic, None, _remaining(start, budget))
                 qp_iterations += n_qp
                 elastic = ok
             timings["qp"] += time.perf_counter() - tic

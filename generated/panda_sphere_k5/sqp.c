@@ -947,6 +947,14 @@ static void quasi_newton_update(csqp_sqp *s)
     }
 }
 
+/* Gauss-Newton again: the start of a solve, or after a QP that failed with the estimate. */
+static void quasi_newton_restart(csqp_sqp *s)
+{
+    const int n = s->m->nx + s->m->nu;
+    memset(s->qn_B, 0, sizeof(double) * (size_t)((s->m->N + 1) * n * n));
+    s->qn_applied = 0;
+}
+
 /* The QP's blocks with the estimate added (s->Qc, Sc, Rc); x_0 fixed: stage 0 adds to R only. */
 static void quasi_newton_apply(csqp_sqp *s)
 {
@@ -1171,7 +1179,7 @@ int csqp_sqp_solve(csqp_sqp *s, int max_iter, double budget)
     s->n_filter = 0;
     s->qn_have = s->qn_applied = 0;
     if (s->hessian == CSQP_HESSIAN_QUASI_NEWTON) /* each solve starts from Gauss-Newton */
-        memset(s->qn_B, 0, sizeof(double) * (size_t)((m->N + 1) * (m->nx + m->nu) * (m->nx + m->nu)));
+        quasi_newton_restart(s);
     memset(st, 0, sizeof *st);
     st->t_prepare = s->prepared ? s->t_prepare : 0;
     st->failed_node = st->failed_pair = -1;
@@ -1228,8 +1236,7 @@ int csqp_sqp_solve(csqp_sqp *s, int max_iter, double budget)
         if (s->qn_applied && ret != CSQP_QP_SOLVED && ret != CSQP_QP_DEADLINE) {
             /* the estimate is convex, but a QP that fails with it gets the Gauss-Newton one
              * before the elastic retry, and the estimate restarts from zero */
-            memset(s->qn_B, 0, sizeof(double) * (size_t)((m->N + 1) * (m->nx + m->nu) * (m->nx + m->nu)));
-            s->qn_applied = 0;
+            quasi_newton_restart(s);
             ret = qp_solve(s, 0, start + budget, &qp_iterations);
         }
         elastic = 0;
