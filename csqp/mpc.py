@@ -4,10 +4,14 @@ plant is csqp.harness).
 Every MPC period the controller takes the measured state and the obstacles' current poses,
 shifts the previous plan by one period (linear interpolation between nodes, last node held),
 solves, and returns the first torque. A failed solve never reaches the robot as NaN: it falls
-back to the previous plan (read at its age), then, once that plan has run out, to a brake: the
-gravity torque minus M(q) v / BRAKE_TIME, which compensates gravity and takes the arm's velocity
-down by 1 - MPC period / BRAKE_TIME per update (a bare gravity hold keeps whatever velocity the
-arm has: after a stale plan the Panda coasted at up to 170 rad/s). A state measurement that is
+back to the previous plan, tracked: its torque at its age plus a 1 kHz joint-space PD toward its
+state, tau + M(q_plan) (TRACK_KP (q_plan - q) + TRACK_KD (v_plan - v)) (the plan's torques
+replayed open loop drifted off it: 22 rad/s and into an obstacle after 1 s of time-budget exits
+in a 20-self-pair scene); once that plan has run out, or the arm is more than TRACK_DEVIATION
+from it (the plan no longer says where the arm is), to a brake: the gravity torque minus
+M(q) v / BRAKE_TIME, which compensates gravity and takes the arm's velocity down by 1 - MPC
+period / BRAKE_TIME per update (a bare gravity hold keeps whatever velocity the arm has: after a
+stale plan the Panda coasted at up to 170 rad/s). A state measurement that is
 not finite is replaced, while an estimator is given and its estimate recent, by the last good
 state carried through the dynamics (csqp.estimation), and the MPC solves from that. With a
 disturbance observer (csqp.disturbance), every torque sent has the estimated unmodelled joint
@@ -37,6 +41,9 @@ from csqp.scenario import Scenario
 from csqp.solver import Result, Solver, Status, WarmStart
 
 BRAKE_TIME = 0.2  # s: the fallback brake's time constant (velocity / BRAKE_TIME is its deceleration)
+# the previous plan's tracking: critically damped at 20 rad/s, at the plant's rate (as a robot's
+# joint impedance controller); beyond TRACK_DEVIATION rad (any joint) the brake takes over
+TRACK_KP, TRACK_KD, TRACK_DEVIATION = 400.0, 40.0, 0.05
 PREVIEW_PERIOD_FRACTION = 0.5  # a goal preview stops when solve + preview reach this share of the MPC period
 
 
@@ -121,6 +128,7 @@ class MpcController:
     observer: DisturbanceObserver | None = None
     _observed_at: float = field(default=float("nan"), repr=False)
     _last_known: np.ndarray | None = field(default=None, repr=False)  # last finite state used (measured or estimated)
+    _tracking: FeedbackLaw | None = field(default=None, repr=False)  # a previous-plan fallback's PD toward that plan
 
     def __post_init__(self) -> None:
         if self.feedback and not hasattr(self.solver, "feedback_gain"):
@@ -227,10 +235,19 @@ class MpcController:
         return time.perf_counter() - tic
 
     def _fallback(self, x: np.ndarray) -> tuple[np.ndarray, str]:
+        """(torque, kind); sets the tracking law of a previous-plan fallback (`feedback_law`)."""
         horizon_periods = round(self.ocp.N / self.period_fraction)  # MPC periods one plan covers
+        self._tracking = None
         if self.plan is not None and self.plan_age + 1 < horizon_periods:
             self.plan_age += 1
-            return shift(self.plan.us, self.period_fraction * self.plan_age)[0], "previous_plan"
+            age = self.period_fraction * self.plan_age
+            nominal, nominal_next = shift(self.plan.xs, age)[0], shift(self.plan.xs, age + 1.0)[0]
+            q_plan = nominal[: self.ocp.nq]
+            if not np.all(np.isfinite(x)) or np.max(np.abs(x[: self.ocp.nq] - q_plan)) <= TRACK_DEVIATION:
+                inertia = np.array(self.ocp.symbolic.crba(q_plan))
+                self._tracking = FeedbackLaw(-np.hstack([TRACK_KP * inertia, TRACK_KD * inertia]), nominal, nominal_next)
+                return shift(self.plan.us, age)[0], "previous_plan"
+            self.plan = None  # off the plan: brake, and do not come back to it
         if not np.all(np.isfinite(x)):  # no state to brake on: hold gravity at the last known pose
             if self._last_known is None:
                 return np.zeros(self.ocp.nu), "brake"
@@ -253,7 +270,7 @@ class MpcController:
         self._count_evaluation_trouble(result)
         fallback, planned = "", math.nan
         if result is not None and result.new_plan and np.all(np.isfinite(result.us)):
-            self.plan, self.plan_age = result, 0
+            self.plan, self.plan_age, self._tracking = result, 0, None
             tau = result.us[0].copy()
             planned = self._planned_clearance(params)
             self.gain = self._checked_gain() if self.feedback else None
@@ -309,8 +326,11 @@ class MpcController:
         return gain if np.all(np.isfinite(gain)) else None
 
     def feedback_law(self) -> FeedbackLaw | None:
-        """The current plan's 1 kHz correction (None while holding, or without feedback): what a
-        torque carries with it when it reaches the plant later (latency mode)."""
+        """The 1 kHz correction that goes with the last torque: a previous-plan fallback's tracking
+        PD, else the plan's solver gain (with `feedback`), else None (the brake, or no feedback).
+        A torque carries it when it reaches the plant later (latency mode)."""
+        if self._tracking is not None:
+            return self._tracking
         if self.gain is None or self.plan is None:
             return None
         return FeedbackLaw(self.gain, self.plan.xs[0].copy(), self.plan.xs[1].copy())

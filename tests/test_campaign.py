@@ -26,8 +26,8 @@ from csqp.scenario import load
 from csqp.sim import Simulator
 
 
-# one sphere per scene keeps every generated solver small (K = 12): fast builds for CI
-SMALL_SPEC = {"obstacles": {"count": [1, 1], "shapes": {"sphere": 1.0}}, "push": {"probability": 0.5}}
+# one sphere per scene and no self-collision rows keep every generated solver small (K = 12): fast builds for CI
+SMALL_SPEC = {"obstacles": {"count": [1, 1], "shapes": {"sphere": 1.0}}, "push": {"probability": 0.5}, "self_collision_pairs": 0}
 SHORT = 0.6  # simulated seconds per task in the runner tests
 
 
@@ -80,6 +80,7 @@ def test_generated_scenes_load_and_their_start_and_goals_clear_the_margin(tmp_pa
         robot = load_robot(scenario)
         sim = Simulator(robot, scenario, VARIANT)  # an independent oracle: the plant's own coal distances
         assert sim.true_distances().min() >= margin
+        assert scenario.self_collision.pairs == len(sim.self_pairs) > 0  # the arm is kept from every pair the plant checks
         for goal in scenario.goals:
             sim.reset(goal.q_ik, np.zeros(robot.nv))
             assert sim.true_distances().min() >= margin
@@ -108,6 +109,8 @@ def test_spec_errors_name_the_key(tmp_path):
         load_spec(_spec_file(tmp_path, {"obstacles": {"sphere": {"radius": [0.3, 0.1]}}}))
     with pytest.raises(SpecError, match=r"obstacles.shapes.cone: unknown option"):
         load_spec(_spec_file(tmp_path, {"obstacles": {"shapes": {"cone": 1.0}}}))
+    with pytest.raises(SpecError, match="self_collision_pairs: expected"):
+        load_spec(_spec_file(tmp_path, {"self_collision_pairs": -1}))
     with pytest.raises(SpecError, match="no such spec file"):
         load_spec(tmp_path / "missing.json")
 

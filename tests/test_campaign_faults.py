@@ -16,7 +16,7 @@ from csqp.faults import parse_faults
 from csqp.campaign.methods import methods
 
 # as tests/test_campaign.py's fixture (same seed: its first scenes, so the solvers are cached once)
-SMALL_SPEC = {"obstacles": {"count": [1, 1], "shapes": {"sphere": 1.0}}, "push": {"probability": 0.5}}
+SMALL_SPEC = {"obstacles": {"count": [1, 1], "shapes": {"sphere": 1.0}}, "push": {"probability": 0.5}, "self_collision_pairs": 0}  # small, fast-building solvers
 
 
 def test_fault_names_cover_every_kind_and_name_a_bad_one():

@@ -107,6 +107,23 @@ def test_a_raising_solver_is_a_failed_solve():
     assert np.all(log["status"][errors] == "solver_error") and np.all(log["fallback"][errors] == "previous_plan")
 
 
+def test_a_long_solver_outage_keeps_the_arm_on_its_last_plan(monkeypatch):
+    """0.9 s without a solve while the arm moves: the previous plan, tracked by the 1 kHz PD, holds
+    the arm within TRACK_DEVIATION of it for the whole outage; its torques replayed open loop
+    (gains 0) drift past that within 0.2 s, where the brake takes over."""
+    import csqp.mpc
+
+    log, _ = _run("solve_error@0.1:0.9", duration=1.2)
+    outage = _steps(log, "solve_error")
+    assert outage.sum() == 90 and np.all(log["fallback"][outage] == "previous_plan")
+    assert log["true_distances"].min() >= 0.05
+    monkeypatch.setattr(csqp.mpc, "TRACK_KP", 0.0)
+    monkeypatch.setattr(csqp.mpc, "TRACK_KD", 0.0)
+    log, _ = _run("solve_error@0.1:0.9", duration=1.2)
+    kinds = log["fallback"][_steps(log, "solve_error")]
+    assert 0 < list(kinds).index("brake") < 30 and set(kinds[list(kinds).index("brake"):]) == {"brake"}
+
+
 def test_stale_and_jumping_measurements_are_used_as_measured():
     log, _ = _run("state_stale@0.5:0.05,obstacle_stale@0.7:0.05,obstacle_jump@0.9:0.05=0.3")
     for kind, steps in (("state_stale", 5), ("obstacle_stale", 5), ("obstacle_jump", 5)):

@@ -126,22 +126,55 @@ def _out_of_time(warm_start) -> Result:
     return Result(warm_start.xs.copy(), warm_start.us.copy(), Status.TIME_BUDGET, 0, 3, 1.0, 0.5, 0.0)
 
 
-def test_failed_solves_fall_back_to_previous_plan_then_gravity(scenario, robot, ocp_k2):
+def test_failed_solves_fall_back_to_the_previous_plan_tracked_then_the_brake(scenario, robot, ocp_k2):
+    """An arm that follows the previous plan keeps it for one horizon (1 s), each torque carrying
+    the PD toward the plan's state at its age; then the brake (gravity, the arm on the plan's last
+    state at rest here)."""
+    from csqp.mpc import TRACK_KD, TRACK_KP
+
     controller = MpcController(ocp_k2, _SolvesOnce(SQPSolver(ocp_k2), _failed_with_nan), max_iter=3)
     x = np.concatenate([scenario.q0, np.zeros(7)])
     poses = ocp_k2.obstacle_poses_at(0.0)
     plan = controller.initial_solve(x, poses)
     kinds, torques = [], []
+    data = robot.model.createData()
     for k in range(102):
-        tau, record = controller.step(0.01 * k, x, poses)
+        on_plan = shift(plan.xs, min(0.2 * (k + 1), 20.0))[0]  # where the arm is if it followed the plan
+        tau, record = controller.step(0.01 * k, on_plan, poses)
         assert np.all(np.isfinite(tau))
         kinds.append(record.fallback)
         torques.append(tau)
+        law = controller.feedback_law()
+        if record.fallback == "previous_plan":  # a deviation dx from the plan is corrected by -M(q_plan) (Kp dq + Kd dv)
+            dx = 1e-3 * np.arange(1, 15)
+            inertia = pin.crba(robot.model, data, law.x0[:7])
+            np.testing.assert_allclose(law.x0, on_plan, atol=1e-12)
+            np.testing.assert_allclose(controller.torque(tau, on_plan + dx, 0.0, law) - controller.torque(tau, on_plan, 0.0, law),
+                                       -inertia @ (TRACK_KP * dx[:7] + TRACK_KD * dx[7:]), atol=1e-8)  # fmt: skip
+        else:
+            assert law is None
     horizon_periods = 100  # N * dt / mpc_period: the previous plan lasts one horizon
     assert kinds == ["previous_plan"] * (horizon_periods - 1) + ["brake"] * 3
     np.testing.assert_allclose(torques[0], shift(plan.us, 0.2)[0])
-    np.testing.assert_allclose(torques[-1], np.array(ocp_k2.gravity(scenario.q0)).ravel())
+    q_end, v_end = plan.xs[-1][:7], plan.xs[-1][7:]
+    np.testing.assert_allclose(torques[-1], pin.computeGeneralizedGravity(robot.model, data, q_end) - pin.crba(robot.model, data, q_end) @ v_end / 0.2, atol=1e-8)
     assert controller.fallbacks == {"previous_plan": 99, "brake": 3}
+
+
+def test_an_arm_off_the_previous_plan_brakes_instead_of_following_it(scenario, robot, ocp_k2):
+    """The previous plan says nothing about an arm that is not on it: beyond TRACK_DEVIATION
+    (here an arm held where it was while the plan moves on) the brake takes over for good."""
+    from csqp.mpc import TRACK_DEVIATION
+
+    controller = MpcController(ocp_k2, _SolvesOnce(SQPSolver(ocp_k2), _failed_with_nan), max_iter=3)
+    x = np.concatenate([scenario.q0, np.zeros(7)])
+    poses = ocp_k2.obstacle_poses_at(0.0)
+    plan = controller.initial_solve(x, poses)
+    kinds = [controller.step(0.01 * k, x, poses)[1].fallback for k in range(30)]
+    first_brake = kinds.index("brake")
+    assert 0 < first_brake and set(kinds[:first_brake]) == {"previous_plan"} and set(kinds[first_brake:]) == {"brake"}
+    deviation = [np.max(np.abs(shift(plan.xs, 0.2 * (k + 1))[0][:7] - x[:7])) for k in range(30)]
+    assert deviation[first_brake - 1] <= TRACK_DEVIATION < deviation[first_brake]
 
 
 def test_the_brake_compensates_gravity_and_takes_the_velocity_down(scenario, robot, ocp_k2):
@@ -174,7 +207,7 @@ def test_a_budget_spent_before_the_first_step_is_not_a_new_plan(scenario, robot,
     x = np.concatenate([scenario.q0, np.zeros(7)])
     poses = ocp_k2.obstacle_poses_at(0.0)
     plan = controller.initial_solve(x, poses)
-    records = [controller.step(0.01 * k, x, poses)[1] for k in range(101)]
+    records = [controller.step(0.01 * k, shift(plan.xs, min(0.2 * (k + 1), 20.0))[0], poses)[1] for k in range(101)]  # the arm on the plan
     assert [r.status for r in records] == ["time_budget"] * 101
     assert [r.fallback for r in records] == ["previous_plan"] * 99 + ["brake"] * 2
     assert controller.plan is plan
@@ -257,10 +290,12 @@ def test_feedback_corrects_the_deviation_from_the_plan_and_respects_the_limits(s
     limit = ocp_k2.robot.effort_limit
     assert np.all(np.abs(controller.torque(tau, on_plan + 1e3, elapsed, controller.feedback_law())) <= limit)
     controller.solver = _SolvesOnce(controller.solver, _failed_with_nan)
-    controller.solver.calls = 1  # the next solve fails: the fallback holds a torque with no gain
+    controller.solver.calls = 1  # the next solve fails: the fallback tracks the plan instead of applying its gain
     held, record = controller.step(0.01, x0, np.zeros((4, 12)))
     assert record.fallback == "previous_plan" and controller.gain is None
-    np.testing.assert_array_equal(controller.torque(held, on_plan + dx, elapsed, controller.feedback_law()), held)
+    law = controller.feedback_law()
+    assert law is not None and not np.array_equal(law.gain, gain)
+    np.testing.assert_allclose(law.x0, shift(xs, 0.2)[0], atol=1e-12)
 
 
 def test_a_plan_beyond_the_effort_limits_is_applied_saturated_and_counted(scenario, ocp_k2):

@@ -6,8 +6,9 @@ campaign). A draw is rejected, and counted by reason, when its goals are unreach
 close together, or within eps + clearance of an obstacle at any time, when its start is within
 that margin, or when an obstacle goes below the table; nothing is clipped into shape.
 Each scene keeps the base scenario's robot, capsules, costs, solver settings and goal schedule;
-it constrains every capsule against every obstacle (K = capsules x obstacles) and runs its
-obstacle motions and push in the variant `campaign`.
+it constrains every capsule against every obstacle (K = capsules x obstacles), the arm against
+itself (the spec's `self_collision_pairs`, by default every pair the simulator checks), and runs
+its obstacle motions and push in the variant `campaign`.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
+from csqp.geometry.self_pairs import candidates
 from csqp.motion import motion_center
 from csqp.robot import Robot, capsule_placements, load_robot
 from csqp.scenario import Motion, Scenario, load, parse, resolve
@@ -212,6 +214,16 @@ class SceneGenerator:
                 raise Rejected("goal_within_margin")
         return scenario
 
+    def _constrain_self_pairs(self, data: dict, scenario: Scenario) -> None:
+        """Write the spec's self-collision pair count; "all" counts this scene's candidates, which
+        depend on its goals (pairs overlapping at a goal's IK solution are not candidates)."""
+        wanted = self.spec["self_collision_pairs"]
+        if wanted == 0:
+            return
+        available = len(candidates(self.robot, scenario))
+        count = available if wanted == "all" else min(int(wanted), available)
+        data["self_collision"] = {**data.get("self_collision", {}), "pairs": count}
+
     def draw(self, rng: np.random.Generator, name: str, source: str) -> dict:
         """One scene as a scenario document; raises Rejected."""
         goals_spec = self.spec["goals"]
@@ -236,7 +248,8 @@ class SceneGenerator:
         data.pop("goals_note", None)
         data["ocp"]["collision_constraint"]["eps"] = self.spec["eps"]
         data["variants"] = {VARIANT: {"description": "the scene as drawn", **({"external_force": push} if push else {})}}
-        self._checked(data, source)
+        scenario = self._checked(data, source)
+        self._constrain_self_pairs(data, scenario)
         return data
 
     def scene(self, seed: int, index: int, path: Path) -> tuple[dict, Counter]:

@@ -20,6 +20,11 @@ DEFAULT_SPEC: dict[str, Any] = {
     "eps": 0.05,  # the margin written into every scene (ocp.collision_constraint.eps)
     "clearance": 0.02,  # start and goal configurations keep d >= eps + clearance at all times
     "max_draws_per_scene": 500,
+    # self-collision pairs each scene constrains (its self_collision.pairs): "all" = every candidate
+    # the simulator checks (csqp.geometry.self_pairs.candidates), so a scene's goals cannot fold the
+    # wrist into the forearm unseen; an integer: at most that many, closest first; 0: the base
+    # scenario's setting (none for panda_sphere)
+    "self_collision_pairs": "all",
     "goals": {
         "A": {"x": [0.35, 0.65], "y": [-0.45, -0.15], "z": [0.15, 0.45]},
         "B": {"x": [0.35, 0.65], "y": [0.15, 0.45], "z": [0.15, 0.45]},
@@ -119,6 +124,9 @@ def validate(spec: dict, source: str = "<spec>") -> dict:
             raise SpecError(f"{source}: {path}: expected a number >= 0, got {value!r}")
     if spec["push"]["probability"] > 1 or spec["obstacles"]["crossing"]["head_on"] > 1:
         raise SpecError(f"{source}: probabilities must be <= 1")
+    pairs = spec["self_collision_pairs"]
+    if pairs != "all" and (not isinstance(pairs, int) or isinstance(pairs, bool) or pairs < 0):
+        raise SpecError(f"{source}: self_collision_pairs: expected \"all\" or an integer >= 0, got {pairs!r}")
     if not isinstance(spec["max_draws_per_scene"], int) or spec["max_draws_per_scene"] < 1:
         raise SpecError(f"{source}: max_draws_per_scene: expected an integer >= 1")
     return spec
