@@ -3,6 +3,7 @@ resume after an interruption, failed tasks as rows, the results store and the re
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import signal
 import subprocess
@@ -19,7 +20,7 @@ from csqp.campaign.report import histogram_quantile, write_report
 from csqp.campaign.scenes import VARIANT, generate
 from csqp.campaign.spec import SpecError, load_spec
 from csqp.campaign.store import ResultsStore
-from csqp.campaign.tasks import SOLVE_BINS_MS
+from csqp.campaign.tasks import SOLVE_BINS_MS, solver_key
 from csqp.motion import motion_center
 from csqp.robot import load_robot
 from csqp.scenario import load
@@ -129,6 +130,8 @@ def test_method_names():
     assert method("csqp").safety == "swept" and method("csqp-nodes").safety == "nodes"
     assert method("csqp-nodes-predicted").predictor == "velocity" and method("csqp-penalty-10").safety == "nodes"
     assert [m.name for m in methods("csqp, csqp-nodes,csqp")] == ["csqp", "csqp-nodes"]
+    assert method("csqp-qn").hessian == "quasi-newton" and "--hessian quasi-newton" in method("csqp-qn").simulate_flags()
+    assert method("csqp").hessian == "gauss-newton" and "--hessian" not in method("csqp").simulate_flags()
     with pytest.raises(ValueError, match="unknown campaign method 'csqp-fast'"):
         method("csqp-fast")
     with pytest.raises(ValueError, match="unknown campaign method"):
@@ -146,6 +149,8 @@ def test_latency_tasks_are_apart_and_replay_in_latency_mode(campaign):
     honest, _ = plan_tasks(campaign, methods("csqp"), [None], None, limit=1, latency=True)
     assert honest[0].task_id == plain[0].task_id + "/latency" and honest[0].latency and not plain[0].latency
     assert _request(honest[0], method("csqp")).latency and not _request(plain[0], method("csqp")).latency
+    assert _request(plain[0], method("csqp-qn")).hessian == "quasi-newton"  # a runtime setting: solver_key ignores it
+    assert solver_key(plain[0]) == solver_key(dataclasses.replace(plain[0], method="csqp-qn"))
     assert "--latency" in replay_command(campaign, honest[0].header())
     assert "--latency" not in replay_command(campaign, plain[0].header())
 

@@ -10,6 +10,7 @@ import re
 from dataclasses import dataclass
 
 from csqp.constraints import DEFAULT_SAFETY
+from csqp.solver import GAUSS_NEWTON, QUASI_NEWTON
 
 # what `csqp simulate` runs by default (swept rows), and the paper's CSQP setting beside it
 DEFAULT_METHODS = ("csqp", "csqp-nodes")
@@ -24,6 +25,7 @@ class CampaignMethod:
     predictor: str = "velocity"
     penalty: float | None = None
     observer: bool = True  # the disturbance observer (csqp.disturbance), as csqp simulate's default
+    hessian: str = GAUSS_NEWTON  # the SQP's QP Hessian (a runtime setting: the same solver build)
 
     @property
     def needs_anchors(self) -> bool:
@@ -36,6 +38,8 @@ class CampaignMethod:
             flags.append(f"--penalty {self.penalty:g}")
         if not self.observer:
             flags.append("--no-observer")
+        if self.hessian != GAUSS_NEWTON:
+            flags.append(f"--hessian {self.hessian}")
         return " ".join(flags)
 
 
@@ -44,6 +48,8 @@ _FIXED = {
     for m in (
         CampaignMethod("csqp", "csqp simulate's default: generated C, swept rows (d >= eps bounded between nodes), constant-velocity "
                                "prediction, disturbance observer"),
+        CampaignMethod("csqp-qn", "csqp simulate's default with the quasi-Newton QP Hessian (Gauss-Newton plus a per-stage BFGS "
+                                  "estimate of the constraints' curvature)", hessian=QUASI_NEWTON),
         CampaignMethod("csqp-no-observer", "csqp simulate's default without the disturbance observer (torques as planned)", observer=False),
         CampaignMethod("csqp-nodes", "generated C, hard rows at the nodes, obstacles held where measured, no observer (the paper's CSQP)",
                        safety="nodes", predictor="static", observer=False),

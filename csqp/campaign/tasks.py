@@ -135,6 +135,7 @@ def _request(task: Task, chosen: CampaignMethod):
         scenario=str(_scene_file(task)), variant=task.variant, solver="native" if chosen.needs_anchors else chosen.solver,
         eps=task.eps, penalty=None if chosen.needs_anchors else chosen.penalty, duration=task.duration, animation=False,
         safety=chosen.safety, predictor=chosen.predictor, latency=task.latency, faults=task.faults, observer=chosen.observer,
+        hessian=chosen.hessian,
     )  # fmt: skip
 
 
