@@ -170,7 +170,8 @@ class OCP:
         self.self_pairs: list[SelfPair] = self_pairs(robot, scenario, options.self_pairs)
         self.constraint: CollisionConstraint = obstacle_rows
         if self.self_pairs:
-            rows = SelfClearance(self.symbolic, self.self_pairs, options.safety, options.safety_samples, self.dt, scenario.self_collision.eps)
+            form = scenario.self_collision.safety or options.safety
+            rows = SelfClearance(self.symbolic, self.self_pairs, form, options.safety_samples, self.dt, scenario.self_collision.eps)
             self.constraint = ConstraintStack(obstacle_rows, rows)
         # the obstacle rows come first in g; the self-collision rows (which read no eps parameter) after
         self.n_obstacle_rows = obstacle_rows.size(self.K) if self.hard else 0

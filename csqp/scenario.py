@@ -96,11 +96,14 @@ class RobotSpec:
 class SelfCollisionSpec:
     """Constraints between the arm's own capsules: the first `pairs` candidates (adjacent links,
     links on one joint, the SRDF's disabled pairs and `exclude` left out; closest first in the
-    start, goal and neutral configurations), each kept `eps` apart."""
+    start, goal and neutral configurations), each kept `eps` apart, in the safety form `safety`
+    (None: the obstacle rows' form; "nodes" is 16x fewer rows than "swept", without its bound
+    between nodes)."""
 
     pairs: int = 0
     eps: float = 0.01
     exclude: tuple[tuple[str, str], ...] = ()
+    safety: str | None = None
 
 
 @dataclass(frozen=True)
@@ -452,6 +455,7 @@ def _read_capsule(node: _Node) -> RobotCapsule:
 
 
 _MOTION_TYPES = ("static", "sinusoid", "waypoints")
+SELF_SAFETY_FORMS = ("nodes", "swept", "sampled")  # csqp.constraints.SAFETY_FORMS (imported there, not here: no cycle)
 
 
 def _read_motion(node: _Node) -> Motion:
@@ -498,7 +502,11 @@ def _read_self_collision(node: _Node) -> SelfCollisionSpec:
     if not isinstance(raw, list) or any(not isinstance(i, list) or len(i) != 2 or not all(isinstance(n, str) for n in i) for i in raw):
         raise node.error("exclude", "expected a list of [link, link] name pairs")
     exclude = [(a, b) for a, b in raw]
-    spec = SelfCollisionSpec(pairs=node.integer("pairs", 0, minimum=0), eps=node.number("eps", 0.01, nonneg=True), exclude=tuple(exclude))
+    safety = node.raw("safety", None)
+    if safety is not None and safety not in SELF_SAFETY_FORMS:
+        raise node.error("safety", f"expected one of {list(SELF_SAFETY_FORMS)}, got {safety!r}")
+    spec = SelfCollisionSpec(pairs=node.integer("pairs", 0, minimum=0), eps=node.number("eps", 0.01, nonneg=True), exclude=tuple(exclude),
+                             safety=safety)  # fmt: skip
     node.done()
     return spec
 

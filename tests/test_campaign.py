@@ -112,6 +112,8 @@ def test_spec_errors_name_the_key(tmp_path):
         load_spec(_spec_file(tmp_path, {"obstacles": {"shapes": {"cone": 1.0}}}))
     with pytest.raises(SpecError, match="self_collision_pairs: expected"):
         load_spec(_spec_file(tmp_path, {"self_collision_pairs": -1}))
+    with pytest.raises(SpecError, match="self_collision_safety: expected"):
+        load_spec(_spec_file(tmp_path, {"self_collision_safety": "between"}))
     with pytest.raises(SpecError, match="no such spec file"):
         load_spec(tmp_path / "missing.json")
 

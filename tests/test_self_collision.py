@@ -4,6 +4,7 @@ in the Python reference and in the generated C."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import coal
@@ -103,6 +104,25 @@ def test_self_rows_jacobian_matches_finite_differences(folding, form):
         fd = np.column_stack([(np.array(rows.value(x + h * e, None, None)) - np.array(rows.value(x - h * e, None, None))).ravel() / (2 * h)
                               for e in np.eye(12)])  # fmt: skip
         assert np.abs(fd - G).max() < 1e-7
+
+
+def test_the_self_rows_can_take_their_own_safety_form(folding):
+    """self_collision.safety: node rows for the arm itself (1 per pair) beside swept obstacle rows;
+    a form that does not exist is the loader's error, naming the field."""
+    from csqp.constraints import SAFETY_FORMS
+    from csqp.scenario import SELF_SAFETY_FORMS, ScenarioError
+
+    assert SELF_SAFETY_FORMS == SAFETY_FORMS
+    scenario, robot = folding
+    swept = OCP(scenario, robot, OcpOptions(safety="swept"))
+    mixed = OCP(dataclasses.replace(scenario, self_collision=dataclasses.replace(scenario.self_collision, safety="nodes")), robot,
+                OcpOptions(safety="swept"))  # fmt: skip
+    assert swept.constraint.self_rows.size(1) == 16 * SELF_PAIRS and mixed.constraint.self_rows.size(1) == SELF_PAIRS
+    assert mixed.n_obstacle_rows == swept.n_obstacle_rows  # the obstacle rows keep the OCP's form
+    base = json.loads(resolve("ur5_shelf").read_text())
+    base["self_collision"] = {"pairs": 2, "safety": "between"}
+    with pytest.raises(ScenarioError, match="self_collision.safety"):
+        parse(base, "bad_self_safety")
 
 
 def _min_self_distance(robot, scenario, xs: np.ndarray, dt: float, per_interval: int) -> float:

@@ -223,6 +223,8 @@ class SceneGenerator:
         available = len(candidates(self.robot, scenario))
         count = available if wanted == "all" else min(int(wanted), available)
         data["self_collision"] = {**data.get("self_collision", {}), "pairs": count}
+        if self.spec["self_collision_safety"] is not None:
+            data["self_collision"]["safety"] = self.spec["self_collision_safety"]
 
     def draw(self, rng: np.random.Generator, name: str, source: str) -> dict:
         """One scene as a scenario document; raises Rejected."""

@@ -12,6 +12,8 @@ import json
 from pathlib import Path
 from typing import Any
 
+from csqp.scenario import SELF_SAFETY_FORMS
+
 SHAPES = ("sphere", "capsule", "box", "cylinder")
 MOTIONS = ("static", "sinusoid", "crossing")
 
@@ -25,6 +27,7 @@ DEFAULT_SPEC: dict[str, Any] = {
     # wrist into the forearm unseen; an integer: at most that many, closest first; 0: the base
     # scenario's setting (none for panda_sphere)
     "self_collision_pairs": "all",
+    "self_collision_safety": None,  # their rows' form (self_collision.safety); None: the obstacle rows' form
     "goals": {
         "A": {"x": [0.35, 0.65], "y": [-0.45, -0.15], "z": [0.15, 0.45]},
         "B": {"x": [0.35, 0.65], "y": [0.15, 0.45], "z": [0.15, 0.45]},
@@ -127,6 +130,8 @@ def validate(spec: dict, source: str = "<spec>") -> dict:
     pairs = spec["self_collision_pairs"]
     if pairs != "all" and (not isinstance(pairs, int) or isinstance(pairs, bool) or pairs < 0):
         raise SpecError(f"{source}: self_collision_pairs: expected \"all\" or an integer >= 0, got {pairs!r}")
+    if spec["self_collision_safety"] not in (None, *SELF_SAFETY_FORMS):
+        raise SpecError(f"{source}: self_collision_safety: expected null or one of {list(SELF_SAFETY_FORMS)}, got {spec['self_collision_safety']!r}")
     if not isinstance(spec["max_draws_per_scene"], int) or spec["max_draws_per_scene"] < 1:
         raise SpecError(f"{source}: max_draws_per_scene: expected an integer >= 1")
     return spec
