@@ -12,7 +12,7 @@ distances are never touched. Kinds (`kind@start[:duration][=value]`, times in s)
 | obstacle_missing | obstacle poses are NaN | measurement ignored: the predictor extrapolates from the last good ones |
 | obstacle_stale | obstacle poses frozen at `start` | as measured (stale): prediction holds still |
 | obstacle_jump | obstacle poses offset by `value` m along x (default 0.3) | as measured: a jump faster than the predictor's speed cap restarts its history |
-| solve_error | the solver raises at each call | previous plan, then the brake (status solver_error); at t = 0 no plan |
+| solve_error | the solver raises at each call | previous plan tracked by a 1 kHz PD (csqp.mpc), then the brake (status solver_error); at t = 0 no plan |
 | stall | each solve takes `value` s longer (default 0.03) | latency mode: late torques and skipped updates |
 | torque_limit | nothing: the plant saturates at `value` x the effort limit (default 0.5) | none (the log keeps the commanded torques) |
 

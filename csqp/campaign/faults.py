@@ -75,13 +75,13 @@ def scene_schedule(item: str, scene_sha256: str) -> str:
 # from correct measurements): there the campaign's target is 0 collisions
 RESPONSES: dict[str, tuple[str, bool]] = {
     "none": ("-", True),
-    "state_nan": ("dead reckoning (0.5 s), then previous plan, then the brake", True),
+    "state_nan": ("dead reckoning (0.5 s), then previous plan (tracked), then the brake", True),
     "state_stale": ("solves from the stale state (undetected)", False),
     "state_delay": ("solves from the old state (undetected)", False),
     "obstacle_missing": ("measurement ignored: prediction from the last good poses", True),
     "obstacle_stale": ("as measured (undetected)", False),
     "obstacle_jump": ("as measured; a jump past the speed cap restarts the predictor", False),
-    "solve_error": ("failed solve: previous plan, then the brake", True),
+    "solve_error": ("failed solve: previous plan (tracked), then the brake", True),
     "stall": ("late torques and skipped updates in latency mode (without it: wall time only)", False),
     "torque_limit": ("none: the plant saturates (undetected)", False),
 }
