@@ -82,6 +82,7 @@ def test_generated_scenes_load_and_their_start_and_goals_clear_the_margin(tmp_pa
         sim = Simulator(robot, scenario, VARIANT)  # an independent oracle: the plant's own coal distances
         assert sim.true_distances().min() >= margin
         assert scenario.self_collision.pairs == len(sim.self_pairs) > 0  # the arm is kept from every pair the plant checks
+        assert scenario.self_collision.safety == "nodes"  # the default spec's real-time form
         for goal in scenario.goals:
             sim.reset(goal.q_ik, np.zeros(robot.nv))
             assert sim.true_distances().min() >= margin

@@ -27,7 +27,10 @@ DEFAULT_SPEC: dict[str, Any] = {
     # wrist into the forearm unseen; an integer: at most that many, closest first; 0: the base
     # scenario's setting (none for panda_sphere)
     "self_collision_pairs": "all",
-    "self_collision_safety": None,  # their rows' form (self_collision.safety); None: the obstacle rows' form
+    # their rows' form (self_collision.safety): node rows, one per pair and node, are real time
+    # (on 10 scenes: 0 collisions, mean solve 0.96 ms); swept ones (None: the obstacle rows' form,
+    # 16 rows per pair) cost 2.6x and ran out of the 8 ms budget after goal switches
+    "self_collision_safety": "nodes",
     "goals": {
         "A": {"x": [0.35, 0.65], "y": [-0.45, -0.15], "z": [0.15, 0.45]},
         "B": {"x": [0.35, 0.65], "y": [0.15, 0.45], "z": [0.15, 0.45]},
