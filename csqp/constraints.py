@@ -40,6 +40,7 @@ import numpy as np
 
 from csqp.geometry.closed_form import has_smooth_normal, witness
 from csqp.geometry.pairs import POSE_SIZE, Pair, capsule_pose_expr, obstacle_pose_expr
+from csqp.scenario import SAFETY_FORMS
 
 # (q, obstacle poses, with_jacobian) -> (d (K), dd/dq (K x nq) or None), on SX or MX symbols
 DistanceSource = Callable[[object, object, bool], tuple[object, object]]
@@ -463,7 +464,6 @@ class ConstraintStack(CollisionConstraint):
         return ca.vertcat(g, g_s), ca.vertcat(G, G_s)
 
 
-SAFETY_FORMS = ("nodes", "swept", "sampled")
 # what csqp simulate / demo / generate / campaign run unless told otherwise; OcpOptions keeps the
 # paper's node rows (the form crocoddyl, mim-solvers and the penalty comparisons share)
 DEFAULT_SAFETY = "swept"

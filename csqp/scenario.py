@@ -455,7 +455,7 @@ def _read_capsule(node: _Node) -> RobotCapsule:
 
 
 _MOTION_TYPES = ("static", "sinusoid", "waypoints")
-SELF_SAFETY_FORMS = ("nodes", "swept", "sampled")  # csqp.constraints.SAFETY_FORMS (imported there, not here: no cycle)
+SAFETY_FORMS = ("nodes", "swept", "sampled")  # the collision rows' forms (csqp.constraints builds them)
 
 
 def _read_motion(node: _Node) -> Motion:
@@ -503,8 +503,8 @@ def _read_self_collision(node: _Node) -> SelfCollisionSpec:
         raise node.error("exclude", "expected a list of [link, link] name pairs")
     exclude = [(a, b) for a, b in raw]
     safety = node.raw("safety", None)
-    if safety is not None and safety not in SELF_SAFETY_FORMS:
-        raise node.error("safety", f"expected one of {list(SELF_SAFETY_FORMS)}, got {safety!r}")
+    if safety is not None and safety not in SAFETY_FORMS:
+        raise node.error("safety", f"expected one of {list(SAFETY_FORMS)}, got {safety!r}")
     spec = SelfCollisionSpec(pairs=node.integer("pairs", 0, minimum=0), eps=node.number("eps", 0.01, nonneg=True), exclude=tuple(exclude),
                              safety=safety)  # fmt: skip
     node.done()

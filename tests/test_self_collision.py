@@ -109,10 +109,8 @@ def test_self_rows_jacobian_matches_finite_differences(folding, form):
 def test_the_self_rows_can_take_their_own_safety_form(folding):
     """self_collision.safety: node rows for the arm itself (1 per pair) beside swept obstacle rows;
     a form that does not exist is the loader's error, naming the field."""
-    from csqp.constraints import SAFETY_FORMS
-    from csqp.scenario import SELF_SAFETY_FORMS, ScenarioError
+    from csqp.scenario import ScenarioError
 
-    assert SELF_SAFETY_FORMS == SAFETY_FORMS
     scenario, robot = folding
     swept = OCP(scenario, robot, OcpOptions(safety="swept"))
     mixed = OCP(dataclasses.replace(scenario, self_collision=dataclasses.replace(scenario.self_collision, safety="nodes")), robot,

@@ -12,7 +12,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from csqp.scenario import SELF_SAFETY_FORMS
+from csqp.scenario import SAFETY_FORMS
 
 SHAPES = ("sphere", "capsule", "box", "cylinder")
 MOTIONS = ("static", "sinusoid", "crossing")
@@ -133,8 +133,8 @@ def validate(spec: dict, source: str = "<spec>") -> dict:
     pairs = spec["self_collision_pairs"]
     if pairs != "all" and (not isinstance(pairs, int) or isinstance(pairs, bool) or pairs < 0):
         raise SpecError(f"{source}: self_collision_pairs: expected \"all\" or an integer >= 0, got {pairs!r}")
-    if spec["self_collision_safety"] not in (None, *SELF_SAFETY_FORMS):
-        raise SpecError(f"{source}: self_collision_safety: expected null or one of {list(SELF_SAFETY_FORMS)}, got {spec['self_collision_safety']!r}")
+    if spec["self_collision_safety"] not in (None, *SAFETY_FORMS):
+        raise SpecError(f"{source}: self_collision_safety: expected null or one of {list(SAFETY_FORMS)}, got {spec['self_collision_safety']!r}")
     if not isinstance(spec["max_draws_per_scene"], int) or spec["max_draws_per_scene"] < 1:
         raise SpecError(f"{source}: max_draws_per_scene: expected an integer >= 1")
     return spec
