@@ -293,6 +293,18 @@ class OCP:
                 rows[i] = ca.if_else(near, rows[i], 0)
         return ca.vertcat(*rows)
 
+    def far_rows(self, g: np.ndarray) -> np.ndarray:
+        """Which rows the QP linearised at g does not see: (ng, N) booleans, g's layout (column
+        t - 1 is node t), True for each row of a pair `_gated` zeroed at a running node (every
+        row at or above the gate; NaN counts as near, as in the C runtime's live-row test)."""
+        far = np.zeros(g.shape, dtype=bool)
+        if not self.jacobian_gated:
+            return far
+        running = g[: self.n_obstacle_rows, : self.N - 1]
+        by_pair = running.reshape(-1, self.K, running.shape[1])  # rows ordered (piece, variant, pair)
+        far[: self.n_obstacle_rows, : self.N - 1] = np.broadcast_to((by_pair >= self.options.jacobian_gate).all(axis=0), by_pair.shape).reshape(running.shape)
+        return far
+
     @cached_property
     def constraint_values(self) -> ca.Function:
         """(x, p) -> g of one node, without derivatives (the line search's rows)."""

@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import math
 import re
+from dataclasses import replace
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from csqp.constraints import DEFAULT_SAFETY
@@ -94,6 +96,43 @@ def test_far_and_near_pairs_parity(native, reference, ocp, x0):
         g = np.array([np.array(ocp.constraint_values(x, p[t + 1])).ravel() for t, x in enumerate(ours.xs[1:-1])])
         nearest = g[:, : ocp.n_obstacle_rows].reshape(len(g), -1, ocp.K).min(axis=1)
         assert (nearest < ocp.options.jacobian_gate).any() == expect_near
+
+
+def _rows(ocp: OCP, params, xs) -> np.ndarray:
+    """Constraint rows of nodes 1..N along xs, one line per node."""
+    p = params.matrix(ocp.layout, ocp.N)
+    return np.array([np.array(ocp.constraint_values(x, p[t + 1])).ravel() for t, x in enumerate(xs[1:])])
+
+
+def test_steps_never_enter_a_pair_the_qp_did_not_see(native, reference, ocp, robot, x0):
+    """A gated pair's rows enter the QP with zero Jacobians, so the QP step can carry the arm
+    into it; the line search refuses such trials (`OCP.far_rows`, C's unseen_row_violated), both
+    solvers alike: every iterate keeps the unseen rows satisfied, and the next linearisation
+    sees the pair. The problem: the goal is the start with the base joint turned 1.6 rad, and
+    obstacle 0 is moved onto the hand's path at node 7 of the first step (taken in full with the
+    obstacle out of the way), more than the gate from the arm at rest."""
+    model, data = robot.model, robot.model.createData()
+    turned = x0[: ocp.nq].copy()
+    turned[0] += 1.6
+    pin.framesForwardKinematics(model, data, turned)
+    goal = data.oMf[robot.ee_frame_id]
+    poses = ocp.obstacle_poses_at(0.0)
+    poses[0, :3] += [0.0, 0.0, 1.5]
+    away = replace(ocp.params("B", obstacle_poses=poses), goal_position=goal.translation.copy(), goal_rotation=goal.rotation.copy())
+    full_step = reference.solve(x0, away, max_iter=1).xs
+    pin.framesForwardKinematics(model, data, full_step[7, : ocp.nq])
+    poses[0, :3] = data.oMf[robot.ee_frame_id].translation
+    params = replace(away, obstacle_poses=poses)
+    assert ocp.far_rows(_rows(ocp, params, reference.initial_guess(x0).xs).T)[: ocp.n_obstacle_rows, : ocp.N - 1].all()
+    assert _rows(ocp, params, full_step)[: ocp.N - 1, : ocp.n_obstacle_rows].min() < -0.05  # the blind step: inside
+    for k in (1, 2, 3):  # the same iterates; the first one outside the pair it did not see
+        ours, theirs = native.solve(x0, params, max_iter=k), reference.solve(x0, params, max_iter=k)
+        assert np.abs(ours.xs - theirs.xs).max() < 1e-4
+        if k == 1:
+            for result in (ours, theirs):
+                assert _rows(ocp, params, result.xs)[: ocp.N - 1, : ocp.n_obstacle_rows].min() > 0
+    ours, theirs = native.solve(x0, params), reference.solve(x0, params)
+    _assert_same(ocp, params, ours, theirs, same_iterations=False)
 
 
 def test_model_table_states_the_ocp_gate(library, ocp):

@@ -89,14 +89,18 @@ def test_far_pairs_enter_the_qp_with_zero_jacobian_rows(scenario, robot, safety)
         out, reference = gated.running_node(x=x, u=u, p=p), full.running_node(x=x, u=u, p=p)
         g, G, G_full = np.array(out["g"]).ravel(), np.array(out["Jg_x"]), np.array(reference["Jg_x"])
         np.testing.assert_array_equal(g, np.array(reference["g"]).ravel())
+        # the line search's record of what the QP did not see (OCP.far_rows), g at every node
+        unseen = gated.far_rows(np.tile(g[:, None], (1, gated.N)))
+        assert not unseen[:, -1].any() and not unseen[gated.n_obstacle_rows :].any()
         for pair in range(gated.K):
             rows = np.arange(pair, gated.n_obstacle_rows, gated.K)
             if g[rows].min() >= gate:
                 far_seen += 1
-                assert not G[rows].any()
+                assert not G[rows].any() and unseen[rows, :-1].all()
             else:
                 near_seen += 1
                 np.testing.assert_array_equal(G[rows], G_full[rows])
+                assert not unseen[rows].any()
         # the terminal node keeps every row (one scalar call: nothing to skip)
         np.testing.assert_array_equal(np.array(gated.terminal_node(x=x, p=p)["Jg_x"]), np.array(full.terminal_node(x=x, p=p)["Jg_x"]))
     assert far_seen and near_seen

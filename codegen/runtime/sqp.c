@@ -1112,11 +1112,39 @@ static int qp_solve(csqp_sqp *s, int elastic, double deadline, int *iterations)
 
 /* ------------------------------------------------------------------ line search */
 
+/* Whether the trial (s->gt) leaves below zero a row the QP did not see: one of a far pair's at a
+ * running node, whose Jacobian the generated gate zeroed at this linearisation (not in s->live;
+ * NaN rows are live). Such a step was taken blind to that pair: the line search shortens it, so
+ * that the next linearisation sees the pair instead of an iterate inside it. */
+static int unseen_row_violated(const csqp_sqp *s)
+{
+    const csqp_model *m = s->m;
+    const int ng = m->ng;
+    int t, i, j;
+    if (!m->gate_pairs)
+        return 0;
+    for (t = 1; t < m->N; ++t) {
+        const double *gt = s->gt + (t - 1) * ng;
+        const int base = (t - 1) * ng, end = s->live_off[t + 1];
+        for (i = 0, j = s->live_off[t]; i < m->gate_rows; ++i) {
+            if (!(gt[i] < 0))
+                continue;
+            while (j < end && s->live[j] < base + i) /* live rows are ascending */
+                ++j;
+            if (j == end || s->live[j] != base + i)
+                return 1;
+        }
+    }
+    return 0;
+}
+
 /* Backtracks along the QP step until the filter accepts; the last trial is taken anyway.
  * A trial whose evaluation fails (a coal query without an answer) is rejected like one the
  * filter refuses; if even the shortest one fails, the iterate stays and CSQP_EVAL_FAILED is
  * returned, and CSQP_TIME_BUDGET (the iterate stays too) when the deadline comes before another
- * trial. Returns the accepted point's cost and violation (its constraint values are in s->gt). */
+ * trial. A trial that leaves an unseen row below zero (unseen_row_violated) is refused whatever
+ * the filter says. Returns the accepted point's cost and violation (its constraint values are in
+ * s->gt). */
 static int line_search(csqp_sqp *s, double *accepted_cost, violation *accepted)
 {
     const csqp_model *m = s->m;
@@ -1133,7 +1161,7 @@ static int line_search(csqp_sqp *s, double *accepted_cost, violation *accepted)
         /* a trial whose merit overflowed (absurd but finite parameters) is no better than one
          * that failed to evaluate: accepting it would return a usable status with inf cost */
         failed = (err = eval_merit(s, &cost, &v)) || !isfinite(cost) || !isfinite(v.l1);
-        if (!failed && (filter_acceptable(s, cost, v.l1) || alpha <= s->opt.min_step)) {
+        if (!failed && ((filter_acceptable(s, cost, v.l1) && !unseen_row_violated(s)) || alpha <= s->opt.min_step)) {
             filter_add(s, cost, v.l1);
             *accepted_cost = cost, *accepted = v;
             break;

@@ -261,7 +261,7 @@ class SQPSolver:
                 break
             max_slack = float(w[L.n_primal :].max(initial=0.0)) if elastic else 0.0
             tic = time.perf_counter()
-            step = self._line_search(X, U, p, w, y, y_qp, accepted, failures)
+            step = self._line_search(X, U, p, w, y, y_qp, accepted, failures, self.ocp.far_rows(g))
             timings["line_search"] += time.perf_counter() - tic
             if step is None:
                 status = Status.EVAL_FAILED
@@ -284,10 +284,12 @@ class SQPSolver:
             message=failures[-1] if status is Status.EVAL_FAILED and failures else "", eval_failures=len(failures),
         )  # fmt: skip
 
-    def _line_search(self, X, U, p, w, y, y_qp, accepted: _Filter, failures: list[str]):
+    def _line_search(self, X, U, p, w, y, y_qp, accepted: _Filter, failures: list[str], unseen: np.ndarray):
         """Backtrack along the QP step until the filter accepts; the last trial is taken anyway.
         A trial whose evaluation fails is rejected (why, appended to `failures`); None if even the
-        shortest one fails."""
+        shortest one fails. A trial that leaves a row the QP did not see (`unseen`: a far pair's,
+        `OCP.far_rows`) below zero is rejected too, whatever the filter says: the step was taken
+        blind to that pair, and a shorter one lets the next linearisation see it."""
         dX, dU = self.layout.split(w)
         alpha = 1.0
         while True:
@@ -304,7 +306,8 @@ class SQPSolver:
                 continue
             cost = float(cost.item())
             infeasibility, _ = self._violation(gaps, g)
-            if accepted.acceptable(float(cost), infeasibility) or alpha <= self.options.min_step:
+            blind = bool((g[unseen] < 0).any())
+            if (accepted.acceptable(float(cost), infeasibility) and not blind) or alpha <= self.options.min_step:
                 accepted.add(float(cost), infeasibility)
                 return X_trial, U_trial, (1 - alpha) * y + alpha * y_qp, (cost, gaps, g)
             alpha *= 0.5
