@@ -131,12 +131,12 @@ class OcpOptions:
     safety_samples: int = 1  # pieces per interval of the swept / sampled forms
     self_pairs: int | None = None  # self-collision pairs; None: the scenario's self_collision.pairs
     # obstacle pairs whose rows all exceed this [m] at the linearisation point enter the QP with a
-    # zero Jacobian (`OCP._gated`); math.inf: every pair always linearised. Larger than an SQP
-    # step can move the arm: at 0.10 m the steps after a goal switch (10-20 cm per node) brought
-    # gated pairs into contact unseen by the QP, whose warm starts then failed (campaign
-    # scene_0013: 865-939 QP iterations per step against 25-142 ungated, a collision in latency
-    # mode); at 0.30 m that scene solves as ungated
-    jacobian_gate: float = 0.30
+    # zero Jacobian (`OCP._gated`); math.inf: every pair always linearised. A step can move the
+    # arm further than the gate (10-20 cm per node after a goal switch): the line search refuses
+    # a trial that leaves such an unseen row below zero (`far_rows`), so the next linearisation
+    # sees the pair. Without that rule this gate let campaign scene_0013 collide (0.30 m was its
+    # workaround, 16 % more instructions per step at K = 40)
+    jacobian_gate: float = 0.10
 
 
 def _residual_weights(terms: CostTerms, scale: float, nq: int) -> tuple[float, np.ndarray, np.ndarray]:

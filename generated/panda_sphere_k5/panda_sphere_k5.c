@@ -50,7 +50,7 @@ static const csqp_model model = {
     NULL, NULL,
     p_default,
     node_rows,
-    0.3, 5, 20,
+    0.1, 5, 20,
     {panda_sphere_k5_term_qp, panda_sphere_k5_term_qp_work},
     {panda_sphere_k5_term_merit, panda_sphere_k5_term_merit_work},
     {panda_sphere_k5_gravity, panda_sphere_k5_gravity_work},
