@@ -72,9 +72,9 @@ struct csqp_sqp {
     double *g;               /* N x ng: g at nodes 1..N */
     double *gt;              /* N x ng: g at the line-search trial point */
     /* the rows of C that can bind at the current linearisation (all but the Jacobian gate's far
-     * pairs), ascending flat indices, node t's at live[live_off[t]] .. (live_off: N + 2); near:
-     * per pair scratch (model gate_pairs) */
-    int *live, *live_off, *near, n_live;
+     * pairs), ascending flat indices, node t's at live[live_off[t]] .. (live_off: N + 2); far,
+     * near: per pair scratch (model gate_pairs each: a flag per pair, the near pairs' list) */
+    int *live, *live_off, *far, *near, n_live;
     double *scratch;         /* node 0's g / C (not constraints), the KKT gradients, or K */
     csqp_qp_dims dims, dims_elastic;
     csqp_qp_ws *qp, *qp_elastic;
@@ -243,6 +243,7 @@ static size_t layout(const csqp_model *m, csqp_sqp *s, char *mem)
     TAKE(gt, ngt, double);
     TAKE(live, ngt, int);
     TAKE(live_off, N + 2, int);
+    TAKE(far, m->gate_pairs, int);
     TAKE(near, m->gate_pairs, int);
     node_scratch = (size_t)ng + (size_t)ng * nx + nu + nx; /* node 0's g and C, and the KKT's */
     if (node_scratch < (size_t)nu * nx) /* or K */
@@ -648,8 +649,8 @@ static void select_live_rows(csqp_sqp *s)
     const csqp_model *m = s->m;
     const int N = m->N, ng = m->ng, K = m->gate_pairs, gate_rows = m->gate_rows;
     const double gate = m->jacobian_gate;
-    int *live = s->live, *near = s->near;
-    int t, i, k, v, n = 0;
+    int *live = s->live, *far = s->far, *near = s->near;
+    int t, i, j, k, v, n = 0, n_near;
     for (t = 1; t <= N; ++t) {
         const double *g = s->g + (t - 1) * ng;
         const int base = (t - 1) * ng;
@@ -659,15 +660,23 @@ static void select_live_rows(csqp_sqp *s)
                 live[n++] = base + i;
             continue;
         }
+        /* branch-free over the rows (row v + k is pair k's), then a list of the near pairs, so
+         * that the rows are listed at the cost of the near ones (most pairs are far at large K) */
         for (k = 0; k < K; ++k)
-            near[k] = 0;
-        for (v = 0; v < gate_rows; v += K) /* row v + k is pair k's */
-            for (k = 0; k < K; ++k)
-                near[k] |= !(g[v + k] >= gate);
+            far[k] = 1;
         for (v = 0; v < gate_rows; v += K)
-            for (k = 0; k < K; ++k)
-                if (near[k])
-                    live[n++] = base + v + k;
+            for (k = 0; k + 4 <= K; k += 4) /* four independent lanes: one vector compare */
+                for (j = 0; j < 4; ++j)
+                    far[k + j] &= g[v + k + j] >= gate;
+        for (v = 0; v < gate_rows; v += K)
+            for (k = K - K % 4; k < K; ++k)
+                far[k] &= g[v + k] >= gate;
+        for (k = 0, n_near = 0; k < K; ++k)
+            if (!far[k])
+                near[n_near++] = k;
+        for (v = 0; v < gate_rows && n_near; v += K)
+            for (j = 0; j < n_near; ++j)
+                live[n++] = base + v + near[j];
         for (i = gate_rows; i < ng; ++i)
             live[n++] = base + i;
     }
@@ -689,7 +698,9 @@ static double eval_qp(csqp_sqp *s)
     else if (isfinite(after = eval_running(s, 0, N, &cost0))) /* a failed node ends the sweep */
         after += eval_terminal(s);
     s->prepared = 0; /* the iterate moves on from here */
-    for (i = 0, lg = s->lg, g = s->g; i < N * ng; ++i)
+    for (i = 0, lg = s->lg, g = s->g; i + 4 <= N * ng; i += 4) /* in fours: vector negations */
+        lg[i] = -g[i], lg[i + 1] = -g[i + 1], lg[i + 2] = -g[i + 2], lg[i + 3] = -g[i + 3];
+    for (; i < N * ng; ++i)
         lg[i] = -g[i];
     select_live_rows(s);
     if (m->u_lb)
@@ -861,11 +872,25 @@ static double kkt(csqp_sqp *s, double violation_inf)
         sub_live_rows_t(s, t, s->C + (t - 1) * ng * nx, lam + (t - 1) * ng, gx);
         worst = fmax(worst, norm_inf(gx, nx));
     }
-    for (i = 0, g = s->g; i < N * ng; ++i) { /* as fmax (a library call) for worst not NaN */
-        const double c = fabs(lam[i] * g[i]);
-        worst = c > worst ? c : worst;
+    { /* as fmax (a library call) for worst not NaN, in four running maxima (the vector max
+       * instruction's rule, a > b ? a : b): the same value in any order */
+        double w[4];
+        int j;
+        for (j = 0; j < 4; ++j)
+            w[j] = worst;
+        for (i = 0, g = s->g; i + 4 <= N * ng; i += 4)
+            for (j = 0; j < 4; ++j) {
+                const double c = fabs(lam[i + j] * g[i + j]);
+                w[j] = c > w[j] ? c : w[j];
+            }
+        for (; i < N * ng; ++i) {
+            const double c = fabs(lam[i] * g[i]);
+            w[0] = c > w[0] ? c : w[0];
+        }
+        for (j = 1; j < 4; ++j)
+            w[0] = w[j] > w[0] ? w[j] : w[0];
+        return w[0];
     }
-    return worst;
 }
 
 /* ------------------------------------------------------------------ quasi-Newton Hessian */
