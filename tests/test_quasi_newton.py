@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -39,9 +41,12 @@ def test_bfgs_update_skips_pairs_without_positive_curvature():
 
 @pytest.fixture(scope="module")
 def problem():
+    """Every pair linearised (no Jacobian gate): a pair at the gate's threshold switches between
+    gated and not on rounding, which the estimate's tail amplifies (with the 0.10 m gate C and
+    Python reach the same point in 35 and 44 iterations); the gate's parity is test_native's."""
     scenario = load(BENCHMARK_SCENARIO)
     robot = load_robot(scenario)
-    ocp = OCP(scenario, robot, OcpOptions(K=5, safety="nodes"))
+    ocp = OCP(scenario, robot, OcpOptions(K=5, safety="nodes", jacobian_gate=math.inf))
     x0 = np.concatenate([scenario.goal("A").q_ik, np.zeros(7)])
     return scenario, ocp, x0, ocp.params("B")
 
