@@ -302,7 +302,8 @@ class OCP:
             return far
         running = g[: self.n_obstacle_rows, : self.N - 1]
         by_pair = running.reshape(-1, self.K, running.shape[1])  # rows ordered (piece, variant, pair)
-        far[: self.n_obstacle_rows, : self.N - 1] = np.broadcast_to((by_pair >= self.options.jacobian_gate).all(axis=0), by_pair.shape).reshape(running.shape)
+        far_pairs = (by_pair >= self.options.jacobian_gate).all(axis=0)  # (K, N - 1)
+        far[: self.n_obstacle_rows, : self.N - 1] = np.tile(far_pairs, (by_pair.shape[0], 1))
         return far
 
     @cached_property

@@ -53,10 +53,15 @@ def x0(scenario) -> np.ndarray:
     return np.concatenate([scenario.goal("A").q_ik, np.zeros(7)])
 
 
+def _rows(ocp: OCP, params, xs) -> np.ndarray:
+    """Constraint rows of nodes 1..N along xs, one line per node."""
+    p = params.matrix(ocp.layout, ocp.N)
+    return np.array([np.array(ocp.constraint_values(x, p[t + 1])).ravel() for t, x in enumerate(xs[1:])])
+
+
 def _active(ocp: OCP, params, result) -> set[tuple[int, int]]:
     """(node, row) with a collision row g <= 1e-6 at nodes 1..N."""
-    p = params.matrix(ocp.layout, ocp.N)
-    g = np.array([np.array(ocp.constraint_values(x, p[t + 1])).ravel() for t, x in enumerate(result.xs[1:])])
+    g = _rows(ocp, params, result.xs)
     return {(int(t) + 1, int(k)) for t, k in np.argwhere(g <= 1e-6)}
 
 
@@ -92,16 +97,9 @@ def test_far_and_near_pairs_parity(native, reference, ocp, x0):
         params = ocp.params("B", obstacle_poses=moved)
         ours, theirs = native.solve(x0, params), reference.solve(x0, params)
         _assert_same(ocp, params, ours, theirs, same_iterations=False)
-        p = params.matrix(ocp.layout, ocp.N)
-        g = np.array([np.array(ocp.constraint_values(x, p[t + 1])).ravel() for t, x in enumerate(ours.xs[1:-1])])
+        g = _rows(ocp, params, ours.xs)[:-1]  # the running nodes
         nearest = g[:, : ocp.n_obstacle_rows].reshape(len(g), -1, ocp.K).min(axis=1)
         assert (nearest < ocp.options.jacobian_gate).any() == expect_near
-
-
-def _rows(ocp: OCP, params, xs) -> np.ndarray:
-    """Constraint rows of nodes 1..N along xs, one line per node."""
-    p = params.matrix(ocp.layout, ocp.N)
-    return np.array([np.array(ocp.constraint_values(x, p[t + 1])).ravel() for t, x in enumerate(xs[1:])])
 
 
 def test_steps_never_enter_a_pair_the_qp_did_not_see(native, reference, ocp, robot, x0):
@@ -231,9 +229,7 @@ def test_rti_is_one_iteration(native, ocp, x0):
     assert result.status == Status.MAX_ITER and result.iterations == 1
     assert np.all(np.isfinite(result.xs)) and np.all(np.isfinite(result.us))
     # not re-linearised, yet the reported constraints and cost belong to the returned iterate
-    p = params.matrix(ocp.layout, ocp.N)
-    g = np.array([np.array(ocp.constraint_values(x, p[t + 1])).ravel() for t, x in enumerate(result.xs[1:])])
-    np.testing.assert_allclose(native.constraints(), g, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(native.constraints(), _rows(ocp, params, result.xs), rtol=0, atol=1e-12)
     assert np.isnan(result.kkt) and result.cost == pytest.approx(native.solve(x0, params, result.warm_start(), max_iter=0).cost, rel=1e-12)
 
 

@@ -306,8 +306,7 @@ class SQPSolver:
                 continue
             cost = float(cost.item())
             infeasibility, _ = self._violation(gaps, g)
-            blind = bool((g[unseen] < 0).any())
-            if (accepted.acceptable(float(cost), infeasibility) and not blind) or alpha <= self.options.min_step:
+            if (accepted.acceptable(float(cost), infeasibility) and not (g[unseen] < 0).any()) or alpha <= self.options.min_step:
                 accepted.add(float(cost), infeasibility)
                 return X_trial, U_trial, (1 - alpha) * y + alpha * y_qp, (cost, gaps, g)
             alpha *= 0.5

@@ -664,13 +664,13 @@ static void select_live_rows(csqp_sqp *s)
          * that the rows are listed at the cost of the near ones (most pairs are far at large K) */
         for (k = 0; k < K; ++k)
             far[k] = 1;
-        for (v = 0; v < gate_rows; v += K)
+        for (v = 0; v < gate_rows; v += K) {
             for (k = 0; k + 4 <= K; k += 4) /* four independent lanes: one vector compare */
                 for (j = 0; j < 4; ++j)
                     far[k + j] &= g[v + k + j] >= gate;
-        for (v = 0; v < gate_rows; v += K)
-            for (k = K - K % 4; k < K; ++k)
+            for (; k < K; ++k)
                 far[k] &= g[v + k] >= gate;
+        }
         for (k = 0, n_near = 0; k < K; ++k)
             if (!far[k])
                 near[n_near++] = k;
