@@ -254,21 +254,21 @@ class OCP:
         """The constraint model's rows g (>= 0 wanted) as an expression of the node's symbols."""
         return self.constraint.value(x, p, self.distance_source)
 
-    def _constraint_rows(self, x, p, gated: bool):
-        """(g, dg/dx) of the hard constraints: the analytic Jacobian for closed-form pairs, CasADi's
-        chain rule through the coal callback otherwise (also n^T (J_wB - J_wA), from coal's witnesses).
-        gated: far pairs' rows zero (`_gated`); only where the lanes can skip them (running nodes)."""
+    def _constraint_rows(self, x, p):
+        """(g, dg/dx) of the hard constraints: the analytic Jacobian for closed-form pairs, far
+        pairs' rows zero (`_gated`); CasADi's chain rule through the coal callback otherwise (also
+        n^T (J_wB - J_wA), from coal's witnesses)."""
         if not self.hard:
             return type(x)(0, 1), type(x)(0, self.nx)
         if not self.symbolic_distances:
             g = self._distance_expr(x, p)
             return g, ca.jacobian(g, x)
         g, G = self.constraint.value_and_jacobian(x, p, self.distance_source)
-        return g, self._gated(g, G) if gated else G
+        return g, self._gated(g, G)
 
     @property
     def jacobian_gated(self) -> bool:
-        """Whether the running nodes gate far pairs' Jacobian rows (closed-form hard rows only)."""
+        """Whether the nodes gate far pairs' Jacobian rows (closed-form hard rows only)."""
         return math.isfinite(self.options.jacobian_gate) and self.K > 0 and self.hard and self.symbolic_distances
 
     def _gated(self, g, G):
@@ -280,8 +280,8 @@ class OCP:
         linearisation see them), so a step that brings it within the gate linearises it again,
         and at a converged point every row holds. What it saves: the generated lanes skip every
         instruction that only feeds a far pair's Jacobian (codegen.lanes), most of the
-        derivatives when many pairs are far (large K). The terminal node, one scalar call per
-        solve where both branches would be evaluated, keeps every row."""
+        derivatives when many pairs are far (large K); the terminal node alike (a one-lane
+        call of the same kind)."""
         if not self.jacobian_gated:
             return G
         gate = self.options.jacobian_gate
@@ -295,15 +295,15 @@ class OCP:
 
     def far_rows(self, g: np.ndarray) -> np.ndarray:
         """Which rows the QP linearised at g does not see: (ng, N) booleans, g's layout (column
-        t - 1 is node t), True for each row of a pair `_gated` zeroed at a running node (every
-        row at or above the gate; NaN counts as near, as in the C runtime's live-row test)."""
+        t - 1 is node t), True for each row of a pair `_gated` zeroed (every row at or above the
+        gate; NaN counts as near, as in the C runtime's live-row test)."""
         far = np.zeros(g.shape, dtype=bool)
         if not self.jacobian_gated:
             return far
-        running = g[: self.n_obstacle_rows, : self.N - 1]
-        by_pair = running.reshape(-1, self.K, running.shape[1])  # rows ordered (piece, variant, pair)
-        far_pairs = (by_pair >= self.options.jacobian_gate).all(axis=0)  # (K, N - 1)
-        far[: self.n_obstacle_rows, : self.N - 1] = np.tile(far_pairs, (by_pair.shape[0], 1))
+        rows = g[: self.n_obstacle_rows]
+        by_pair = rows.reshape(-1, self.K, rows.shape[1])  # rows ordered (piece, variant, pair)
+        far_pairs = (by_pair >= self.options.jacobian_gate).all(axis=0)  # (K, N)
+        far[: self.n_obstacle_rows] = np.tile(far_pairs, (by_pair.shape[0], 1))
         return far
 
     @cached_property
@@ -333,7 +333,7 @@ class OCP:
             penalty = self._penalty_residual(x, p, self.dt)
             residual, Jr_x = ca.vertcat(residual, penalty), ca.vertcat(Jr_x, ca.jacobian(penalty, x))
             Jr_u = ca.vertcat(Jr_u, type(x)(penalty.shape[0], self.nu))
-        g, Jg_x = self._constraint_rows(x, p, gated=True)
+        g, Jg_x = self._constraint_rows(x, p)
         return ca.Function(
             "running_node",
             [x, u, p],
@@ -350,7 +350,7 @@ class OCP:
         if not self.hard:
             penalty = self._penalty_residual(x, p, 1.0)
             residual, Jr_x = ca.vertcat(residual, penalty), ca.vertcat(Jr_x, ca.jacobian(penalty, x))
-        g, Jg_x = self._constraint_rows(x, p, gated=False)
+        g, Jg_x = self._constraint_rows(x, p)
         return ca.Function("terminal_node", [x, p], [residual, Jr_x, g, Jg_x], ["x", "p"], ["r", "Jr_x", "g", "Jg_x"])
 
     @cached_property

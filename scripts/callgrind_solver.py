@@ -10,6 +10,12 @@ with another build is not the same sequence of problems, so record each build's 
     python scripts/callgrind_solver.py record csqp-native-converge /tmp/rec.npz
     valgrind --tool=callgrind --callgrind-out-file=/tmp/cg.out --collect-atstart=no \
         --toggle-collect='*csqp_sqp_solve' python scripts/callgrind_solver.py replay /tmp/rec.npz
+
+valgrind 3.19 (Debian 12's) has no AVX-512: on a host that has it, the -march=native library stops with
+"Illegal instruction". Rebuild the recorded library's directory without it (`make
+CFLAGS="-O2 -ffp-contract=fast -march=x86-64-v3 -mprefer-vector-width=256" LIB`) and pass that
+library: `replay REC [LIMIT] [LIBRARY]` (LIMIT 0: every solve; the replay reports a build whose
+iterations differ).
 """
 
 from __future__ import annotations
@@ -77,11 +83,11 @@ def _options_type():
     return Options
 
 
-def replay(path: str, limit: int | None = None) -> None:
+def replay(path: str, limit: int | None = None, library: str | None = None) -> None:
     """Replays the recorded solves (the first `limit` only, if given: the difference of two counts
-    leaves out the cold first solve)."""
+    leaves out the cold first solve), with the recorded library or another build of it."""
     data = np.load(path)
-    lib = ctypes.CDLL(str(data["library"]))
+    lib = ctypes.CDLL(str(library or data["library"]))
     name = str(data["name"])
     f = {short: getattr(lib, f"{name}_{short}") for short in ("create", "set_x0", "set_params_horizon", "set_warm_start",
                                                              "reset_warm_start", "solve", "get_stats")}  # fmt: skip
@@ -93,7 +99,7 @@ def replay(path: str, limit: int | None = None) -> None:
     ptr = lambda a: None if a is None else a.ctypes.data_as(ctypes.c_void_p)  # noqa: E731
     mismatches = 0
     stats = (ctypes.c_double * 16)()
-    count = int(data["count"]) if limit is None else int(limit)
+    count = int(data["count"]) if limit is None or int(limit) <= 0 else int(limit)
     for i in range(count):
         x0, p, it = data[f"x0_{i}"], np.ascontiguousarray(data[f"p_{i}"]), data[f"it_{i}"]
         f["set_x0"](h, ptr(x0))

@@ -24,10 +24,10 @@ def _have_avx2() -> bool:
     return cpuinfo.exists() and " avx2" in cpuinfo.read_text()
 
 
-def _build(function: ca.Function, directory: Path, flags: str, compiler: str | None = None) -> ctypes.CDLL:
+def _build(function: ca.Function, directory: Path, flags: str, compiler: str | None = None, one_lane: bool = False) -> ctypes.CDLL:
     directory.mkdir(parents=True, exist_ok=True)
     _write_function(function, directory)
-    write_lanes(function, directory)
+    write_lanes(function, directory, one_lane)
     library = directory / f"lib{function.name()}.so"
     compiler = compiler or find_compiler()
     quiet = ["-Wno-unknown-warning-option"] if "clang" in Path(compiler).name else ["-Wno-maybe-uninitialized"]
@@ -62,12 +62,13 @@ def _lanes(lib: ctypes.CDLL, function: ca.Function, lane_inputs: list[list[np.nd
     return lane_outputs
 
 
-def _check(function: ca.Function, tmp_path: Path, flags: str, draw, rtol: float, compiler: str | None = None) -> None:
+def _check(function: ca.Function, tmp_path: Path, flags: str, draw, rtol: float, compiler: str | None = None,
+           one_lane: bool = False) -> None:  # fmt: skip
     if "avx" in flags and not _have_avx2():
         pytest.skip("no AVX2 on this machine")
-    lib = _build(function, tmp_path / (flags.strip("-").replace(" ", "_") or "sse2"), flags, compiler)
+    lib = _build(function, tmp_path / (flags.strip("-").replace(" ", "_") or "sse2"), flags, compiler, one_lane)
     width = lib[f"{lanes_name(function)}_width"]()
-    assert width == WIDTHS[flags]
+    assert width == (1 if one_lane else WIDTHS[flags])
     for _ in range(5):
         lane_inputs = [draw() for _ in range(width)]
         got = _lanes(lib, function, lane_inputs)
@@ -106,6 +107,13 @@ def _draw_every_operation_inputs(rng: np.random.Generator):
 @pytest.mark.parametrize("flags", list(WIDTHS))
 def test_every_operation_matches_the_scalar_function(tmp_path, flags):
     _check(_every_operation(), tmp_path, flags, _draw_every_operation_inputs(np.random.default_rng(7)), rtol=1e-15)
+
+
+@pytest.mark.parametrize("flags", list(WIDTHS))
+def test_every_operation_in_one_lane_matches_the_scalar_function(tmp_path, flags):
+    """The one-lane form (the terminal node's) on every machine the lanes serve: 1-wide vectors."""
+    _check(_every_operation(), tmp_path, flags, _draw_every_operation_inputs(np.random.default_rng(9)), rtol=1e-15,
+           one_lane=True)  # fmt: skip
 
 
 @pytest.mark.skipif(shutil.which("clang") is None, reason="clang is not installed")
@@ -201,3 +209,17 @@ def test_running_node_function_with_far_pairs_matches_the_scalar_function(tmp_pa
     run_qp = node_functions(ocp, "lanes_qp_test")[0]
     assert "lane_any(" in lanes_source(run_qp)[1]
     _check(run_qp, tmp_path, flags, _draw_node_inputs(ocp, scenario, robot, np.random.default_rng(5)), rtol=1e-12)
+
+
+@pytest.mark.parametrize("flags", list(WIDTHS))
+def test_terminal_node_function_with_far_pairs_matches_the_scalar_function(tmp_path, flags, scenario, robot):
+    """term_qp with swept rows in one lane (the generated terminal node): far pairs' Jacobian rows
+    guarded and zero, every value the scalar function's, at random joint positions."""
+    from codegen.functions import node_functions
+    from csqp.ocp import OCP, OcpOptions
+
+    ocp = OCP(scenario, robot, OcpOptions(K=5, safety="swept"))
+    term_qp = node_functions(ocp, "lanes_term_test")[1]
+    assert "lane_any(" in lanes_source(term_qp, one_lane=True)[1]
+    draw_node = _draw_node_inputs(ocp, scenario, robot, np.random.default_rng(6))
+    _check(term_qp, tmp_path, flags, lambda: [draw_node()[i] for i in (0, 2)], rtol=1e-12, one_lane=True)

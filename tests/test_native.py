@@ -88,7 +88,7 @@ def test_open_loop_parity(native, reference, ocp, x0):
 def test_far_and_near_pairs_parity(native, reference, ocp, x0):
     """The Jacobian gate (far pairs' zero Jacobian rows: guarded blocks in C's lanes, if_else in the
     reference's CasADi) gives the same solutions: with the obstacle far from the arm every pair is
-    gated at every running node, and with it on the path the pairs switch between the two."""
+    gated at every node, and with it on the path the pairs switch between the two."""
     assert ocp.jacobian_gated
     poses = ocp.obstacle_poses_at(0.0)
     for offset, expect_near in ((np.array([0.0, 0.0, 1.5]), False), (np.zeros(3), True)):
@@ -97,7 +97,7 @@ def test_far_and_near_pairs_parity(native, reference, ocp, x0):
         params = ocp.params("B", obstacle_poses=moved)
         ours, theirs = native.solve(x0, params), reference.solve(x0, params)
         _assert_same(ocp, params, ours, theirs, same_iterations=False)
-        g = _rows(ocp, params, ours.xs)[:-1]  # the running nodes
+        g = _rows(ocp, params, ours.xs)
         nearest = g[:, : ocp.n_obstacle_rows].reshape(len(g), -1, ocp.K).min(axis=1)
         assert (nearest < ocp.options.jacobian_gate).any() == expect_near
 
@@ -121,14 +121,15 @@ def test_steps_never_enter_a_pair_the_qp_did_not_see(native, reference, ocp, rob
     pin.framesForwardKinematics(model, data, full_step[7, : ocp.nq])
     poses[0, :3] = data.oMf[robot.ee_frame_id].translation
     params = replace(away, obstacle_poses=poses)
-    assert ocp.far_rows(_rows(ocp, params, reference.initial_guess(x0).xs).T)[: ocp.n_obstacle_rows, : ocp.N - 1].all()
-    assert _rows(ocp, params, full_step)[: ocp.N - 1, : ocp.n_obstacle_rows].min() < -0.05  # the blind step: inside
-    for k in (1, 2):  # the same iterates (later ones differ by the QPs' accuracy); the first outside the pair
-        ours, theirs = native.solve(x0, params, max_iter=k), reference.solve(x0, params, max_iter=k)
-        assert np.abs(ours.xs - theirs.xs).max() < 1e-4
-        if k == 1:
-            for result in (ours, theirs):
-                assert _rows(ocp, params, result.xs)[: ocp.N - 1, : ocp.n_obstacle_rows].min() > 0
+    assert ocp.far_rows(_rows(ocp, params, reference.initial_guess(x0).xs).T)[: ocp.n_obstacle_rows].all()
+    assert _rows(ocp, params, full_step)[:, : ocp.n_obstacle_rows].min() < -0.05  # the blind step: inside
+    # the same first iterate, outside the pair (later ones differ by the QPs' accuracy, 1e-4 - 1e-3);
+    # a fresh reference: OSQP warm-starts from its last QP, which other tests' solves leave behind
+    fresh = SQPSolver(ocp, SqpOptions(max_iter=200))
+    ours, theirs = native.solve(x0, params, max_iter=1), fresh.solve(x0, params, max_iter=1)
+    assert np.abs(ours.xs - theirs.xs).max() < 1e-6
+    for result in (ours, theirs):
+        assert _rows(ocp, params, result.xs)[:, : ocp.n_obstacle_rows].min() > 0
     ours, theirs = native.solve(x0, params), reference.solve(x0, params)
     _assert_same(ocp, params, ours, theirs, same_iterations=False)
 
@@ -143,11 +144,13 @@ def test_model_table_states_the_ocp_gate(library, ocp):
     assert ocp.n_obstacle_rows % ocp.K == 0 and ocp.n_obstacle_rows <= ocp.ng
 
 
-def test_iterates_match_step_by_step(native, reference, ocp, x0):
-    """After k iterations both hold the same iterate, up to the QP accuracy propagated."""
+def test_iterates_match_step_by_step(native, ocp, x0):
+    """After k iterations both hold the same iterate, up to the QP accuracy propagated: the
+    reference's OSQP at 1e-9 (its default 1e-6 leaves 1e-3 in x on some paths after 4 steps)."""
     params = ocp.params("B")
+    sharp = SQPSolver(ocp, SqpOptions(max_iter=200, qp_eps=1e-9))
     for k in (1, 5):
-        ours, theirs = native.solve(x0, params, max_iter=k), reference.solve(x0, params, max_iter=k)
+        ours, theirs = native.solve(x0, params, max_iter=k), sharp.solve(x0, params, max_iter=k)
         assert ours.status == theirs.status == Status.MAX_ITER and ours.iterations == k
         assert np.isnan(ours.kkt) and np.isnan(theirs.kkt)  # the last step is not re-linearised
         assert ours.cost == pytest.approx(theirs.cost, rel=1e-6)

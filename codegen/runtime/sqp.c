@@ -189,13 +189,13 @@ static int model_valid(const csqp_model *m)
         if (m->node_rows[t] != m->ng)
             return 0;
     lq = m->run_qp_lanes.width(), lm = m->run_merit_lanes.width();
-    return lq >= 1 && lq <= CSQP_MAX_LANES && lm >= 1 && lm <= CSQP_MAX_LANES;
+    return lq >= 1 && lq <= CSQP_MAX_LANES && lm >= 1 && lm <= CSQP_MAX_LANES && m->term_qp.width() == 1;
 }
 
 static size_t layout(const csqp_model *m, csqp_sqp *s, char *mem)
 {
     const int N = m->N, nx = m->nx, nu = m->nu, ng = m->ng, ngt = N * ng;
-    const csqp_fn *fns[3];
+    const csqp_fn *fns[2];
     int sz_arg = 0, sz_res = 0, sz_iw = 0, sz_w = 0, i, n_duals;
     size_t off = aligned(sizeof(csqp_sqp)), node_scratch, qp_size, elastic_size = 0;
     csqp_qp_dims dims, dims_elastic;
@@ -206,8 +206,8 @@ static size_t layout(const csqp_model *m, csqp_sqp *s, char *mem)
             s->field = p_;                                                            \
     } while (0)
     /* CasADi work memory of the scalar calls (the lane functions carry their own) */
-    fns[0] = &m->term_qp, fns[1] = &m->term_merit, fns[2] = &m->gravity;
-    for (i = 0; i < 3; ++i) {
+    fns[0] = &m->term_merit, fns[1] = &m->gravity;
+    for (i = 0; i < 2; ++i) {
         int a, r, iw, w;
         fns[i]->work(&a, &r, &iw, &w);
         sz_arg = a > sz_arg ? a : sz_arg, sz_res = r > sz_res ? r : sz_res;
@@ -631,19 +631,21 @@ static double eval_terminal(csqp_sqp *s)
     const csqp_model *m = s->m;
     const int N = m->N, nx = m->nx, ng = m->ng;
     double node_cost;
-    s->arg[0] = s->X + N * nx, s->arg[1] = s->p + N * m->np;
-    s->res[0] = s->Q + N * nx * nx, s->res[1] = s->q + N * nx;
-    s->res[2] = s->g + (N - 1) * ng, s->res[3] = s->C + (N - 1) * ng * nx, s->res[4] = &node_cost;
-    if (call(s, &m->term_qp)) {
+    const double *arg[2]; /* term_qp: (x, p) -> Q, q, g, C, cost */
+    double *res[5];
+    arg[0] = s->X + N * nx, arg[1] = s->p + N * m->np;
+    res[0] = s->Q + N * nx * nx, res[1] = s->q + N * nx;
+    res[2] = s->g + (N - 1) * ng, res[3] = s->C + (N - 1) * ng * nx, res[4] = &node_cost;
+    if (m->term_qp.eval(arg, res)) {
         eval_failed(s, N);
         return NAN;
     }
     return node_cost;
 }
 
-/* The rows that can bind (s->live): at the running nodes, the rows of the pairs the Jacobian gate
- * keeps, i.e. with a row below the gate (or NaN, which the QP then rejects: a row is only left out
- * when the generated gate has zeroed it for sure); every row of the terminal node. */
+/* The rows that can bind (s->live): at nodes 1..N, the rows of the pairs the Jacobian gate keeps,
+ * i.e. with a row below the gate (or NaN, which the QP then rejects: a row is only left out when
+ * the generated gate has zeroed it for sure). */
 static void select_live_rows(csqp_sqp *s)
 {
     const csqp_model *m = s->m;
@@ -655,7 +657,7 @@ static void select_live_rows(csqp_sqp *s)
         const double *g = s->g + (t - 1) * ng;
         const int base = (t - 1) * ng;
         s->live_off[t] = n;
-        if (!K || t == N) {
+        if (!K) {
             for (i = 0; i < ng; ++i)
                 live[n++] = base + i;
             continue;
@@ -1137,9 +1139,9 @@ static int qp_solve(csqp_sqp *s, int elastic, double deadline, int *iterations)
 
 /* ------------------------------------------------------------------ line search */
 
-/* Whether the trial (s->gt) leaves below zero a row the QP did not see: one of a far pair's at a
- * running node, whose Jacobian the generated gate zeroed at this linearisation (not in s->live;
- * NaN rows are live). Such a step was taken blind to that pair: the line search shortens it, so
+/* Whether the trial (s->gt) leaves below zero a row the QP did not see: one of a far pair's,
+ * whose Jacobian the generated gate zeroed at this linearisation (not in s->live; NaN rows are
+ * live). Such a step was taken blind to that pair: the line search shortens it, so
  * that the next linearisation sees the pair instead of an iterate inside it. */
 static int unseen_row_violated(const csqp_sqp *s)
 {
@@ -1148,7 +1150,7 @@ static int unseen_row_violated(const csqp_sqp *s)
     int t, i, j;
     if (!m->gate_pairs)
         return 0;
-    for (t = 1; t < m->N; ++t) {
+    for (t = 1; t <= m->N; ++t) {
         const double *gt = s->gt + (t - 1) * ng;
         const int base = (t - 1) * ng, end = s->live_off[t + 1];
         for (i = 0, j = s->live_off[t]; i < m->gate_rows; ++i) {

@@ -40,12 +40,13 @@ typedef struct {
     const double *u_lb, *u_ub;               /* nu each, NULL: no control bounds */
     const double *p_default;                 /* np */
     const int *node_rows;                    /* N+1 constraint rows per node: 0 at node 0, ng after */
-    /* the Jacobian gate of the running nodes (OCP._gated): rows 0..gate_rows-1 belong to
+    /* the Jacobian gate of the nodes (OCP._gated): rows 0..gate_rows-1 belong to
      * gate_pairs pairs (row i to pair i % gate_pairs), and a pair whose rows are all at or above
      * jacobian_gate has zero Jacobian rows there; gate_pairs 0: no gate */
     double jacobian_gate;
     int gate_pairs, gate_rows;
-    csqp_fn term_qp, term_merit, gravity;
+    csqp_fn term_merit, gravity;
+    csqp_lanes_fn term_qp; /* one node per call (width 1): the lane form, for its gated blocks */
     csqp_lanes_fn run_qp_lanes, run_merit_lanes; /* the running nodes, in lane batches */
     /* the coal external's per-thread counts (csqp_coal_counters); NULL without coal pairs */
     void (*distance_counters)(int *retries, int *failures, int *last_failed_pair);

@@ -14,7 +14,7 @@ if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
 endif()
 
 set(RUNTIME_SOURCES panda_sphere_k5.c sqp.c ocp_qp.c dense.c)
-set(GENERATED_SOURCES panda_sphere_k5_run_qp.c panda_sphere_k5_term_qp.c panda_sphere_k5_run_merit.c panda_sphere_k5_term_merit.c panda_sphere_k5_gravity.c panda_sphere_k5_ee.c panda_sphere_k5_run_qp_lanes.c panda_sphere_k5_run_merit_lanes.c)
+set(GENERATED_SOURCES panda_sphere_k5_run_qp.c panda_sphere_k5_term_qp.c panda_sphere_k5_run_merit.c panda_sphere_k5_term_merit.c panda_sphere_k5_gravity.c panda_sphere_k5_ee.c panda_sphere_k5_run_qp_lanes.c panda_sphere_k5_term_qp_lanes.c panda_sphere_k5_run_merit_lanes.c)
 set_source_files_properties(${GENERATED_SOURCES} PROPERTIES COMPILE_OPTIONS "-w")
 set_source_files_properties(${RUNTIME_SOURCES} PROPERTIES COMPILE_OPTIONS "-Wall;-Wextra")
 

@@ -8,7 +8,7 @@ WARN = -Wall -Wextra
 LDLIBS = -lm
 
 RUNTIME = panda_sphere_k5.c sqp.c ocp_qp.c dense.c
-GENERATED = panda_sphere_k5_run_qp.c panda_sphere_k5_term_qp.c panda_sphere_k5_run_merit.c panda_sphere_k5_term_merit.c panda_sphere_k5_gravity.c panda_sphere_k5_ee.c panda_sphere_k5_run_qp_lanes.c panda_sphere_k5_run_merit_lanes.c
+GENERATED = panda_sphere_k5_run_qp.c panda_sphere_k5_term_qp.c panda_sphere_k5_run_merit.c panda_sphere_k5_term_merit.c panda_sphere_k5_gravity.c panda_sphere_k5_ee.c panda_sphere_k5_run_qp_lanes.c panda_sphere_k5_term_qp_lanes.c panda_sphere_k5_run_merit_lanes.c
 OBJECTS = $(RUNTIME:.c=.o) $(GENERATED:.c=.o)
 
 all: libpanda_sphere_k5.a libpanda_sphere_k5.so example

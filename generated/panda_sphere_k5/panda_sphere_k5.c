@@ -13,6 +13,7 @@
 #include "panda_sphere_k5_gravity.h"
 #include "panda_sphere_k5_ee.h"
 #include "panda_sphere_k5_run_qp_lanes.h"
+#include "panda_sphere_k5_term_qp_lanes.h"
 #include "panda_sphere_k5_run_merit_lanes.h"
 
 
@@ -51,9 +52,9 @@ static const csqp_model model = {
     p_default,
     node_rows,
     0.1, 5, 20,
-    {panda_sphere_k5_term_qp, panda_sphere_k5_term_qp_work},
     {panda_sphere_k5_term_merit, panda_sphere_k5_term_merit_work},
     {panda_sphere_k5_gravity, panda_sphere_k5_gravity_work},
+    {panda_sphere_k5_term_qp_lanes, panda_sphere_k5_term_qp_lanes_width},
     {panda_sphere_k5_run_qp_lanes, panda_sphere_k5_run_qp_lanes_width},
     {panda_sphere_k5_run_merit_lanes, panda_sphere_k5_run_merit_lanes_width},
     NULL,

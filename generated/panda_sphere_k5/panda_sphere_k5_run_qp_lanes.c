@@ -14,13 +14,13 @@
 #define NL 2
 #endif
 typedef double vd __attribute__((vector_size(8 * NL)));
-#if defined(__AVX__)
+#if NL == 4
 #include <immintrin.h>
 #define VSQRT(x) ((vd)_mm256_sqrt_pd((__m256d)(x)))
-#elif defined(__SSE2__)
+#elif NL == 2 && defined(__SSE2__)
 #include <emmintrin.h>
 #define VSQRT(x) ((vd)_mm_sqrt_pd((__m128d)(x)))
-#elif defined(__ARM_NEON) && defined(__aarch64__)
+#elif NL == 2 && defined(__ARM_NEON) && defined(__aarch64__)
 #include <arm_neon.h>
 #define VSQRT(x) ((vd)vsqrtq_f64((float64x2_t)(x)))
 #else
@@ -33,9 +33,12 @@ static inline int lane_any(vd condition) { int l; for (l = 0; l < NL; ++l) if (c
 #if NL == 4
 #define IN(i, k) ((vd){arg[0 + (i)][k], arg[3 + (i)][k], arg[6 + (i)][k], arg[9 + (i)][k]})
 #define OUT(o, k, v) (res[0 + (o)][k] = (v)[0], res[11 + (o)][k] = (v)[1], res[22 + (o)][k] = (v)[2], res[33 + (o)][k] = (v)[3])
-#else
+#elif NL == 2
 #define IN(i, k) ((vd){arg[0 + (i)][k], arg[3 + (i)][k]})
 #define OUT(o, k, v) (res[0 + (o)][k] = (v)[0], res[11 + (o)][k] = (v)[1])
+#else
+#define IN(i, k) ((vd){arg[0 + (i)][k]})
+#define OUT(o, k, v) (res[0 + (o)][k] = (v)[0])
 #endif
 
 int panda_sphere_k5_run_qp_lanes_width(void) { return NL; }

@@ -117,8 +117,8 @@ int main(void)
     before = allocations;
     x0[0] -= 0.05;
     panda_sphere_k5_set_x0(s, x0);
-    panda_sphere_k5_reset_warm_start(s);
-    status = panda_sphere_k5_solve(s, 50, INFINITY);
+    panda_sphere_k5_reset_warm_start(s); /* cold: 63 iterations (15 without the Jacobian gate) */
+    status = panda_sphere_k5_solve(s, 100, INFINITY);
     panda_sphere_k5_get_stats(s, &stats);
     check(allocations == before, "no heap allocation in a quasi-Newton solve");
     check(status == PANDA_SPHERE_K5_CONVERGED && stats.iterations >= 3, "a quasi-Newton solve converges (using its estimate)");
