@@ -20,7 +20,7 @@ def swept(scenario, robot) -> OCP:
 
 def _rows(ocp: OCP):
     x, p = ca.SX.sym("x", ocp.nx), ca.SX.sym("p", ocp.layout.size)
-    g, G = ocp._constraint_rows(x, p, gated=False)  # the rows themselves, not the Jacobian gate
+    g, G = ocp.constraint.value_and_jacobian(x, p, ocp.distance_source)  # the rows themselves, not the Jacobian gate
     return ca.Function("rows", [x, p], [g, G])
 
 
