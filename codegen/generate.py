@@ -234,15 +234,16 @@ def generate_ocp(ocp: OCP, out_dir: Path | str, name: str, progress: Progress | 
     out.mkdir(parents=True, exist_ok=True)
 
     functions = node_functions(ocp, name)
-    # the running nodes in lane batches, the terminal node in one lane (its gated blocks skipped)
-    batched = [function for function in functions if function.name() in (f"{name}_run_qp", f"{name}_run_merit", f"{name}_term_qp")]
+    # function -> one_lane: the running nodes in lane batches, the terminal node in one lane (for its gated blocks)
+    lane_forms = {f"{name}_run_qp": False, f"{name}_run_merit": False, f"{name}_term_qp": True}
+    batched = [function for function in functions if function.name() in lane_forms]
     files: list[str] = []
     for function in functions:
         say(f"generating {function.name()}.c ({function.n_instructions()} instructions)")
         _write_function(function, out)
         files += [f"{function.name()}.c", f"{function.name()}.h"]
         if function in batched:
-            files += write_lanes(function, out, one_lane=function.name() == f"{name}_term_qp")
+            files += write_lanes(function, out, lane_forms[function.name()])
     function_files = list(files)
     for file in RUNTIME_FILES:
         shutil.copyfile(RUNTIME_DIR / file, out / file)

@@ -27,6 +27,8 @@ double CSQP_CLOCK_HOOK(void);
 #define LANE_IN 3        /* run_qp and run_merit: (x, u, p) */
 #define LANE_OUT 11       /* run_qp: f, A, B, Q, S, R, q, r, g, C, cost */
 #define LANE_OUT_MERIT 3  /* run_merit: f, cost, g */
+#define TERM_IN 2         /* term_qp (one lane): (x, p) */
+#define TERM_OUT 5        /* term_qp: Q, q, g, C, cost */
 #ifndef CSQP_WARM_STALL
 #define CSQP_WARM_STALL 6 /* a warm-started QP's stall exit (csqp_qp_settings.stall_iter): then cold */
 #endif
@@ -631,8 +633,8 @@ static double eval_terminal(csqp_sqp *s)
     const csqp_model *m = s->m;
     const int N = m->N, nx = m->nx, ng = m->ng;
     double node_cost;
-    const double *arg[2]; /* term_qp: (x, p) -> Q, q, g, C, cost */
-    double *res[5];
+    const double *arg[TERM_IN];
+    double *res[TERM_OUT];
     arg[0] = s->X + N * nx, arg[1] = s->p + N * m->np;
     res[0] = s->Q + N * nx * nx, res[1] = s->q + N * nx;
     res[2] = s->g + (N - 1) * ng, res[3] = s->C + (N - 1) * ng * nx, res[4] = &node_cost;
