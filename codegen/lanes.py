@@ -137,12 +137,27 @@ def _consumers(function: ca.Function, producer: dict[int, int]) -> list[list[tup
 
 
 def _gates(function: ca.Function, consumers: list[list[tuple[int, int]]]) -> set[int]:
-    """The IF_ELSE_ZERO instructions that guard: output entries if_else(c, e, 0), read by outputs only."""
-    return {
-        k
-        for k in range(function.n_instructions())
-        if _op(function, k) == "IF_ELSE_ZERO" and consumers[k] and all(_op(function, c) == "OUTPUT" for c, _ in consumers[k])
-    }
+    """The IF_ELSE_ZERO instructions worth guarding: if_else(c, e, 0) makes e useless where c
+    fails. Those feeding output entries only (a far pair's Jacobian rows), and those inside the
+    arithmetic whose condition alone would skip at least _MIN_INNER instructions (a far pair's
+    exact row value, replaced by its bound: csqp.ocp.OCP._bounded). The small branches of the
+    closed forms stay unguarded: their lane tests cost more than they skip (measured: +0.7 %
+    instructions per step on the sphere scene's closed loop)."""
+    n = function.n_instructions()
+    every = {k for k in range(n) if _op(function, k) == "IF_ELSE_ZERO" and consumers[k]}
+    outer = {k for k in every if all(_op(function, c) == "OUTPUT" for c, _ in consumers[k])}
+    if every == outer:
+        return every
+    alone: dict[int, int] = {}
+    for need in _needs_under(function, consumers, every):
+        if need is not None and len(need) == 1:
+            (condition,) = need
+            alone[condition] = alone.get(condition, 0) + 1
+    return outer | {k for k in every - outer if alone.get(function.instruction_input(k)[0], 0) >= _MIN_INNER}
+
+
+# a gate inside the arithmetic is kept when its condition alone guards this many instructions
+_MIN_INNER = 400
 
 
 def _has_if_else(function: ca.Function) -> bool:
@@ -157,25 +172,41 @@ def _needs(function: ca.Function) -> Needs | None:
     always can; {c, ...} when it only feeds the value operand of gates IF_ELSE_ZERO(c, .)
     (directly, or through instructions that do), so it is useless unless some c holds. None
     when no instruction is guarded. Needs one work slot per instruction (_unshared_slots)."""
-    n = function.n_instructions()
     consumers = _consumers(function, _producers(function))
-    gates = _gates(function, consumers)
+    needs = _needs_under(function, consumers, _gates(function, consumers))
+    return needs if any(need is not None for need in needs) else None
+
+
+def _needs_under(function: ca.Function, consumers: list[list[tuple[int, int]]], gates: set[int]) -> Needs:
+    """_needs for a given set of gates."""
+    n = function.n_instructions()
+    producer = _producers(function)
     needs: Needs = [None] * n
     for k in reversed(range(n)):
         if _op(function, k) == "OUTPUT":
             continue
         need: set[int] | None = set()
         for consumer, position in consumers[k]:
-            if consumer in gates and position == 1:
+            if consumer in gates and position == 1 and needs[consumer] is None:
                 share: frozenset[int] | None = frozenset([function.instruction_input(consumer)[0]])
-            else:
+            else:  # (a gate's operand is needed only where the gate is: a guarded gate passes its guard on)
                 share = needs[consumer]
             if share is None:
                 need = None
                 break
             need |= share
-        needs[k] = frozenset(need) if need else None
-    return needs if any(need is not None for need in needs) else None
+        needs[k] = _implied_away(function, producer, need) if need else None
+    return needs
+
+
+def _implied_away(function: ca.Function, producer: dict[int, int], need: set[int]) -> frozenset[int]:
+    """need without the conditions AND(c, .) whose c is in it: c already covers them (either holds
+    in a lane only if c does), and dropping them lets an instruction shared by c's block and a
+    block guarded by a condition computed from c's results run before that condition exists."""
+    return frozenset(
+        s for s in need
+        if not (_op(function, producer[s]) == "AND" and any(o in need for o in function.instruction_input(producer[s])))
+    )  # fmt: skip
 
 
 # guarded groups shorter than this are emitted unguarded: the lane test would cost more than it saves
@@ -185,39 +216,34 @@ _MIN_GUARDED = 16
 def _schedule(function: ca.Function, needs: Needs | None) -> list[_Block]:
     """The instructions in an evaluation order where those under the same guard are contiguous.
 
-    First the always-needed instructions that no guarded one feeds (the conditions among them),
-    then the guarded ones grouped by guard (larger guards first: an instruction's guard contains
-    those of the instructions it feeds), then the gates and outputs. Groups shorter than
-    _MIN_GUARDED run unguarded. Falls back to the plain order, unguarded, if that is not a valid
-    evaluation order (it always is when gates are read by outputs only). Only valid without
-    work-slot reuse (live_variables off): instructions move."""
+    The guarded ones are grouped by guard (larger guards first: an instruction's guard contains
+    those of the instructions it feeds); groups shorter than _MIN_GUARDED run unguarded. First
+    tried: the always-needed instructions that no guarded one feeds (the conditions among them),
+    the groups, then the rest (valid whenever the gates feed outputs only). Otherwise, when a
+    condition is computed from guarded values (a far pair's Jacobian guard from its row, whose
+    exact value is itself guarded): each pass emits the always-needed instructions whose
+    operands are ready, then every group whose guard and operands are. Falls back to the plain
+    order, unguarded, when neither is valid. Only valid without work-slot reuse (live_variables
+    off): instructions move."""
     n = function.n_instructions()
     plain = [_Block((), tuple(range(n)))]
     if needs is None:
         return plain
     producer = _producers(function)
-    after_guarded = [False] * n
-    for k in range(n):
-        after_guarded[k] = any(needs[producer[s]] is not None or after_guarded[producer[s]] for s in _operands(function, k))
     guarded = sorted((k for k in range(n) if needs[k] is not None), key=lambda k: (-len(needs[k]), sorted(needs[k]), k))
-    blocks = [_Block((), tuple(k for k in range(n) if needs[k] is None and not after_guarded[k]))]
-    while guarded:
-        guard = needs[guarded[0]]
-        group = [k for k in guarded if needs[k] == guard]
-        guarded = guarded[len(group) :]
-        if len(group) < _MIN_GUARDED:
-            blocks.append(_Block((), tuple(group)))
+    groups: list[tuple[frozenset[int], list[int]]] = []
+    for k in guarded:
+        if groups and groups[-1][0] == needs[k]:
+            groups[-1][1].append(k)
         else:
-            blocks.append(_Block(tuple(sorted(guard)), tuple(group)))
-    blocks.append(_Block((), tuple(k for k in range(n) if needs[k] is None and after_guarded[k])))
-    done: set[int] = set()
-    for block in blocks:
-        if any(producer[c] not in done for c in block.guard):
+            groups.append((needs[k], [k]))
+    small = {k for guard, group in groups if len(group) < _MIN_GUARDED for k in group}
+    groups = [(guard, group) for guard, group in groups if len(group) >= _MIN_GUARDED]
+    blocks = _conditions_first(function, producer, needs, groups, small)
+    if not _valid(function, producer, blocks):
+        blocks = _ready_first(function, producer, needs, groups, small)
+        if blocks is None or not _valid(function, producer, blocks):
             return plain
-        for k in block.instructions:
-            if any(producer[s] not in done for s in _operands(function, k)):
-                return plain
-            done.add(k)
     owner = {function.instruction_output(k)[0]: b for b, block in enumerate(blocks) for k in block.instructions}
     read_elsewhere: dict[int, set[int]] = {}
     for b, block in enumerate(blocks):
@@ -227,6 +253,80 @@ def _schedule(function: ca.Function, needs: Needs | None) -> list[_Block]:
                     read_elsewhere.setdefault(owner[slot], set()).add(slot)
     return [_Block(block.guard, block.instructions, tuple(sorted(read_elsewhere.get(b, ())))) if block.guard else block
             for b, block in enumerate(blocks) if block.instructions]  # fmt: skip
+
+
+_Groups = list[tuple[frozenset[int], list[int]]]
+
+
+def _conditions_first(function: ca.Function, producer: dict[int, int], needs: Needs, groups: _Groups, small: set[int]) -> list[_Block]:
+    """Unguarded instructions that read no guarded value, the groups (small ones unguarded, in
+    their place), the unguarded rest."""
+    n = function.n_instructions()
+    after_guarded = [False] * n
+    for k in range(n):
+        after_guarded[k] = any(needs[producer[s]] is not None or after_guarded[producer[s]] for s in _operands(function, k))
+    blocks = [_Block((), tuple(k for k in range(n) if needs[k] is None and not after_guarded[k]))]
+    by_guard = {guard: group for guard, group in groups}
+    order = sorted({needs[k] for k in range(n) if needs[k] is not None}, key=lambda g: (-len(g), sorted(g)))
+    for guard in order:
+        if guard in by_guard:
+            blocks.append(_Block(tuple(sorted(guard)), tuple(by_guard[guard])))
+        else:
+            blocks.append(_Block((), tuple(k for k in sorted(small) if needs[k] == guard)))
+    blocks.append(_Block((), tuple(k for k in range(n) if needs[k] is None and after_guarded[k])))
+    return blocks
+
+
+def _ready_first(function: ca.Function, producer: dict[int, int], needs: Needs, groups: _Groups, small: set[int]) -> list[_Block] | None:
+    """Passes of: every unguarded instruction whose operands are computed (program order), then
+    for every group whose guard slots are, its instructions whose operands are (a group's next
+    block may wait for a condition computed in its first: nested conditions), those fewer than
+    _MIN_GUARDED unguarded. None when a pass adds nothing."""
+    pending = [k for k in range(function.n_instructions()) if needs[k] is None or k in small]
+    waiting = [(guard, list(group)) for guard, group in groups]
+    done: set[int] = set()
+    blocks: list[_Block] = []
+
+    def take(instructions: list[int]) -> tuple[list[int], list[int]]:
+        ready, rest = [], []
+        for k in instructions:
+            if all(producer[s] in done for s in _operands(function, k)):
+                ready.append(k)
+                done.add(k)
+            else:
+                rest.append(k)
+        return ready, rest
+
+    while pending or waiting:
+        ready, pending = take(pending)
+        if ready:
+            blocks.append(_Block((), tuple(ready)))
+        progress = bool(ready)
+        for i, (guard, group) in enumerate(waiting):
+            if not all(producer[c] in done for c in guard):
+                continue
+            ready, rest = take(group)
+            waiting[i] = (guard, rest)
+            if ready:
+                blocks.append(_Block(tuple(sorted(guard)) if len(ready) >= _MIN_GUARDED else (), tuple(ready)))
+                progress = True
+        waiting = [(guard, group) for guard, group in waiting if group]
+        if not progress:
+            return None
+    return blocks
+
+
+def _valid(function: ca.Function, producer: dict[int, int], blocks: list[_Block]) -> bool:
+    """Whether every guard and operand is computed before it is read."""
+    done: set[int] = set()
+    for block in blocks:
+        if any(producer[c] not in done for c in block.guard):
+            return False
+        for k in block.instructions:
+            if any(producer[s] not in done for s in _operands(function, k)):
+                return False
+            done.add(k)
+    return True
 
 
 def _vector_body(function: ca.Function, needs: Needs | None = None) -> list[str] | None:

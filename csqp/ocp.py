@@ -22,7 +22,8 @@ import casadi as ca
 import numpy as np
 
 from csqp.constraints import CollisionConstraint, ConstraintStack, ParamSlices, SelfClearance, make_constraint
-from csqp.geometry.pairs import POSE_SIZE, Pair, collision_pairs, pair_distance_jacobians_from_pairs, pair_distances_from_pairs
+from csqp.geometry.pairs import (POSE_SIZE, Pair, collision_pairs, has_distance_bound, pair_distance_bounds_from_pairs,
+                                 pair_distance_jacobians_from_pairs, pair_distances_from_pairs)  # fmt: skip
 from csqp.geometry.self_pairs import SelfPair, self_pairs
 from csqp.robot import Robot
 from csqp.scenario import CostTerms, Scenario
@@ -192,6 +193,11 @@ class OCP:
         """(q, p_obstacles) -> (d, dd/dq) in the paper's analytic form; closed-form pairs only."""
         return pair_distance_jacobians_from_pairs(self.symbolic, self.pairs, self.layout.n_obstacles)
 
+    @cached_property
+    def distance_bounds(self) -> ca.Function:
+        """(q, p_obstacles) -> per pair a cheap lower bound of d (`OCP._bounded`)."""
+        return pair_distance_bounds_from_pairs(self.symbolic, self.pairs, self.layout.n_obstacles)
+
     @property
     def coal_pairs(self) -> list[Pair]:
         """The pairs served by coal, in pair order: entry i of a generated solver's coal shape table
@@ -252,26 +258,57 @@ class OCP:
 
     def _distance_expr(self, x, p):
         """The constraint model's rows g (>= 0 wanted) as an expression of the node's symbols."""
-        return self.constraint.value(x, p, self.distance_source)
+        g = self.constraint.value(x, p, self.distance_source)
+        return self._bounded(g, x, p)[0] if self.symbolic_distances else g
 
     def _constraint_rows(self, x, p):
         """(g, dg/dx) of the hard constraints: the analytic Jacobian for closed-form pairs, far
-        pairs' rows zero (`_gated`); CasADi's chain rule through the coal callback otherwise (also
-        n^T (J_wB - J_wA), from coal's witnesses)."""
+        pairs' rows zero (`_gated`) and their values from a bound where it suffices (`_bounded`);
+        CasADi's chain rule through the coal callback otherwise (also n^T (J_wB - J_wA), from
+        coal's witnesses)."""
         if not self.hard:
             return type(x)(0, 1), type(x)(0, self.nx)
         if not self.symbolic_distances:
             g = self._distance_expr(x, p)
             return g, ca.jacobian(g, x)
         g, G = self.constraint.value_and_jacobian(x, p, self.distance_source)
-        return g, self._gated(g, G)
+        g, apart = self._bounded(g, x, p)
+        return g, self._gated(g, G, apart)
+
+    @property
+    def bounded_pairs(self) -> list[int]:
+        """The pairs whose rows take their bound's values while those reach the gate (`_bounded`)."""
+        return [i for i, pair in enumerate(self.pairs) if has_distance_bound(pair)] if self.jacobian_gated else []
+
+    def _bounded(self, g, x, p) -> tuple[object, dict[int, object]]:
+        """(g, {pair: apart}): each `bounded_pairs` pair's rows replaced by the same rows with the
+        bounding sphere's distance (`distance_bounds`) where all of those reach the gate ("apart").
+
+        The bound is at most d, so there the exact rows reach the gate too: the pair is far either
+        way (`_gated`, the runtime's live rows), its rows hold, and the line search, the
+        violation and the QP are those of the exact rows. Only the far pair's row values differ
+        (lower, still >= the gate). What it saves: the generated lanes skip the pair's iterative
+        distance form wherever no node of a batch needs it (codegen.lanes: a gate inside the
+        arithmetic), in the node functions and the line search's alike."""
+        if not self.bounded_pairs:
+            return g, {}
+        g_bound = self.constraint.value(x, p, lambda q, poses, _: (self.distance_bounds(q, poses), None))
+        gate = self.options.jacobian_gate
+        rows = [g[i] for i in range(g.shape[0])]
+        apart = {}
+        for pair in self.bounded_pairs:
+            own = list(range(pair, self.n_obstacle_rows, self.K))  # rows ordered (piece, variant, pair)
+            apart[pair] = ca.mmin(g_bound[own]) >= gate
+            for i in own:
+                rows[i] = ca.if_else(apart[pair], g_bound[i], g[i])
+        return ca.vertcat(*rows), apart
 
     @property
     def jacobian_gated(self) -> bool:
         """Whether the nodes gate far pairs' Jacobian rows (closed-form hard rows only)."""
         return math.isfinite(self.options.jacobian_gate) and self.K > 0 and self.hard and self.symbolic_distances
 
-    def _gated(self, g, G):
+    def _gated(self, g, G, apart: dict[int, object]):
         """G with the rows of every obstacle pair far from the arm set to zero.
 
         A pair is far at a node when all its rows exceed `jacobian_gate`: its linearised rows
@@ -281,7 +318,7 @@ class OCP:
         and at a converged point every row holds. What it saves: the generated lanes skip every
         instruction that only feeds a far pair's Jacobian (codegen.lanes), most of the
         derivatives when many pairs are far (large K); the terminal node alike (a one-lane
-        call of the same kind)."""
+        call of the same kind). `apart`: the pairs `_bounded` found far from their bound."""
         if not self.jacobian_gated:
             return G
         gate = self.options.jacobian_gate
@@ -289,6 +326,8 @@ class OCP:
         for pair in range(self.K):
             own = range(pair, self.n_obstacle_rows, self.K)  # rows ordered (piece, variant, pair)
             near = ca.mmin(g[list(own)]) < gate
+            if pair in apart:  # never near where its bound's rows reach the gate: said so for codegen.lanes
+                near = ca.logic_and(ca.logic_not(apart[pair]), near)
             for i in own:
                 rows[i] = ca.if_else(near, rows[i], 0)
         return ca.vertcat(*rows)

@@ -138,6 +138,11 @@ class Cylinder:
     def coal_entry(self) -> CoalEntry:
         return CoalEntry("CSQP_CYLINDER", (self.radius, self.length, 0.0))
 
+    @property
+    def bounding_radius(self) -> float:
+        """The radius of the smallest sphere about the centre that contains it."""
+        return float(np.hypot(self.radius, 0.5 * self.length))
+
     def outline(self) -> list[np.ndarray]:
         return _tube_outline(self.radius, self.length)
 
@@ -163,6 +168,11 @@ class Box:
 
     def coal_entry(self) -> CoalEntry:
         return CoalEntry("CSQP_BOX", tuple(self.size))
+
+    @property
+    def bounding_radius(self) -> float:
+        """The radius of the smallest sphere about the centre that contains it."""
+        return float(0.5 * np.linalg.norm(self.size))
 
     def outline(self) -> list[np.ndarray]:
         h = 0.5 * np.asarray(self.size, dtype=float)
@@ -191,6 +201,11 @@ class Ellipsoid:
 
     def coal_entry(self) -> CoalEntry:
         return CoalEntry("CSQP_ELLIPSOID", tuple(self.radii))
+
+    @property
+    def bounding_radius(self) -> float:
+        """The radius of the smallest sphere about the centre that contains it."""
+        return float(max(self.radii))
 
     def outline(self) -> list[np.ndarray]:
         return _ellipsoid_outline(self.radii)

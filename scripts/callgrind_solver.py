@@ -1,7 +1,8 @@
 """Repeatable instruction counts of the generated C solver in the bench's closed loop.
 
-`record`: runs one `csqp bench` method's closed loop (static variant by default) and saves every
-C call of the solver (x0, parameters, warm start, max_iter) with the library's path, in an .npz.
+`record`: runs one `csqp bench` method's closed loop (static variant, K = 5 and the bench's scenario
+by default: `record METHOD OUT [VARIANT] [K] [SCENARIO]`) and saves every C call of the solver
+(x0, parameters, warm start, max_iter) with the library's path, in an .npz.
 `replay`: loads only numpy + ctypes, replays the calls in order on a fresh solver; run it under
 `valgrind --tool=callgrind --toggle-collect='*csqp_sqp_solve'` to count the solve's instructions
 (the closed loop's Python and the simulator are outside the count; a replay of a recording made
@@ -26,7 +27,7 @@ import sys
 import numpy as np
 
 
-def record(method_name: str, out: str, variant: str = "static", K: int = 5) -> None:
+def record(method_name: str, out: str, variant: str = "static", K: int | str = 5, scenario_name: str | None = None) -> None:
     from csqp import bench
     from csqp.harness import run_closed_loop
     from csqp.mpc import MpcController
@@ -36,7 +37,8 @@ def record(method_name: str, out: str, variant: str = "static", K: int = 5) -> N
     from csqp.scenario import BENCHMARK_SCENARIO, load
 
     method = bench.METHODS[method_name]
-    scenario = load(BENCHMARK_SCENARIO)
+    scenario = load(scenario_name or BENCHMARK_SCENARIO)
+    K = int(K)
     robot = load_robot(scenario)
     ocp = OCP(scenario, robot, OcpOptions(K=K, safety=method.safety))
     solver = method.make(ocp, scenario, robot, K)

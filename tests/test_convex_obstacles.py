@@ -243,10 +243,51 @@ def test_swept_rows_bound_the_interval_for_every_obstacle_kind(distal):
     assert kinds == {"Box", "Cylinder", "Ellipsoid"}
 
 
+@pytest.mark.parametrize("safety", ["nodes", "swept"])
+def test_far_pairs_take_their_bounding_sphere_rows_and_nothing_else_changes(primitives, safety):
+    """A box / cylinder / ellipsoid pair whose rows from the obstacle's bounding sphere all reach the
+    Jacobian gate takes those rows (lower than the exact ones, still at or above the gate) and a
+    zero Jacobian; every other pair keeps its exact rows and gated Jacobian. So the far set, the
+    violation and the QP are those of the exact rows, at running and terminal nodes and in the
+    line search's rows alike."""
+    from csqp.ocp import OCP, OcpOptions
+
+    robot = load_robot(primitives)
+    ocp = OCP(primitives, robot, OcpOptions(K=3 * len(primitives.robot_capsules), safety=safety))
+    assert ocp.bounded_pairs == list(range(ocp.K))
+    gate = ocp.options.jacobian_gate
+    p = ocp.params("B").vector(ocp.layout)
+    rng = np.random.default_rng(8)
+    seen = {"bound": 0, "far": 0, "near": 0}
+    for q in random_configurations(robot, rng, 12):
+        x = np.concatenate([q, rng.normal(scale=0.5, size=robot.nq)])
+        exact, exact_jacobian = (np.array(v) for v in ocp.constraint.value_and_jacobian(ca.DM(x), ca.DM(p), ocp.distance_source))
+        running = ocp.running_node(x=x, u=np.zeros(ocp.nu), p=p)
+        for node in (running, ocp.terminal_node(x=x, p=p)):
+            g, G = np.array(node["g"]).ravel(), np.array(node["Jg_x"])
+            np.testing.assert_array_equal(g, np.array(ocp.constraint_values(x, p)).ravel())
+            np.testing.assert_array_equal(ocp.far_rows(g[:, None]), ocp.far_rows(exact))
+            for pair in range(ocp.K):
+                rows = np.arange(pair, ocp.n_obstacle_rows, ocp.K)
+                if exact[rows].min() < gate:
+                    seen["near"] += 1
+                    np.testing.assert_array_equal(g[rows], exact[rows].ravel())
+                    np.testing.assert_array_equal(G[rows], exact_jacobian[rows])
+                    continue
+                assert not G[rows].any()
+                if (g[rows] == exact[rows].ravel()).all():
+                    seen["far"] += 1
+                else:
+                    seen["bound"] += 1
+                    assert g[rows].min() >= gate and (g[rows] <= exact[rows].ravel() + 1e-12).all()
+    assert all(seen.values()), seen
+
+
 def test_generated_solver_matches_the_python_reference_with_every_obstacle_kind(distal, build_cache):
     """The iterative forms through the generated C (SIMD lanes, selects, vector sqrt) against the
     CasADi-evaluated Python reference: the same converged open-loop solve with node rows, a pair on
-    the margin; and the swept rows' values in C equal the reference's at the C solver's iterate."""
+    the margin; and the swept rows' values in C equal the reference's at the C solver's iterate
+    (the exact forms' wherever a pair is near)."""
     from csqp.native import native_solver
     from csqp.ocp import OCP, OcpOptions
     from csqp.solver import Status
@@ -269,5 +310,11 @@ def test_generated_solver_matches_the_python_reference_with_every_obstacle_kind(
     solver = native_solver(swept, max_iter=3, cache_dir=build_cache)
     result = solver.solve(x0, swept.params("B"))
     p = swept.params("B").vector(swept.layout)
-    reference = np.concatenate([np.array(_swept_rows(swept)(x, p)[0]).ravel() for x in result.xs[1:]])
-    np.testing.assert_allclose(np.asarray(solver.constraints()).ravel(), reference, rtol=0, atol=1e-9)
+    rows = np.asarray(solver.constraints()).ravel()
+    reference = np.concatenate([np.array(swept.constraint_values(x, p)).ravel() for x in result.xs[1:]])
+    np.testing.assert_allclose(rows, reference, rtol=0, atol=1e-9)
+    # the exact forms wherever a pair is near (far pairs may report their bounding sphere's rows)
+    exact = np.concatenate([np.array(_swept_rows(swept)(x, p)[0]).ravel() for x in result.xs[1:]])
+    near = exact < swept.options.jacobian_gate
+    assert near.any() and (~near).any()
+    np.testing.assert_allclose(rows[near], exact[near], rtol=0, atol=1e-9)

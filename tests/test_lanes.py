@@ -199,6 +199,32 @@ def test_guarded_instructions_run_only_when_a_lane_needs_them(tmp_path):
         _check(function, tmp_path, flags, draw, rtol=1e-15)
 
 
+def _bounded() -> ca.Function:
+    """A row taken from a cheap bound where that reaches the gate, else from a long exact form, and
+    its Jacobian gated on the row: the shape of a far box / cylinder / ellipsoid pair
+    (csqp.ocp.OCP._bounded). The Jacobian's guard is computed from the guarded exact value."""
+    x = ca.SX.sym("x", 3)
+    bound = x[0] - 1.0
+    exact = x[0] + sum(ca.sin(k * x[1]) ** 2 * ca.cos(x[2] / k) ** 2 for k in range(1, 60)) / 100  # >= bound
+    apart = bound >= 0.1
+    row = ca.if_else(apart, bound, exact)
+    near = ca.logic_and(ca.logic_not(apart), row < 0.1)
+    jacobian = ca.if_else(near, ca.jacobian(exact, x), 0)
+    return ca.Function("bounded", [x], [row, jacobian])
+
+
+def test_a_guard_computed_from_guarded_values_still_guards(tmp_path):
+    """The exact form runs only where a lane is not apart, the Jacobian only where one is near, and
+    every value equals the scalar function's: lanes apart, near, far by the exact row, mixed."""
+    function = _bounded()
+    source = lanes_source(function)[1]
+    assert source.count("lane_any(w") >= 2  # the exact form's guard and the Jacobian's
+    cases = iter([1.5, 0.05, 0.9, -2.0, 1.2, 0.0, np.nan, 3.0] * 8)  # apart, near, far by exact, ...
+    rng = np.random.default_rng(4)
+    for flags in WIDTHS:
+        _check(function, tmp_path, flags, lambda: [np.array([next(cases), rng.normal(), rng.normal()])], rtol=1e-15)
+
+
 @pytest.mark.parametrize("flags", list(WIDTHS))
 def test_running_node_function_with_far_pairs_matches_the_scalar_function(tmp_path, flags, scenario, robot):
     """run_qp with swept rows: far pairs' Jacobian rows are guarded (codegen.lanes) and zero."""
@@ -209,6 +235,27 @@ def test_running_node_function_with_far_pairs_matches_the_scalar_function(tmp_pa
     run_qp = node_functions(ocp, "lanes_qp_test")[0]
     assert "lane_any(" in lanes_source(run_qp)[1]
     _check(run_qp, tmp_path, flags, _draw_node_inputs(ocp, scenario, robot, np.random.default_rng(5)), rtol=1e-12)
+
+
+@pytest.mark.parametrize("flags", list(WIDTHS))
+def test_node_functions_with_bounded_pairs_match_the_scalar_function(tmp_path_factory, flags):
+    """run_qp and run_merit with box, cylinder and ellipsoid pairs (swept rows): each pair's exact
+    form is guarded by its bounding sphere's rows (csqp.ocp.OCP._bounded), its Jacobian by its
+    rows, and every value is the scalar function's at joints anywhere in their range."""
+    from codegen.functions import node_functions
+    from csqp.ocp import OCP, OcpOptions
+    from csqp.robot import load_robot
+    from test_convex_obstacles import _obstacle_scenario
+
+    scenario = _obstacle_scenario(tmp_path_factory.mktemp("bounded_scene"), capsules=3)
+    robot = load_robot(scenario)
+    ocp = OCP(scenario, robot, OcpOptions(K=9, safety="swept"))
+    assert ocp.bounded_pairs == list(range(9))
+    run_qp, _, run_merit = node_functions(ocp, "lanes_bounded_test")[:3]
+    assert lanes_source(run_merit)[1].count("lane_any(w") >= 9  # one exact form per pair at least
+    draw = _draw_node_inputs(ocp, scenario, robot, np.random.default_rng(7))
+    for function in (run_qp, run_merit):
+        _check(function, tmp_path_factory.mktemp(function.name()), flags, draw, rtol=1e-12)
 
 
 @pytest.mark.parametrize("flags", list(WIDTHS))

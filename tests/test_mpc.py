@@ -364,16 +364,34 @@ def test_swept_rows_keep_the_true_arm_above_eps_through_a_crossing(scenario, rob
     assert minima["nodes"] < eps - 1e-3 < minima["swept"], minima
 
 
-class _SlowSolver:
-    """A usable plan after a fixed delay; u0 is the call count, so the log shows when each arrives."""
+class _Clock:
+    """csqp.mpc's clock in the latency tests: only the slow solvers move it, so latency mode sees
+    exactly their delays however loaded the machine is (a real sleep of 3.5 ms measured over 10 ms
+    under a CI run beside two fuzzing jobs)."""
 
-    def __init__(self, ocp, seconds: float):
-        self.ocp, self.seconds, self.calls = ocp, seconds, 0
+    def __init__(self):
+        self.now = 0.0
+
+    def perf_counter(self) -> float:
+        return self.now
+
+
+@pytest.fixture
+def clock(monkeypatch) -> _Clock:
+    fake = _Clock()
+    monkeypatch.setattr("csqp.mpc.time", fake)
+    return fake
+
+
+class _SlowSolver:
+    """A usable plan after a fixed delay on `clock`; u0 is the call count, so the log shows when each arrives."""
+
+    def __init__(self, ocp, seconds: float, clock: _Clock | None = None):
+        self.ocp, self.seconds, self.clock, self.calls = ocp, seconds, clock, 0
 
     def solve(self, x0, params, warm_start=None, max_iter=None, time_budget=None):
-        import time
-
-        time.sleep(self.seconds)
+        if self.clock is not None:
+            self.clock.now += self.seconds
         self.calls += 1
         us = np.full((self.ocp.N, self.ocp.nu), float(self.calls))
         return Result(xs=np.tile(x0, (self.ocp.N + 1, 1)), us=us, status=Status.CONVERGED, iterations=1, qp_iterations=1,
@@ -381,8 +399,8 @@ class _SlowSolver:
 
 
 @pytest.mark.parametrize("latency", [False, True])
-def test_latency_mode_applies_each_torque_after_its_solve_time(scenario, robot, ocp_k2, latency):
-    solver = _SlowSolver(ocp_k2, 0.0035)
+def test_latency_mode_applies_each_torque_after_its_solve_time(scenario, robot, ocp_k2, latency, clock):
+    solver = _SlowSolver(ocp_k2, 0.0035, clock)
     controller = MpcController(ocp_k2, solver, max_iter=10)
     controller.plan = solver.solve(np.concatenate([scenario.q0, scenario.v0]), None)  # initial_solve's role
     controller.initial_solve = lambda x, poses: None
@@ -390,9 +408,9 @@ def test_latency_mode_applies_each_torque_after_its_solve_time(scenario, robot, 
     first = log["tau"][:, 0]
     changes = np.flatnonzero(np.diff(first)) + 1  # samples where a new torque took effect
     updates = np.arange(0, 100, 10)
-    if latency:  # >= 3.5 ms of solve: at least 4 samples late, before the next update
-        assert np.all((changes % 10 >= 4) & (changes % 10 <= 9)) and len(changes) >= 8
-        assert np.all(log["latency"] >= 0.004) and int(log["skipped_updates"]) == 0
+    if latency:  # 3.5 ms of solve: 4 samples late, before the next update
+        np.testing.assert_array_equal(changes, updates + 4)
+        assert np.allclose(log["latency"], 0.004) and int(log["skipped_updates"]) == 0
     else:
         assert set(changes) <= set(updates)
         assert np.all(log["latency"] == 0)
@@ -429,13 +447,13 @@ def test_latency_mode_with_feedback_applies_each_gain_with_its_torque(scenario, 
         np.testing.assert_allclose(tau[k], plan.us[0] + gain @ (x - nominal), atol=1e-9)
 
 
-def test_latency_mode_skips_updates_while_a_solve_runs_on(scenario, robot, ocp_k2):
-    solver = _SlowSolver(ocp_k2, 0.015)  # 1.5 periods
+def test_latency_mode_skips_updates_while_a_solve_runs_on(scenario, robot, ocp_k2, clock):
+    solver = _SlowSolver(ocp_k2, 0.015, clock)  # 1.5 periods
     controller = MpcController(ocp_k2, solver, max_iter=10)
     controller.plan = solver.solve(np.concatenate([scenario.q0, scenario.v0]), None)
     controller.initial_solve = lambda x, poses: None
     log = run_closed_loop(scenario, robot, controller, duration=0.1, latency=True)
-    assert int(log["skipped_updates"]) >= 4 and log["t_mpc"].size + int(log["skipped_updates"]) == 10
+    assert int(log["skipped_updates"]) == 5 and log["t_mpc"].size + int(log["skipped_updates"]) == 10
     assert np.all(np.isfinite(log["tau"]))
 
 
@@ -478,20 +496,19 @@ def test_goal_preview_needs_its_own_solver(ocp_k2):
         MpcController(ocp_k2, _SlowSolver(ocp_k2, 0.0), max_iter=1, preview=0.3)
 
 
-def test_latency_mode_counts_the_preview_as_busy_time(scenario, robot):
+def test_latency_mode_counts_the_preview_as_busy_time(scenario, robot, clock):
     """A preview that runs past the next update skips it, as a long solve does (goals switching
     every 0.1 s, a preview taking 1.5 periods)."""
     import dataclasses
 
     fast = dataclasses.replace(scenario, simulation=dataclasses.replace(scenario.simulation, switch_period=0.1))
     ocp = OCP(fast, robot, OcpOptions(K=1))
-    solver, preview = _SlowSolver(ocp, 0.0), _SlowSolver(ocp, 0.015)
+    solver, preview = _SlowSolver(ocp, 0.0), _SlowSolver(ocp, 0.015, clock)
     controller = MpcController(ocp, solver, max_iter=10, preview=0.02, preview_solver=preview)
     controller.plan = solver.solve(np.concatenate([fast.q0, fast.v0]), None)
     controller.initial_solve = lambda x, poses: None
     log = run_closed_loop(fast, robot, controller, duration=0.25, latency=True)
     # previews at 0.08, 0.18 (two periods before each switch) skip the updates at 0.09 and 0.19
-    # (a loaded machine may skip more: wall-clock time is what latency mode measures)
-    assert preview.calls == 2 and int(log["skipped_updates"]) >= 2
+    assert preview.calls == 2 and int(log["skipped_updates"]) == 2
     assert not np.any(np.isclose(log["t_mpc"][:, None], [0.09, 0.19]))
     assert log["t_mpc"].size + int(log["skipped_updates"]) == 25

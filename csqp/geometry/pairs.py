@@ -109,6 +109,30 @@ def pair_distances_from_pairs(symbolic: SymbolicRobot, pairs: list[Pair], n_obst
     return function
 
 
+def has_distance_bound(pair: Pair) -> bool:
+    """Whether the pair's closed form is an iterative one (box, cylinder, ellipsoid obstacle), for
+    which the distance to the obstacle's bounding sphere is a much cheaper lower bound."""
+    from csqp.geometry.convex_obstacles import obstacle_supported
+
+    return pair.backend == "closed_form" and obstacle_supported(pair.shape_b)
+
+
+def pair_distance_bounds_from_pairs(symbolic: SymbolicRobot, pairs: list[Pair], n_obstacles: int, name: str = "pair_distance_bounds") -> ca.Function:
+    """SX Function (q, p) -> per pair a lower bound of d wherever it is positive: the distance to
+    the sphere about the obstacle's centre that contains it (`has_distance_bound` pairs; the
+    distance itself for the others, closed-form pairs only). The obstacle lies inside that
+    sphere, so a capsule apart from the sphere is at least as far from the obstacle."""
+    from csqp.geometry.closed_form import closed_form_distance
+    from csqp.shapes import Sphere
+
+    q, p = ca.SX.sym("q", symbolic.nq), ca.SX.sym("p", POSE_SIZE * n_obstacles)
+    bounds = []
+    for pair in pairs:
+        shape_b = Sphere(pair.shape_b.bounding_radius) if has_distance_bound(pair) else pair.shape_b
+        bounds.append(closed_form_distance(pair.shape_a, *capsule_pose_expr(symbolic, q, pair.capsule), shape_b, *obstacle_pose_expr(p, pair.obstacle)))
+    return ca.Function(name, [q, p], [ca.vertcat(*bounds) if bounds else ca.SX(0, 1)], ["q", "p"], ["d"])
+
+
 def pair_distance_jacobians_from_pairs(
     symbolic: SymbolicRobot, pairs: list[Pair], n_obstacles: int, name: str = "pair_distance_jacobians"
 ) -> ca.Function:
