@@ -156,8 +156,11 @@ PANDA_SPHERE_K5_API int panda_sphere_k5_get_u0(const panda_sphere_k5_solver *sol
 PANDA_SPHERE_K5_API int panda_sphere_k5_get_xs(const panda_sphere_k5_solver *solver, double *xs);
 PANDA_SPHERE_K5_API int panda_sphere_k5_get_us(const panda_sphere_k5_solver *solver, double *us);
 PANDA_SPHERE_K5_API int panda_sphere_k5_get_duals(const panda_sphere_k5_solver *solver, double *duals);
-/* g = d - eps at nodes 1..N of the last solve's final iterate; NaN when the budget ran out
- * before the first step (TIME_BUDGET with 0 iterations: the warm start, not linearised). */
+/* g = d - eps (less the swept rows' tightening) at nodes 1..N of the last solve's final iterate;
+ * NaN when the budget ran out before the first step (TIME_BUDGET with 0 iterations: the warm
+ * start, not linearised). A box / cylinder / ellipsoid pair far from the arm may report the rows
+ * of the obstacle's bounding sphere instead: lower than its own, still at or above the Jacobian
+ * gate. */
 PANDA_SPHERE_K5_API int panda_sphere_k5_get_constraints(const panda_sphere_k5_solver *solver, double *g);
 PANDA_SPHERE_K5_API int panda_sphere_k5_get_status(const panda_sphere_k5_solver *solver);
 /* Local feedback of the last solve: tau = u0 + K (x - x0) to first order, K row-major
