@@ -242,4 +242,5 @@ def test_the_cpp_controller_skeleton_is_race_free_under_thread_sanitizer(built):
          str(built / f"lib{NAME}.a"), "-lm", "-pthread", "-o", str(program)], built)  # fmt: skip
     result = subprocess.run([str(program), "1"], cwd=built, capture_output=True, text=True, timeout=120, check=False)
     assert result.returncode == 0 and "ThreadSanitizer" not in result.stderr, result.stdout + result.stderr[-3000:]
-    assert result.stdout.startswith("ok: 1000 control cycles")
+    # how many cycles fit in the 1 s is the machine's load (995 in a CI run beside two fuzzing jobs)
+    assert re.match(r"ok: [1-9]\d* control cycles", result.stdout), result.stdout
