@@ -258,8 +258,7 @@ class OCP:
 
     def _distance_expr(self, x, p):
         """The constraint model's rows g (>= 0 wanted) as an expression of the node's symbols."""
-        g = self.constraint.value(x, p, self.distance_source)
-        return self._bounded(g, x, p)[0] if self.symbolic_distances else g
+        return self._bounded(self.constraint.value(x, p, self.distance_source), x, p)[0]
 
     def _constraint_rows(self, x, p):
         """(g, dg/dx) of the hard constraints: the analytic Jacobian for closed-form pairs, far
