@@ -75,6 +75,11 @@ class Sphere:
     def coal_entry(self) -> CoalEntry:
         return CoalEntry("CSQP_SPHERE", (self.radius, 0.0, 0.0))
 
+    @property
+    def bounding_radius(self) -> float:
+        """The radius of the smallest sphere about the centre that contains it."""
+        return float(self.radius)
+
     def outline(self) -> list[np.ndarray]:
         """Polylines (n, 3) in the shape's frame that sketch it in a 3-D plot."""
         return _ellipsoid_outline(np.full(3, self.radius))
@@ -105,6 +110,11 @@ class Capsule:
 
     def coal_entry(self) -> CoalEntry:
         return CoalEntry("CSQP_CAPSULE", (self.radius, self.length, 0.0))
+
+    @property
+    def bounding_radius(self) -> float:
+        """The radius of the smallest sphere about the centre that contains it."""
+        return float(self.radius + 0.5 * self.length)
 
     def outline(self) -> list[np.ndarray]:
         return _tube_outline(self.radius, self.length)

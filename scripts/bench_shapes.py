@@ -39,25 +39,19 @@ from csqp.mpc import MpcController  # noqa: E402
 from csqp.ocp import OCP, OcpOptions  # noqa: E402
 from csqp.robot import load_robot  # noqa: E402
 from csqp.scenario import BENCHMARK_SCENARIO, load, resolve  # noqa: E402
+from csqp.shapes import SHAPES, shape_fields  # noqa: E402
 
 
 def enclosing_sphere(obstacle: dict) -> dict:
-    """The smallest sphere about the obstacle's centre that contains it."""
-    kind = obstacle["type"]
-    if kind == "sphere":
+    """The smallest sphere about the obstacle's centre that contains it (`Shape.bounding_radius`)."""
+    kind = SHAPES.get(obstacle["type"])
+    if obstacle["type"] == "sphere":
         return obstacle
-    if kind == "box":
-        radius = 0.5 * math.sqrt(sum(e * e for e in obstacle["size"]))
-    elif kind == "cylinder":
-        radius = math.hypot(obstacle["radius"], 0.5 * obstacle["length"])
-    elif kind == "ellipsoid":
-        radius = max(obstacle["radii"])
-    elif kind == "capsule":
-        radius = obstacle["radius"] + 0.5 * obstacle["length"]
-    else:
-        raise ValueError(f"no enclosing sphere for a {kind}")
+    if not hasattr(kind, "bounding_radius"):
+        raise ValueError(f"no enclosing sphere for a {obstacle['type']}")
+    shape = kind(**{name: (tuple(obstacle[name]) if size == 3 else obstacle[name]) for name, size in shape_fields(kind).items()})
     keep = {k: v for k, v in obstacle.items() if k in ("name", "center", "motion")}
-    return {**keep, "type": "sphere", "radius": radius}
+    return {**keep, "type": "sphere", "radius": shape.bounding_radius}
 
 
 def inscribed(obstacle: dict, kind: str) -> dict:

@@ -528,3 +528,22 @@ def test_c_embedding_calls_write_and_return_what_they_say(library, ocp, x0):
         np.testing.assert_array_equal(u0, us[1])
     finally:
         c["free"](handle)
+
+
+def test_a_far_rows_warm_start_multiplier_does_not_hold_up_convergence(native, reference, ocp, x0):
+    """The KKT test runs over the rows the QP sees: a far row's Jacobian is zeroed, so its
+    multiplier has no stationarity term, and a multiplier left there by a warm start is not the
+    QP's. A converged plan with such a multiplier added (1, against g ~ 1 m) is still converged at
+    its first test, in both solvers; over every row its complementarity would be ~1."""
+    poses = ocp.obstacle_poses_at(0.0)
+    poses[:, :3] += [0.0, 0.0, 1.5]  # every pair far from the arm at every node
+    params = ocp.params("B", obstacle_poses=poses)
+    for solver in (native, reference):
+        converged = solver.solve(x0, params)
+        assert converged.status == Status.CONVERGED
+        assert ocp.far_rows(_rows(ocp, params, converged.xs).T)[: ocp.n_obstacle_rows].all()
+        duals = converged.duals.copy()
+        duals[ocp.N * ocp.nx + 3 * ocp.constraint_values.numel_out(0) + 2] = 1.0  # node 4, pair 2
+        again = solver.solve(x0, params, warm_start=WarmStart(converged.xs, converged.us, duals))
+        assert again.status == Status.CONVERGED and again.iterations == 0
+        assert again.kkt == pytest.approx(converged.kkt, abs=1e-9)

@@ -158,9 +158,12 @@ class SQPSolver:
         return float(np.abs(gaps).sum() + np.abs(negative).sum()), float(max(np.abs(gaps).max(initial=0), -negative.min(initial=0)))
 
     def _kkt(self, q: np.ndarray, A: sp.csc_matrix, y: np.ndarray, gaps: np.ndarray, g: np.ndarray) -> float:
+        """Over the rows the QP sees: a far row's Jacobian is zeroed (no stationarity term) and its
+        multiplier, if any, is a warm start's, not the QP's (as the C runtime's live rows)."""
         n = self.layout.n_primal
         stationarity = np.abs(q[:n] + A[:, :n].T @ y).max()
-        complementarity = np.abs(y[self._collision_rows] * g.T.ravel()).max(initial=0.0)
+        seen = ~self.ocp.far_rows(g).T.ravel()
+        complementarity = np.abs(y[self._collision_rows][seen] * g.T.ravel()[seen]).max(initial=0.0)
         return float(max(stationarity, self._violation(gaps, g)[1], complementarity))
 
     # -- the SQP --------------------------------------------------------------------------------

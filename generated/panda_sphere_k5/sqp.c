@@ -848,7 +848,8 @@ static void sub_live_rows_t(const csqp_sqp *s, int t, const double *C, const dou
     }
 }
 
-/* max(stationarity, violation, complementarity) at the current point with s->duals. */
+/* max(stationarity, violation, complementarity) at the current point with s->duals, over the rows
+ * the QP sees (s->live). */
 static double kkt(csqp_sqp *s, double violation_inf)
 {
     const csqp_model *m = s->m;
@@ -876,19 +877,23 @@ static double kkt(csqp_sqp *s, double violation_inf)
         sub_live_rows_t(s, t, s->C + (t - 1) * ng * nx, lam + (t - 1) * ng, gx);
         worst = fmax(worst, norm_inf(gx, nx));
     }
-    { /* as fmax (a library call) for worst not NaN, in four running maxima (the vector max
-       * instruction's rule, a > b ? a : b): the same value in any order */
+    { /* complementarity over the live rows, as the stationarity above: a far row's multiplier
+       * (one kept from the warm start) is not the QP's, and its row is satisfied with the gate's
+       * margin. As fmax (a library call) for worst not NaN, in four running maxima (the vector
+       * max instruction's rule, a > b ? a : b): the same value in any order. */
+        const int *live = s->live, n = s->n_live;
         double w[4];
         int j;
+        g = s->g;
         for (j = 0; j < 4; ++j)
             w[j] = worst;
-        for (i = 0, g = s->g; i + 4 <= N * ng; i += 4)
+        for (i = 0; i + 4 <= n; i += 4)
             for (j = 0; j < 4; ++j) {
-                const double c = fabs(lam[i + j] * g[i + j]);
+                const double c = fabs(lam[live[i + j]] * g[live[i + j]]);
                 w[j] = c > w[j] ? c : w[j];
             }
-        for (; i < N * ng; ++i) {
-            const double c = fabs(lam[i] * g[i]);
+        for (; i < n; ++i) {
+            const double c = fabs(lam[live[i]] * g[live[i]]);
             w[0] = c > w[0] ? c : w[0];
         }
         for (j = 1; j < 4; ++j)
