@@ -11,6 +11,7 @@ fit is deterministic), because a mesh takes about a second.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -106,8 +107,21 @@ def _cache_dir() -> Path:
     return Path(os.environ.get("CSQP_CACHE_DIR", Path.home() / ".cache" / "csqp")) / "capsule_fits"
 
 
+_FITS_BY_POINTS: dict[str, FittedCapsule] = {}  # this process's fits, keyed by the raw points
+
+
 def cached_fit(points: np.ndarray) -> FittedCapsule:
-    """fit_capsule(points), read from / written to the on-disk cache keyed by the hull's bytes."""
+    """fit_capsule(points), read from / written to the on-disk cache keyed by the hull's bytes;
+    within a process by the points' own bytes, which skips the hull (~15 ms a link) when the same
+    robot is loaded again (campaigns, every scenario of one robot)."""
+    points_key = hashlib.sha256(np.ascontiguousarray(points, dtype=float).tobytes()).hexdigest()
+    if points_key not in _FITS_BY_POINTS:
+        _FITS_BY_POINTS[points_key] = _disk_cached_fit(points)
+    fit = _FITS_BY_POINTS[points_key]
+    return dataclasses.replace(fit, center=fit.center.copy(), axis=fit.axis.copy())  # the cache's own stay untouched
+
+
+def _disk_cached_fit(points: np.ndarray) -> FittedCapsule:
     vertices, _ = hull_points(points)
     key = hashlib.sha256(np.ascontiguousarray(np.round(vertices, 12)).tobytes() + f"v{FIT_VERSION}".encode()).hexdigest()[:32]
     path = _cache_dir() / f"{key}.json"

@@ -142,6 +142,22 @@ def test_fit_recovers_a_sampled_capsule_and_is_deterministic():
     assert again.radius == fit.radius and np.array_equal(again.center, fit.center)
 
 
+def test_cached_fits_equal_a_fresh_fit_and_are_the_callers_own(tmp_path, monkeypatch):
+    """The in-process and on-disk caches give fit_capsule's answer on the hull; a caller that edits
+    its fit leaves the next caller's intact."""
+    from csqp.robot_capsules import cached_fit
+
+    monkeypatch.setenv("CSQP_CACHE_DIR", str(tmp_path))
+    points = np.random.default_rng(3).normal(size=(300, 3)) * [0.05, 0.05, 0.2]
+    fresh = fit_capsule(points)
+    first = cached_fit(points)
+    first.center[:] = np.nan
+    second = cached_fit(points)
+    assert second.radius == pytest.approx(fresh.radius, abs=1e-12) and second.length == pytest.approx(fresh.length, abs=1e-12)
+    np.testing.assert_allclose(second.center, fresh.center, atol=1e-12)
+    assert list(tmp_path.rglob("*.json"))  # written through to the disk cache
+
+
 def test_primitives_convert_directly_and_polygons_contain_them():
     import coal
 

@@ -9,7 +9,6 @@ passes, since its fields (frames, capsules, limits) are only checked against the
 
 from __future__ import annotations
 
-import copy
 import json
 import math
 import os
@@ -23,7 +22,7 @@ from hypothesis import strategies as st
 from csqp.robot import load_robot
 from csqp.scenario import ScenarioError, load, resolve
 
-BASES = {name: json.loads(resolve(name).read_text()) for name in ("panda_sphere", "colmpc_scene2")}
+BASE_TEXTS = {name: resolve(name).read_text() for name in ("panda_sphere", "colmpc_scene2")}
 
 NASTY_NUMBERS = st.sampled_from([0, -0.0, -1, 1e300, -1e300, 5e-324, math.nan, math.inf, -math.inf, 2**63, True, 0.5])
 JSON_VALUES = st.recursive(
@@ -31,32 +30,39 @@ JSON_VALUES = st.recursive(
     lambda children: st.lists(children, max_size=5) | st.dictionaries(st.text(max_size=6), children, max_size=3),
     max_leaves=8,
 )
-REPLACEMENTS = JSON_VALUES | st.just([0.0] * 10_000) | st.just([]) | st.just({}) | st.just("Ωmega ☃ \u0000 name")
+# a fresh object per draw (st.just would hand out one shared object, which a mutation then edits)
+REPLACEMENTS = JSON_VALUES | st.builds(lambda: [0.0] * 10_000) | st.builds(list) | st.builds(dict) | st.just("Ωmega ☃ \u0000 name")
 
 
-def _paths(node, prefix=()):
-    """Every (path, value) in a JSON tree, containers included."""
-    yield prefix, node
-    if isinstance(node, dict):
-        for key, value in node.items():
-            yield from _paths(value, (*prefix, key))
-    elif isinstance(node, list) and len(node) <= 50:  # not into the huge arrays a mutation put in
-        for index, value in enumerate(node):
-            yield from _paths(value, (*prefix, index))
+def _paths(root) -> list[tuple]:
+    """The path of every node below the root of a JSON tree, containers included (iterative: a
+    recursive generator pays the tree's depth at every node)."""
+    paths, stack = [], [((), root)]
+    while stack:
+        prefix, node = stack.pop()
+        if prefix:
+            paths.append(prefix)
+        if isinstance(node, dict):
+            stack.extend(((*prefix, key), value) for key, value in node.items())
+        elif isinstance(node, list) and len(node) <= 50:  # not into the huge arrays a mutation put in
+            stack.extend(((*prefix, index), value) for index, value in enumerate(node))
+    return paths
+
+
+BASE_PATHS = {name: _paths(json.loads(text)) for name, text in BASE_TEXTS.items()}
 
 
 @st.composite
 def mutated_scenarios(draw):
-    base = draw(st.sampled_from(sorted(BASES)))
-    data = copy.deepcopy(BASES[base])
-    for _ in range(draw(st.integers(1, 3))):
-        paths = [p for p, _ in _paths(data) if p]
-        path = draw(st.sampled_from(paths))
+    base = draw(st.sampled_from(sorted(BASE_TEXTS)))
+    data = json.loads(BASE_TEXTS[base])  # a fresh copy, fast
+    for mutation in range(draw(st.integers(1, 3))):
+        path = draw(st.sampled_from(BASE_PATHS[base] if mutation == 0 else _paths(data)))
         parent = data
         for key in path[:-1]:
             parent = parent[key]
         action = draw(st.sampled_from(["replace", "delete", "add"]))
-        value = copy.deepcopy(draw(REPLACEMENTS))  # st.just hands out one shared object
+        value = draw(REPLACEMENTS)
         if action == "replace":
             parent[path[-1]] = value
         elif action == "delete":
@@ -68,19 +74,24 @@ def mutated_scenarios(draw):
     return data
 
 
+# one file for all examples, in memory where the machine has it (a disk's open + write is ~100x dearer
+# than the loader itself); removed at exit
+_SHM = Path("/dev/shm")
+_DIRECTORY = tempfile.TemporaryDirectory(prefix="csqp-loader-fuzz-", dir=_SHM if _SHM.is_dir() and os.access(_SHM, os.W_OK) else None)
+
+
 def _load(data) -> None:
-    with tempfile.TemporaryDirectory() as directory:
-        path = Path(directory) / "mutant.json"
-        path.write_text(json.dumps(data, allow_nan=True))
-        try:
-            scenario = load(path)
-            load_robot(scenario)
-        except ScenarioError as error:
-            assert "field '" in str(error), str(error)
+    path = Path(_DIRECTORY.name) / "mutant.json"
+    path.write_text(json.dumps(data, allow_nan=True))
+    try:
+        scenario = load(path)
+        load_robot(scenario)
+    except ScenarioError as error:
+        assert "field '" in str(error), str(error)
 
 
-# CI: 1000 fixed examples; a longer, random search: CSQP_FUZZ_EXAMPLES=20000 CSQP_FUZZ_RANDOM=1
-@settings(max_examples=int(os.environ.get("CSQP_FUZZ_EXAMPLES", "1000")), deadline=None,
+# CI: 10,000 fixed examples (about 40 s); a longer, random search: CSQP_FUZZ_EXAMPLES=100000 CSQP_FUZZ_RANDOM=1
+@settings(max_examples=int(os.environ.get("CSQP_FUZZ_EXAMPLES", "10000")), deadline=None,
           suppress_health_check=[HealthCheck.too_slow], derandomize="CSQP_FUZZ_RANDOM" not in os.environ)  # fmt: skip
 @given(mutated_scenarios())
 def test_mutated_scenarios_raise_only_scenario_errors(data):
