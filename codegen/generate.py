@@ -234,7 +234,7 @@ def generate_ocp(ocp: OCP, out_dir: Path | str, name: str, progress: Progress | 
     out.mkdir(parents=True, exist_ok=True)
 
     functions = node_functions(ocp, name)
-    # function -> one_lane: the running nodes in lane batches, the terminal node in one lane (for its gated blocks)
+    # function -> one_lane: the running nodes in lane batches, the terminal node in one lane (selects, not libm)
     lane_forms = {f"{name}_run_qp": False, f"{name}_run_merit": False, f"{name}_term_qp": True}
     batched = [function for function in functions if function.name() in lane_forms]
     files: list[str] = []

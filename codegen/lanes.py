@@ -383,8 +383,8 @@ def _lane_macros(n_in: int, n_out: int) -> str:
 
 def lanes_source(function: ca.Function, one_lane: bool = False) -> tuple[str, str]:
     """(header, source) of `<fn>_lanes` and `<fn>_lanes_width` for a generated function `<fn>`.
-    one_lane: one node per call on every machine (the terminal node: its guarded blocks, not the
-    vector width, are what it is for)."""
+    one_lane: one node per call on every machine (the terminal node: the lanes' selects and
+    vector square roots instead of libm calls, not the vector width, are what it is for)."""
     return _lanes_source(function, _vector_body(*_unshared_slots(function)), one_lane)
 
 

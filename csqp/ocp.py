@@ -260,17 +260,22 @@ class OCP:
         """The constraint model's rows g (>= 0 wanted) as an expression of the node's symbols."""
         return self._bounded(self.constraint.value(x, p, self.distance_source), x, p)[0]
 
-    def _constraint_rows(self, x, p):
-        """(g, dg/dx) of the hard constraints: the analytic Jacobian for closed-form pairs, far
-        pairs' rows zero (`_gated`) and their values from a bound where it suffices (`_bounded`);
-        CasADi's chain rule through the coal callback otherwise (also n^T (J_wB - J_wA), from
-        coal's witnesses)."""
+    def _constraint_rows(self, x, p, gated: bool):
+        """(g, dg/dx) of the hard constraints: the analytic Jacobian for closed-form pairs (gated:
+        far pairs' rows zero, `_gated`, and their values from a bound where it suffices,
+        `_bounded`); CasADi's chain rule through the coal callback otherwise (also n^T (J_wB -
+        J_wA), from coal's witnesses). The terminal node is not gated: its rows, linearised for
+        every pair, are what bounds a QP step when every pair is far at every running node (a goal
+        switch with the obstacles out of the way); gated there too, such a step went through the
+        obstacles and into the arm itself (campaign scene_0057, 2026-12-25)."""
         if not self.hard:
             return type(x)(0, 1), type(x)(0, self.nx)
         if not self.symbolic_distances:
             g = self._distance_expr(x, p)
             return g, ca.jacobian(g, x)
         g, G = self.constraint.value_and_jacobian(x, p, self.distance_source)
+        if not gated:
+            return g, G
         g, apart = self._bounded(g, x, p)
         return g, self._gated(g, G, apart)
 
@@ -316,8 +321,8 @@ class OCP:
         linearisation see them), so a step that brings it within the gate linearises it again,
         and at a converged point every row holds. What it saves: the generated lanes skip every
         instruction that only feeds a far pair's Jacobian (codegen.lanes), most of the
-        derivatives when many pairs are far (large K); the terminal node alike (a one-lane
-        call of the same kind). `apart`: the pairs `_bounded` found far from their bound."""
+        derivatives when many pairs are far (large K); running nodes only (`_constraint_rows`).
+        `apart`: the pairs `_bounded` found far from their bound."""
         if not self.jacobian_gated:
             return G
         gate = self.options.jacobian_gate
@@ -333,15 +338,16 @@ class OCP:
 
     def far_rows(self, g: np.ndarray) -> np.ndarray:
         """Which rows the QP linearised at g does not see: (ng, N) booleans, g's layout (column
-        t - 1 is node t), True for each row of a pair `_gated` zeroed (every row at or above the
-        gate; NaN counts as near, as in the C runtime's live-row test)."""
+        t - 1 is node t), True for each row of a pair `_gated` zeroed at a running node (every row
+        at or above the gate; NaN counts as near, as in the C runtime's live-row test); the
+        terminal node's are all seen."""
         far = np.zeros(g.shape, dtype=bool)
         if not self.jacobian_gated:
             return far
-        rows = g[: self.n_obstacle_rows]
-        by_pair = rows.reshape(-1, self.K, rows.shape[1])  # rows ordered (piece, variant, pair)
-        far_pairs = (by_pair >= self.options.jacobian_gate).all(axis=0)  # (K, N)
-        far[: self.n_obstacle_rows] = np.tile(far_pairs, (by_pair.shape[0], 1))
+        running = g[: self.n_obstacle_rows, : self.N - 1]
+        by_pair = running.reshape(-1, self.K, running.shape[1])  # rows ordered (piece, variant, pair)
+        far_pairs = (by_pair >= self.options.jacobian_gate).all(axis=0)  # (K, N - 1)
+        far[: self.n_obstacle_rows, : self.N - 1] = np.tile(far_pairs, (by_pair.shape[0], 1))
         return far
 
     @cached_property
@@ -371,7 +377,7 @@ class OCP:
             penalty = self._penalty_residual(x, p, self.dt)
             residual, Jr_x = ca.vertcat(residual, penalty), ca.vertcat(Jr_x, ca.jacobian(penalty, x))
             Jr_u = ca.vertcat(Jr_u, type(x)(penalty.shape[0], self.nu))
-        g, Jg_x = self._constraint_rows(x, p)
+        g, Jg_x = self._constraint_rows(x, p, gated=True)
         return ca.Function(
             "running_node",
             [x, u, p],
@@ -388,7 +394,7 @@ class OCP:
         if not self.hard:
             penalty = self._penalty_residual(x, p, 1.0)
             residual, Jr_x = ca.vertcat(residual, penalty), ca.vertcat(Jr_x, ca.jacobian(penalty, x))
-        g, Jg_x = self._constraint_rows(x, p)
+        g, Jg_x = self._constraint_rows(x, p, gated=False)
         return ca.Function("terminal_node", [x, p], [residual, Jr_x, g, Jg_x], ["x", "p"], ["r", "Jr_x", "g", "Jg_x"])
 
     @cached_property

@@ -248,8 +248,8 @@ def test_far_pairs_take_their_bounding_sphere_rows_and_nothing_else_changes(prim
     """A box / cylinder / ellipsoid pair whose rows from the obstacle's bounding sphere all reach the
     Jacobian gate takes those rows (lower than the exact ones, still at or above the gate) and a
     zero Jacobian; every other pair keeps its exact rows and gated Jacobian. So the far set, the
-    violation and the QP are those of the exact rows, at running and terminal nodes and in the
-    line search's rows alike."""
+    violation and the QP are those of the exact rows, at running nodes and in the line search's
+    rows alike; the terminal node linearises every pair exactly."""
     from csqp.ocp import OCP, OcpOptions
 
     robot = load_robot(primitives)
@@ -262,24 +262,27 @@ def test_far_pairs_take_their_bounding_sphere_rows_and_nothing_else_changes(prim
     for q in random_configurations(robot, rng, 12):
         x = np.concatenate([q, rng.normal(scale=0.5, size=robot.nq)])
         exact, exact_jacobian = (np.array(v) for v in ocp.constraint.value_and_jacobian(ca.DM(x), ca.DM(p), ocp.distance_source))
-        running = ocp.running_node(x=x, u=np.zeros(ocp.nu), p=p)
-        for node in (running, ocp.terminal_node(x=x, p=p)):
-            g, G = np.array(node["g"]).ravel(), np.array(node["Jg_x"])
-            np.testing.assert_array_equal(g, np.array(ocp.constraint_values(x, p)).ravel())
-            np.testing.assert_array_equal(ocp.far_rows(g[:, None]), ocp.far_rows(exact))
-            for pair in range(ocp.K):
-                rows = np.arange(pair, ocp.n_obstacle_rows, ocp.K)
-                if exact[rows].min() < gate:
-                    seen["near"] += 1
-                    np.testing.assert_array_equal(g[rows], exact[rows].ravel())
-                    np.testing.assert_array_equal(G[rows], exact_jacobian[rows])
-                    continue
-                assert not G[rows].any()
-                if (g[rows] == exact[rows].ravel()).all():
-                    seen["far"] += 1
-                else:
-                    seen["bound"] += 1
-                    assert g[rows].min() >= gate and (g[rows] <= exact[rows].ravel() + 1e-12).all()
+        terminal = ocp.terminal_node(x=x, p=p)  # every pair linearised, exactly
+        np.testing.assert_array_equal(np.array(terminal["g"]), exact)
+        np.testing.assert_array_equal(np.array(terminal["Jg_x"]), exact_jacobian)
+        node = ocp.running_node(x=x, u=np.zeros(ocp.nu), p=p)
+        g, G = np.array(node["g"]).ravel(), np.array(node["Jg_x"])
+        np.testing.assert_array_equal(g, np.array(ocp.constraint_values(x, p)).ravel())
+        every_node = (1, ocp.N)
+        np.testing.assert_array_equal(ocp.far_rows(np.tile(g[:, None], every_node)), ocp.far_rows(np.tile(exact, every_node)))
+        for pair in range(ocp.K):
+            rows = np.arange(pair, ocp.n_obstacle_rows, ocp.K)
+            if exact[rows].min() < gate:
+                seen["near"] += 1
+                np.testing.assert_array_equal(g[rows], exact[rows].ravel())
+                np.testing.assert_array_equal(G[rows], exact_jacobian[rows])
+                continue
+            assert not G[rows].any()
+            if (g[rows] == exact[rows].ravel()).all():
+                seen["far"] += 1
+            else:
+                seen["bound"] += 1
+                assert g[rows].min() >= gate and (g[rows] <= exact[rows].ravel() + 1e-12).all()
     assert all(seen.values()), seen
 
 

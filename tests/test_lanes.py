@@ -259,14 +259,14 @@ def test_node_functions_with_bounded_pairs_match_the_scalar_function(tmp_path_fa
 
 
 @pytest.mark.parametrize("flags", list(WIDTHS))
-def test_terminal_node_function_with_far_pairs_matches_the_scalar_function(tmp_path, flags, scenario, robot):
-    """term_qp with swept rows in one lane (the generated terminal node): far pairs' Jacobian rows
-    guarded and zero, every value the scalar function's, at random joint positions."""
+def test_terminal_node_function_matches_the_scalar_function(tmp_path, flags, scenario, robot):
+    """term_qp with swept rows in one lane (the generated terminal node): not gated (no guarded
+    blocks), every value the scalar function's, at random joint positions."""
     from codegen.functions import node_functions
     from csqp.ocp import OCP, OcpOptions
 
     ocp = OCP(scenario, robot, OcpOptions(K=5, safety="swept"))
     term_qp = node_functions(ocp, "lanes_term_test")[1]
-    assert "lane_any(" in lanes_source(term_qp, one_lane=True)[1]
+    assert "lane_any(" not in lanes_source(term_qp, one_lane=True)[1]
     draw_node = _draw_node_inputs(ocp, scenario, robot, np.random.default_rng(6))
     _check(term_qp, tmp_path, flags, lambda: [draw_node()[i] for i in (0, 2)], rtol=1e-12, one_lane=True)

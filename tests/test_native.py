@@ -88,7 +88,7 @@ def test_open_loop_parity(native, reference, ocp, x0):
 def test_far_and_near_pairs_parity(native, reference, ocp, x0):
     """The Jacobian gate (far pairs' zero Jacobian rows: guarded blocks in C's lanes, if_else in the
     reference's CasADi) gives the same solutions: with the obstacle far from the arm every pair is
-    gated at every node, and with it on the path the pairs switch between the two."""
+    gated at every running node, and with it on the path the pairs switch between the two."""
     assert ocp.jacobian_gated
     poses = ocp.obstacle_poses_at(0.0)
     for offset, expect_near in ((np.array([0.0, 0.0, 1.5]), False), (np.zeros(3), True)):
@@ -97,7 +97,7 @@ def test_far_and_near_pairs_parity(native, reference, ocp, x0):
         params = ocp.params("B", obstacle_poses=moved)
         ours, theirs = native.solve(x0, params), reference.solve(x0, params)
         _assert_same(ocp, params, ours, theirs, same_iterations=False)
-        g = _rows(ocp, params, ours.xs)
+        g = _rows(ocp, params, ours.xs)[:-1]  # the running nodes
         nearest = g[:, : ocp.n_obstacle_rows].reshape(len(g), -1, ocp.K).min(axis=1)
         assert (nearest < ocp.options.jacobian_gate).any() == expect_near
 
@@ -121,15 +121,15 @@ def test_steps_never_enter_a_pair_the_qp_did_not_see(native, reference, ocp, rob
     pin.framesForwardKinematics(model, data, full_step[7, : ocp.nq])
     poses[0, :3] = data.oMf[robot.ee_frame_id].translation
     params = replace(away, obstacle_poses=poses)
-    assert ocp.far_rows(_rows(ocp, params, reference.initial_guess(x0).xs).T)[: ocp.n_obstacle_rows].all()
-    assert _rows(ocp, params, full_step)[:, : ocp.n_obstacle_rows].min() < -0.05  # the blind step: inside
+    assert ocp.far_rows(_rows(ocp, params, reference.initial_guess(x0).xs).T)[: ocp.n_obstacle_rows, : ocp.N - 1].all()
+    assert _rows(ocp, params, full_step)[: ocp.N - 1, : ocp.n_obstacle_rows].min() < -0.05  # the blind step: inside
     # the same first iterate, outside the pair (later ones differ by the QPs' accuracy, 1e-4 - 1e-3);
     # a fresh reference: OSQP warm-starts from its last QP, which other tests' solves leave behind
     fresh = SQPSolver(ocp, SqpOptions(max_iter=200))
     ours, theirs = native.solve(x0, params, max_iter=1), fresh.solve(x0, params, max_iter=1)
     assert np.abs(ours.xs - theirs.xs).max() < 1e-6
     for result in (ours, theirs):
-        assert _rows(ocp, params, result.xs)[:, : ocp.n_obstacle_rows].min() > 0
+        assert _rows(ocp, params, result.xs)[: ocp.N - 1, : ocp.n_obstacle_rows].min() > 0
     ours, theirs = native.solve(x0, params), reference.solve(x0, params)
     _assert_same(ocp, params, ours, theirs, same_iterations=False)
 
@@ -536,12 +536,12 @@ def test_a_far_rows_warm_start_multiplier_does_not_hold_up_convergence(native, r
     QP's. A converged plan with such a multiplier added (1, against g ~ 1 m) is still converged at
     its first test, in both solvers; over every row its complementarity would be ~1."""
     poses = ocp.obstacle_poses_at(0.0)
-    poses[:, :3] += [0.0, 0.0, 1.5]  # every pair far from the arm at every node
+    poses[:, :3] += [0.0, 0.0, 1.5]  # every pair far from the arm at every running node
     params = ocp.params("B", obstacle_poses=poses)
     for solver in (native, reference):
         converged = solver.solve(x0, params)
         assert converged.status == Status.CONVERGED
-        assert ocp.far_rows(_rows(ocp, params, converged.xs).T)[: ocp.n_obstacle_rows].all()
+        assert ocp.far_rows(_rows(ocp, params, converged.xs).T)[: ocp.n_obstacle_rows, : ocp.N - 1].all()
         duals = converged.duals.copy()
         duals[ocp.N * ocp.nx + 3 * ocp.constraint_values.numel_out(0) + 2] = 1.0  # node 4, pair 2
         again = solver.solve(x0, params, warm_start=WarmStart(converged.xs, converged.us, duals))

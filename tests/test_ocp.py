@@ -78,31 +78,33 @@ def test_node_derivatives_match_central_differences(scenario, robot, ocp, penalt
 
 @pytest.mark.parametrize("safety", ["nodes", "swept"])
 def test_far_pairs_enter_the_qp_with_zero_jacobian_rows(scenario, robot, safety):
-    """The Jacobian gate at running and terminal nodes: a pair whose rows all exceed jacobian_gate
-    gets zero rows, every other row equals the ungated Jacobian, and the values are the same
-    either way."""
+    """The Jacobian gate at running nodes: a pair whose rows all exceed jacobian_gate gets zero
+    rows, every other row equals the ungated Jacobian, and the values are the same either way.
+    The terminal node keeps every row (they bound a step when every running node's pairs are far)."""
     gate = 0.1
     gated, full = (OCP(scenario, robot, OcpOptions(K=5, safety=safety, jacobian_gate=g)) for g in (gate, math.inf))
     rng = np.random.default_rng(12)
     far_seen = near_seen = 0
     for _ in range(20):
         x, u, p = _random_point(gated, rng)
-        for node, ungated in ((gated.running_node(x=x, u=u, p=p), full.running_node(x=x, u=u, p=p)),
-                              (gated.terminal_node(x=x, p=p), full.terminal_node(x=x, p=p))):  # fmt: skip
-            g, G, G_full = np.array(node["g"]).ravel(), np.array(node["Jg_x"]), np.array(ungated["Jg_x"])
-            np.testing.assert_array_equal(g, np.array(ungated["g"]).ravel())
-            # the line search's record of what the QP did not see (OCP.far_rows), g at every node
-            unseen = gated.far_rows(np.tile(g[:, None], (1, gated.N)))
-            assert not unseen[gated.n_obstacle_rows :].any()
-            for pair in range(gated.K):
-                rows = np.arange(pair, gated.n_obstacle_rows, gated.K)
-                if g[rows].min() >= gate:
-                    far_seen += 1
-                    assert not G[rows].any() and unseen[rows].all()
-                else:
-                    near_seen += 1
-                    np.testing.assert_array_equal(G[rows], G_full[rows])
-                    assert not unseen[rows].any()
+        out, reference = gated.running_node(x=x, u=u, p=p), full.running_node(x=x, u=u, p=p)
+        g, G, G_full = np.array(out["g"]).ravel(), np.array(out["Jg_x"]), np.array(reference["Jg_x"])
+        np.testing.assert_array_equal(g, np.array(reference["g"]).ravel())
+        # the line search's record of what the QP did not see (OCP.far_rows), g at every node
+        unseen = gated.far_rows(np.tile(g[:, None], (1, gated.N)))
+        assert not unseen[:, -1].any() and not unseen[gated.n_obstacle_rows :].any()
+        for pair in range(gated.K):
+            rows = np.arange(pair, gated.n_obstacle_rows, gated.K)
+            if g[rows].min() >= gate:
+                far_seen += 1
+                assert not G[rows].any() and unseen[rows, :-1].all()
+            else:
+                near_seen += 1
+                np.testing.assert_array_equal(G[rows], G_full[rows])
+                assert not unseen[rows].any()
+        terminal, terminal_full = gated.terminal_node(x=x, p=p), full.terminal_node(x=x, p=p)
+        np.testing.assert_array_equal(np.array(terminal["Jg_x"]), np.array(terminal_full["Jg_x"]))
+        np.testing.assert_array_equal(np.array(terminal["g"]), np.array(terminal_full["g"]))
     assert far_seen and near_seen
 
 

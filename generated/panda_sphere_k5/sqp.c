@@ -645,9 +645,10 @@ static double eval_terminal(csqp_sqp *s)
     return node_cost;
 }
 
-/* The rows that can bind (s->live): at nodes 1..N, the rows of the pairs the Jacobian gate keeps,
- * i.e. with a row below the gate (or NaN, which the QP then rejects: a row is only left out when
- * the generated gate has zeroed it for sure). */
+/* The rows that can bind (s->live): at the running nodes, the rows of the pairs the Jacobian gate
+ * keeps, i.e. with a row below the gate (or NaN, which the QP then rejects: a row is only left out
+ * when the generated gate has zeroed it for sure); every row of the terminal node, which is not
+ * gated (its rows bound the step when every pair is far at every running node). */
 static void select_live_rows(csqp_sqp *s)
 {
     const csqp_model *m = s->m;
@@ -659,7 +660,7 @@ static void select_live_rows(csqp_sqp *s)
         const double *g = s->g + (t - 1) * ng;
         const int base = (t - 1) * ng;
         s->live_off[t] = n;
-        if (!K) {
+        if (!K || t == N) {
             for (i = 0; i < ng; ++i)
                 live[n++] = base + i;
             continue;
@@ -1146,9 +1147,9 @@ static int qp_solve(csqp_sqp *s, int elastic, double deadline, int *iterations)
 
 /* ------------------------------------------------------------------ line search */
 
-/* Whether the trial (s->gt) leaves below zero a row the QP did not see: one of a far pair's,
- * whose Jacobian the generated gate zeroed at this linearisation (not in s->live; NaN rows are
- * live). Such a step was taken blind to that pair: the line search shortens it, so
+/* Whether the trial (s->gt) leaves below zero a row the QP did not see: one of a far pair's at a
+ * running node, whose Jacobian the generated gate zeroed at this linearisation (not in s->live;
+ * NaN rows are live). Such a step was taken blind to that pair: the line search shortens it, so
  * that the next linearisation sees the pair instead of an iterate inside it. */
 static int unseen_row_violated(const csqp_sqp *s)
 {
@@ -1157,7 +1158,7 @@ static int unseen_row_violated(const csqp_sqp *s)
     int t, i, j;
     if (!m->gate_pairs)
         return 0;
-    for (t = 1; t <= m->N; ++t) {
+    for (t = 1; t < m->N; ++t) { /* the terminal node's rows are all live */
         const double *gt = s->gt + (t - 1) * ng;
         const int base = (t - 1) * ng, end = s->live_off[t + 1];
         for (i = 0, j = s->live_off[t]; i < m->gate_rows; ++i) {

@@ -46,7 +46,7 @@ typedef struct {
     double jacobian_gate;
     int gate_pairs, gate_rows;
     csqp_fn term_merit, gravity;
-    csqp_lanes_fn term_qp; /* one node per call (width 1): the lane form, for its gated blocks */
+    csqp_lanes_fn term_qp; /* one node per call (width 1): the lane form (selects, not libm) */
     csqp_lanes_fn run_qp_lanes, run_merit_lanes; /* the running nodes, in lane batches */
     /* the coal external's per-thread counts (csqp_coal_counters); NULL without coal pairs */
     void (*distance_counters)(int *retries, int *failures, int *last_failed_pair);
