@@ -44,9 +44,9 @@ from csqp.shapes import SHAPES, shape_fields  # noqa: E402
 
 def enclosing_sphere(obstacle: dict) -> dict:
     """The smallest sphere about the obstacle's centre that contains it (`Shape.bounding_radius`)."""
-    kind = SHAPES.get(obstacle["type"])
     if obstacle["type"] == "sphere":
         return obstacle
+    kind = SHAPES.get(obstacle["type"])
     if not hasattr(kind, "bounding_radius"):
         raise ValueError(f"no enclosing sphere for a {obstacle['type']}")
     shape = kind(**{name: (tuple(obstacle[name]) if size == 3 else obstacle[name]) for name, size in shape_fields(kind).items()})

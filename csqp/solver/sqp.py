@@ -157,12 +157,13 @@ class SQPSolver:
         negative = np.minimum(g, 0.0)
         return float(np.abs(gaps).sum() + np.abs(negative).sum()), float(max(np.abs(gaps).max(initial=0), -negative.min(initial=0)))
 
-    def _kkt(self, q: np.ndarray, A: sp.csc_matrix, y: np.ndarray, gaps: np.ndarray, g: np.ndarray) -> float:
-        """Over the rows the QP sees: a far row's Jacobian is zeroed (no stationarity term) and its
-        multiplier, if any, is a warm start's, not the QP's (as the C runtime's live rows)."""
+    def _kkt(self, q: np.ndarray, A: sp.csc_matrix, y: np.ndarray, gaps: np.ndarray, g: np.ndarray, unseen: np.ndarray) -> float:
+        """Over the rows the QP sees (not `unseen`, `OCP.far_rows(g)`): a far row's Jacobian is zeroed
+        (no stationarity term) and its multiplier, if any, is a warm start's, not the QP's (as the
+        C runtime's live rows)."""
         n = self.layout.n_primal
         stationarity = np.abs(q[:n] + A[:, :n].T @ y).max()
-        seen = ~self.ocp.far_rows(g).T.ravel()
+        seen = ~unseen.T.ravel()
         complementarity = np.abs(y[self._collision_rows][seen] * g.T.ravel()[seen]).max(initial=0.0)
         return float(max(stationarity, self._violation(gaps, g)[1], complementarity))
 
@@ -219,7 +220,8 @@ class SQPSolver:
                 break
             timings["derivatives"] += time.perf_counter() - tic
             A_matrix = self.transcription.csc("A", A_values)
-            kkt = self._kkt(q, A_matrix, y, gaps, g)
+            unseen = self.ocp.far_rows(g)  # the rows this linearisation's QP leaves out
+            kkt = self._kkt(q, A_matrix, y, gaps, g, unseen)
             if not accepted.entries:
                 accepted.add(cost, infeasibility)
             if kkt <= opts.tolerance:
@@ -264,7 +266,7 @@ class SQPSolver:
                 break
             max_slack = float(w[L.n_primal :].max(initial=0.0)) if elastic else 0.0
             tic = time.perf_counter()
-            step = self._line_search(X, U, p, w, y, y_qp, accepted, failures, self.ocp.far_rows(g))
+            step = self._line_search(X, U, p, w, y, y_qp, accepted, failures, unseen)
             timings["line_search"] += time.perf_counter() - tic
             if step is None:
                 status = Status.EVAL_FAILED
